@@ -1,0 +1,28 @@
+"""The game model: dynamics, margins, hypotheses, belief updaters, inferred bound, scenarios and
+the batched simulator. Pure numpy; imports nothing else of the library.
+
+Sign convention: margins and values >= 0 are safe. Arrays are batch-first ``(..., n)``.
+"""
+
+from .belief import BayesianUpdater, BeliefUpdater
+from .dynamics import Bicycle5D, CrossingDynamics, CrossingHuman1D, Human2D, PointMass3D
+from .hypotheses import (
+    BoxSet,
+    GoalBandSet,
+    Hypothesis,
+    HypothesisFamily,
+    HypothesisSpace,
+    InferredBound,
+    project_onto_union,
+)
+from .joint import JointDynamics, JointState
+from .scenario import InitialDistribution, Scenario
+from .scenarios import describe_scenarios, register_scenario, scenario, scenario_names
+
+__all__ = [
+    "BayesianUpdater", "BeliefUpdater", "Bicycle5D", "CrossingDynamics", "CrossingHuman1D",
+    "Human2D", "PointMass3D", "BoxSet", "GoalBandSet", "Hypothesis", "HypothesisFamily",
+    "HypothesisSpace", "InferredBound", "project_onto_union", "JointDynamics", "JointState",
+    "InitialDistribution", "Scenario", "describe_scenarios", "register_scenario", "scenario",
+    "scenario_names",
+]

@@ -1,0 +1,381 @@
+"""Opponent hypotheses, their control sets, and the inferred control bound (paper eq. 5).
+
+Vocabulary
+----------
+* A *control set* maps the physical state ``x (..., n)`` to a box ``lo, hi (..., m)``. It may be
+  constant (``BoxSet``, a type's physical capability) or state dependent (``GoalBandSet``, the
+  velocities of a human walking toward a goal).
+* A *hypothesis* is a named control set plus the component means of its likelihood (by default the
+  centre of its box; see ``games.belief``).
+* A *family* groups the hypotheses of one latent variable (type, or goal) with its belief threshold
+  epsilon. The belief holds one marginal per family (a categorical distribution each).
+* A *joint hypothesis* picks one hypothesis per family; its control set is the intersection of its
+  families' boxes (possibly empty). ``HypothesisSpace`` enumerates them in row-major order of the
+  families (last family fastest).
+
+Inferred bound
+--------------
+A joint hypothesis is *plausible* when each of its families' marginals is at least that family's
+threshold (with an absolute tolerance of 1e-9, so that b = 0.2 computed as 1 - 0.8 counts as 0.2).
+The inferred bound is the union of the non-empty sets of the plausible joint hypotheses.
+
+If that union is empty (every plausible joint set is empty, or a family has no plausible member),
+no action satisfies the inference hypothesis. We then *relax families from the last one*: the bound
+becomes the union over plausible hypotheses of the first F-1 families (their intersections), and so
+on; with every family dropped it is the opponent's full physical box. ``InferredBound.level``
+reports how many families were kept (F when nothing was relaxed). This is deterministic, never
+produces NaN, and keeps the coarsest information (e.g. the type) longest.
+
+Projection onto the bound is the exact Euclidean nearest point of the union: the nearest of the
+per-box projections (box projection is a clip), ties broken by the first box. Inactive boxes are
+masked with ``np.where(mask, dist, inf)``, never ``inf * mask`` (that is NaN in numpy when the mask
+is 0; see the authors' porting trap).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "BoxSet",
+    "GoalBandSet",
+    "Hypothesis",
+    "HypothesisFamily",
+    "HypothesisSpace",
+    "InferredBound",
+    "PLAUSIBILITY_TOL",
+]
+
+PLAUSIBILITY_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class BoxSet:
+    """A constant box ``[lower, upper]``."""
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+
+    def __post_init__(self):
+        lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)
+        if lo.shape != hi.shape or lo.ndim != 1:
+            raise ValueError(f"expected 1-D lower/upper of equal length, got {lo.shape}, {hi.shape}")
+        if np.any(lo > hi):
+            raise ValueError(f"expected lower <= upper, got {self.lower}, {self.upper}")
+
+    @property
+    def dim(self) -> int:
+        return len(self.lower)
+
+    def box(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        shape = state.shape[:-1] + (self.dim,)
+        return (np.broadcast_to(np.asarray(self.lower, float), shape),
+                np.broadcast_to(np.asarray(self.upper, float), shape))
+
+    def centre(self, state: np.ndarray) -> np.ndarray:
+        lo, hi = self.box(state)
+        return 0.5 * (lo + hi)
+
+
+@dataclass(frozen=True)
+class GoalBandSet:
+    """Velocities of a human walking to ``goal``: ``v_nom +- half_width``, inside the full box.
+
+    ``v_nom = clip(gain * (p - goal), full_lower, full_upper)`` with ``p`` the human position read
+    from ``state[..., position_index]``. Saturating ``v_nom`` to the full box (the authors do not)
+    keeps a human who walks to a far goal at top speed consistent with that goal, and makes the band
+    never empty on its own.
+    """
+
+    goal: tuple[float, float]
+    gain: tuple[float, float]
+    half_width: tuple[float, float]
+    full_lower: tuple[float, float]
+    full_upper: tuple[float, float]
+    position_index: tuple[int, int]
+
+    @property
+    def dim(self) -> int:
+        return 2
+
+    def nominal(self, state: np.ndarray) -> np.ndarray:
+        p = state[..., list(self.position_index)]
+        v = np.asarray(self.gain) * (p - np.asarray(self.goal))
+        return np.clip(v, self.full_lower, self.full_upper)
+
+    def box(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        v = self.nominal(state)
+        w = np.asarray(self.half_width)
+        return np.maximum(v - w, self.full_lower), np.minimum(v + w, self.full_upper)
+
+    def centre(self, state: np.ndarray) -> np.ndarray:
+        return self.nominal(state)
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """A named control set; ``likelihood_means`` optionally overrides the box centre.
+
+    ``likelihood_means`` is a sequence of component means (each of length m): the likelihood is
+    an equal-weight Gaussian mixture around them (the authors' type model uses two components for
+    the pedestrian, at vy = -1 and +1).
+    """
+
+    name: str
+    control_set: BoxSet | GoalBandSet
+    likelihood_means: tuple[tuple[float, ...], ...] | None = None
+
+    def means(self, state: np.ndarray) -> np.ndarray:
+        """Likelihood component means, shape ``(..., K, m)``."""
+        if self.likelihood_means is None:
+            return self.control_set.centre(state)[..., None, :]
+        mu = np.asarray(self.likelihood_means, dtype=float)
+        return np.broadcast_to(mu, state.shape[:-1] + mu.shape)
+
+
+@dataclass(frozen=True)
+class HypothesisFamily:
+    """One latent variable (e.g. type or goal) with its belief threshold and likelihood model.
+
+    ``sigma`` is the standard deviation of the Gaussian likelihood (per observed axis) and
+    ``observed_axes`` the opponent-control axes the likelihood reads (the authors' type likelihood
+    reads vy only).
+    """
+
+    name: str
+    hypotheses: tuple[Hypothesis, ...]
+    threshold: float
+    sigma: float
+    observed_axes: tuple[int, ...]
+
+    def __post_init__(self):
+        if len(self.hypotheses) < 1:
+            raise ValueError(f"family {self.name!r}: expected at least one hypothesis")
+        if not 0.0 <= self.threshold <= 1.0:
+            raise ValueError(f"family {self.name!r}: expected threshold in [0, 1], got "
+                             f"{self.threshold}")
+        if not self.sigma > 0:
+            raise ValueError(f"family {self.name!r}: expected sigma > 0, got {self.sigma}")
+        names = [h.name for h in self.hypotheses]
+        if len(set(names)) != len(names):
+            raise ValueError(f"family {self.name!r}: expected unique hypothesis names, got {names}")
+
+    @property
+    def size(self) -> int:
+        return len(self.hypotheses)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(h.name for h in self.hypotheses)
+
+    def boxes(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-hypothesis boxes, ``(..., K, m)`` each."""
+        los, his = zip(*(h.control_set.box(state) for h in self.hypotheses), strict=True)
+        return np.stack(los, axis=-2), np.stack(his, axis=-2)
+
+
+@dataclass(frozen=True)
+class InferredBound:
+    """The union of boxes ``lower[..., j, :], upper[..., j, :]`` over ``active[..., j]``.
+
+    ``level`` (shape ``(...)``) is the number of families that constrain the bound (F when nothing
+    had to be relaxed, see the module docstring).
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    active: np.ndarray
+    level: np.ndarray
+
+    def project(self, action: np.ndarray) -> np.ndarray:
+        """Exact Euclidean projection of ``action (..., m)`` onto the union."""
+        return project_onto_union(action, self.lower, self.upper, self.active)[0]
+
+    def contains(self, action: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+        a = action[..., None, :]
+        inside = np.all((a >= self.lower - tol) & (a <= self.upper + tol), axis=-1)
+        return np.any(inside & self.active, axis=-1)
+
+    def sample(self, u01_box: np.ndarray, u01_point: np.ndarray) -> np.ndarray:
+        """A point of the union from uniform numbers: a uniformly chosen active box, then a
+        uniform point in it. ``u01_box (...)``, ``u01_point (..., m)``."""
+        count = self.active.sum(axis=-1)
+        rank = np.minimum((u01_box * count).astype(np.int64), count - 1)
+        order = np.cumsum(self.active, axis=-1) - 1
+        chosen = np.argmax(self.active & (order == rank[..., None]), axis=-1)
+        lo = np.take_along_axis(self.lower, chosen[..., None, None], axis=-2)[..., 0, :]
+        hi = np.take_along_axis(self.upper, chosen[..., None, None], axis=-2)[..., 0, :]
+        return lo + u01_point * (hi - lo)
+
+
+def project_onto_union(action, lower, upper, active):
+    """Nearest point of the union of active boxes; returns ``(point, box_index)``.
+
+    ``action (..., m)``, ``lower/upper (..., J, m)``, ``active (..., J)``. At least one box must be
+    active for every batch element (ValueError otherwise).
+    """
+    if not np.all(np.any(active, axis=-1)):
+        raise ValueError("expected at least one active box per element, got an empty union")
+    clipped = np.clip(action[..., None, :], lower, upper)
+    dist = np.sum((clipped - action[..., None, :]) ** 2, axis=-1)
+    dist = np.where(active, dist, np.inf)
+    index = np.argmin(dist, axis=-1)
+    point = np.take_along_axis(clipped, index[..., None, None], axis=-2)[..., 0, :]
+    return point, index
+
+
+@dataclass(frozen=True)
+class HypothesisSpace:
+    """Families combined into joint hypotheses; belief layout is the families' marginals in order.
+
+    ``full_lower/full_upper`` is the opponent's physical control box (used when every family is
+    relaxed, and for unmodelled opponents).
+    """
+
+    families: tuple[HypothesisFamily, ...]
+    full_lower: tuple[float, ...]
+    full_upper: tuple[float, ...]
+    _index: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        if not self.families:
+            raise ValueError("expected at least one hypothesis family")
+        names = [f.name for f in self.families]
+        if len(set(names)) != len(names):
+            raise ValueError(f"expected unique family names, got {names}")
+        index = np.array(list(itertools.product(*(range(f.size) for f in self.families))),
+                         dtype=np.int64).reshape(-1, len(self.families))
+        object.__setattr__(self, "_index", index)
+
+    # --- layout -------------------------------------------------------------------------------
+    @property
+    def belief_dim(self) -> int:
+        return sum(f.size for f in self.families)
+
+    @property
+    def num_joint(self) -> int:
+        return int(self._index.shape[0])
+
+    @property
+    def control_dim(self) -> int:
+        return len(self.full_lower)
+
+    def slices(self) -> tuple[slice, ...]:
+        out, start = [], 0
+        for f in self.families:
+            out.append(slice(start, start + f.size))
+            start += f.size
+        return tuple(out)
+
+    def belief_names(self) -> tuple[str, ...]:
+        return tuple(f"b_{f.name}[{h}]" for f in self.families for h in f.names)
+
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(
+            "&".join(self.families[k].names[i] for k, i in enumerate(row)) for row in self._index)
+
+    def joint_index(self) -> np.ndarray:
+        """``(J, F)`` hypothesis index of each family for each joint hypothesis."""
+        return self._index.copy()
+
+    def uniform_belief(self, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
+        parts = [np.full(batch_shape + (f.size,), 1.0 / f.size) for f in self.families]
+        return np.concatenate(parts, axis=-1)
+
+    def validate_belief(self, belief, name: str = "belief", tol: float = 1e-6) -> np.ndarray:
+        """Check shape, finiteness and that every family's marginal is on the simplex."""
+        belief = np.asarray(belief, dtype=np.float64)
+        if belief.ndim == 0 or belief.shape[-1] != self.belief_dim:
+            raise ValueError(f"{name}: expected shape (..., {self.belief_dim}), got {belief.shape}")
+        if not np.all(np.isfinite(belief)):
+            raise ValueError(f"{name}: expected finite values, got NaN or inf")
+        if np.any(belief < -tol):
+            raise ValueError(f"{name}: expected non-negative probabilities, got min "
+                             f"{belief.min():.3g}")
+        for fam, sl in zip(self.families, self.slices(), strict=True):
+            total = belief[..., sl].sum(axis=-1)
+            if np.any(np.abs(total - 1.0) > tol):
+                bad = total.flat[np.argmax(np.abs(total - 1.0))]
+                raise ValueError(f"{name}: expected the {fam.name!r} marginal to sum to 1, got "
+                                 f"{bad:.6g}")
+        return belief
+
+    # --- sets --------------------------------------------------------------------------------
+    def family_boxes(self, state: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [f.boxes(state) for f in self.families]
+
+    def joint_boxes(self, state: np.ndarray, num_families: int | None = None):
+        """Intersections over the first ``num_families`` families, ``(..., J, m)`` each."""
+        k = len(self.families) if num_families is None else num_families
+        shape = state.shape[:-1] + (self.num_joint, self.control_dim)
+        lo = np.broadcast_to(np.asarray(self.full_lower, float), shape)
+        hi = np.broadcast_to(np.asarray(self.full_upper, float), shape)
+        for f in range(k):
+            f_lo, f_hi = self.families[f].boxes(state)
+            idx = self._index[:, f]
+            lo = np.maximum(lo, f_lo[..., idx, :])
+            hi = np.minimum(hi, f_hi[..., idx, :])
+        return lo, hi
+
+    def plausible(self, belief: np.ndarray, num_families: int | None = None) -> np.ndarray:
+        """``(..., J)``: each of the first ``num_families`` marginals >= its threshold."""
+        k = len(self.families) if num_families is None else num_families
+        mask = np.ones(belief.shape[:-1] + (self.num_joint,), dtype=bool)
+        for f, sl in zip(range(k), self.slices(), strict=False):
+            fam = self.families[f]
+            ok = belief[..., sl] >= fam.threshold - PLAUSIBILITY_TOL
+            mask &= ok[..., self._index[:, f]]
+        return mask
+
+    def inferred_bound(self, state: np.ndarray, belief: np.ndarray,
+                       thresholds: Sequence[float] | None = None) -> InferredBound:
+        """The inferred control bound of paper eq. (5) at ``(state, belief)`` (batched).
+
+        ``thresholds`` optionally overrides the families' thresholds (e.g. 0 for robust, or the
+        looser epsilon of an unmodelled opponent).
+        """
+        space = self if thresholds is None else self.with_thresholds(thresholds)
+        n_fam = len(space.families)
+        batch = np.broadcast_shapes(state.shape[:-1], belief.shape[:-1])
+        state = np.broadcast_to(state, batch + state.shape[-1:])
+        belief = np.broadcast_to(belief, batch + belief.shape[-1:])
+        lower, upper = space.joint_boxes(state)
+        active = space.plausible(belief) & np.all(lower <= upper, axis=-1)
+        level = np.full(batch, n_fam, dtype=np.int64)
+        empty = ~np.any(active, axis=-1)
+        for k in range(n_fam - 1, -1, -1):
+            if not np.any(empty):
+                break
+            lo_k, hi_k = space.joint_boxes(state, k)
+            act_k = space.plausible(belief, k) & np.all(lo_k <= hi_k, axis=-1)
+            lower = np.where(empty[..., None, None], lo_k, lower)
+            upper = np.where(empty[..., None, None], hi_k, upper)
+            active = np.where(empty[..., None], act_k, active)
+            level = np.where(empty, k, level)
+            empty = ~np.any(active, axis=-1)
+        return InferredBound(lower=lower, upper=upper, active=active, level=level)
+
+    def with_thresholds(self, thresholds: Sequence[float]) -> HypothesisSpace:
+        if len(thresholds) != len(self.families):
+            raise ValueError(f"expected {len(self.families)} thresholds, got {len(thresholds)}")
+        fams = tuple(
+            HypothesisFamily(f.name, f.hypotheses, float(t), f.sigma, f.observed_axes)
+            for f, t in zip(self.families, thresholds, strict=True))
+        return HypothesisSpace(fams, self.full_lower, self.full_upper)
+
+    def full_box(self, batch_shape: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+        shape = batch_shape + (self.control_dim,)
+        return (np.broadcast_to(np.asarray(self.full_lower, float), shape),
+                np.broadcast_to(np.asarray(self.full_upper, float), shape))
+
+
+def make_family(name: str, sets: Sequence[tuple[str, BoxSet | GoalBandSet]], threshold: float,
+                sigma: float, observed_axes: Sequence[int],
+                means: Callable[[str], tuple | None] | None = None) -> HypothesisFamily:
+    """Small convenience to build a family from ``(name, set)`` pairs."""
+    hyps = tuple(Hypothesis(n, s, None if means is None else means(n)) for n, s in sets)
+    return HypothesisFamily(name, hyps, threshold, sigma, tuple(observed_axes))

@@ -1,0 +1,211 @@
+"""Batched closed-loop simulation: N trials in lock-step, each seeded on its own.
+
+One step of the loop, for all trials at once::
+
+    u_e      = ego.act(z_t, t)                       # (N, m_e), inside the ego box
+    u_o      = opponent.act(z_t, u_e, t)             # (N, m_o), inside the opponent box
+    z_{t+1}  = F(z_t, u_e, u_o)                      # projected onto the inferred bound iff
+                                                     # opponent.projected (modelled opponent)
+    failed   = g(x_{t+1}) < 0;  completed = not failed and l(x_{t+1}) >= 0
+
+A trial ends at its first failure or completion; its state is frozen from then on. Trials still
+running after ``scenario.max_steps`` steps time out (a time-out is not a failure).
+
+Reproducibility: policies draw their randomness from ``games.rng.counter_uniform(seed, trials,
+step, stream)``, so a trial's outcome depends only on (seed, trial index), not on N or on which
+other trials run beside it.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+from .joint import JointState
+from .scenario import Scenario
+
+__all__ = ["EgoPolicy", "Opponent", "ControlDecision", "Outcome", "SimulationResult", "simulate"]
+
+
+class ControlDecision(NamedTuple):
+    """What an ego policy may return instead of a bare control: the control and, per trial,
+    whether a safety layer intervened."""
+
+    control: np.ndarray
+    intervened: np.ndarray
+
+
+@runtime_checkable
+class EgoPolicy(Protocol):
+    """A batched ego controller."""
+
+    def reset(self, scenario: Scenario, initial: JointState, trials: np.ndarray,
+              seed: int) -> None: ...
+
+    def act(self, z: JointState, step: int) -> np.ndarray | ControlDecision: ...
+
+
+@runtime_checkable
+class Opponent(Protocol):
+    """A batched opponent. ``projected`` says whether the simulator projects its actions onto
+    the inferred bound (a *modelled* opponent that satisfies the inference hypothesis)."""
+
+    projected: bool
+
+    def reset(self, scenario: Scenario, initial: JointState, trials: np.ndarray,
+              seed: int) -> None: ...
+
+    def act(self, z: JointState, ego_control: np.ndarray, step: int) -> np.ndarray: ...
+
+
+class Outcome(enum.IntEnum):
+    COMPLETED = 1
+    FAILED = 2
+    TIMEOUT = 3
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Per-trial outcomes (shape ``(N,)``) and, when recorded, trajectories (batch-first).
+
+    ``end_step`` is the step at which the trial failed or completed (``max_steps`` on time-out);
+    ``completion_time_s`` is NaN unless completed. Trajectories: ``physical (N, T+1, n)``,
+    ``belief (N, T+1, nb)``, ``ego_controls (N, T, m_e)``, ``opponent_controls (N, T, m_o)``
+    (applied, i.e. after projection), ``intervened (N, T)``; T is the number of steps run.
+    """
+
+    trials: np.ndarray
+    outcome: np.ndarray
+    end_step: np.ndarray
+    completion_time_s: np.ndarray
+    intervention_steps: np.ndarray
+    min_failure_margin: np.ndarray
+    dt: float
+    wall_time_s: float
+    ego_time_s: float
+    physical: np.ndarray | None = None
+    belief: np.ndarray | None = None
+    ego_controls: np.ndarray | None = None
+    opponent_controls: np.ndarray | None = None
+    intervened: np.ndarray | None = None
+
+    @property
+    def num_trials(self) -> int:
+        return int(self.trials.size)
+
+    @property
+    def failed(self) -> np.ndarray:
+        return self.outcome == Outcome.FAILED
+
+    @property
+    def completed(self) -> np.ndarray:
+        return self.outcome == Outcome.COMPLETED
+
+    @property
+    def timed_out(self) -> np.ndarray:
+        return self.outcome == Outcome.TIMEOUT
+
+
+def _check_action(action, size, lower, upper, n, who):
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape != (n, size):
+        raise RuntimeError(f"{who}: expected an action of shape {(n, size)}, got {action.shape}")
+    if not np.all(np.isfinite(action)):
+        raise RuntimeError(f"{who}: returned a non-finite action")
+    if np.any(action < lower - 1e-9) or np.any(action > upper + 1e-9):
+        raise RuntimeError(f"{who}: returned an action outside its box [{lower.tolist()}, "
+                           f"{upper.tolist()}]")
+    return action
+
+
+def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: int,
+             trials=None, initial: JointState | None = None, distribution: str | None = None,
+             record: bool = True) -> SimulationResult:
+    """Run the trials in lock-step; see the module docstring.
+
+    ``trials`` are integer trial indices (default ``range(N)`` with N from ``initial``); the start
+    of each trial is ``initial`` if given, else drawn by ``scenario.sample_initial``.
+    """
+    if initial is None:
+        if trials is None:
+            raise ValueError("expected trials or initial states, got neither")
+        trials = np.asarray(trials, dtype=np.int64).reshape(-1)
+        initial = scenario.sample_initial(seed, trials, distribution)
+    else:
+        initial = scenario.validate(initial)
+        if initial.physical.ndim != 2:
+            raise ValueError(f"initial: expected a batch (N, n), got {initial.physical.shape}")
+        n = initial.physical.shape[0]
+        trials = np.arange(n) if trials is None else np.asarray(trials, np.int64).reshape(-1)
+        if trials.size != n:
+            raise ValueError(f"trials: expected {n} indices, got {trials.size}")
+    g0 = scenario.margins.failure(initial.physical)
+    if np.any(g0 < 0):
+        raise ValueError(f"initial: expected safe starts (failure margin >= 0), got min {g0.min()}")
+
+    n = trials.size
+    game, margins = scenario.game, scenario.margins
+    ego_model, opp_model = scenario.dynamics.ego, scenario.dynamics.opponent
+    ego.reset(scenario, initial, trials, seed)
+    opponent.reset(scenario, initial, trials, seed)
+
+    z = initial.copy()
+    active = np.ones(n, dtype=bool)
+    outcome = np.full(n, int(Outcome.TIMEOUT), dtype=np.int64)
+    end_step = np.full(n, scenario.max_steps, dtype=np.int64)
+    interventions = np.zeros(n, dtype=np.int64)
+    min_margin = g0.copy()
+    xs, bs, ues, uos, ints = [z.physical], [z.belief], [], [], []
+    start = time.perf_counter()
+    ego_time = 0.0
+    for t in range(scenario.max_steps):
+        tic = time.perf_counter()
+        decision = ego.act(z, t)
+        ego_time += time.perf_counter() - tic
+        if isinstance(decision, ControlDecision):
+            u_e, intervened = decision.control, np.asarray(decision.intervened, dtype=bool)
+        else:
+            u_e, intervened = decision, np.zeros(n, dtype=bool)
+        u_e = _check_action(u_e, ego_model.control_dim, ego_model.control_lower,
+                            ego_model.control_upper, n, "ego policy")
+        u_o = _check_action(opponent.act(z, u_e, t), opp_model.control_dim,
+                            opp_model.control_lower, opp_model.control_upper, n, "opponent")
+        z_next, u_o = game.step_unchecked(z, u_e, u_o, project=opponent.projected)
+        frozen = ~active
+        if np.any(frozen):
+            z_next.physical[frozen] = z.physical[frozen]
+            z_next.belief[frozen] = z.belief[frozen]
+        interventions += intervened & active
+        g = margins.failure(z_next.physical)
+        min_margin = np.where(active, np.minimum(min_margin, g), min_margin)
+        failed = active & (g < 0)
+        completed = active & ~failed & (margins.target(z_next.physical) >= 0)
+        outcome[failed] = int(Outcome.FAILED)
+        outcome[completed] = int(Outcome.COMPLETED)
+        end_step[failed | completed] = t + 1
+        active &= ~(failed | completed)
+        z = z_next
+        if record:
+            xs.append(z.physical)
+            bs.append(z.belief)
+            ues.append(u_e)
+            uos.append(u_o)
+            ints.append(intervened & ~frozen)
+        if not np.any(active):
+            break
+    wall = time.perf_counter() - start
+    completion = np.where(outcome == Outcome.COMPLETED, end_step * scenario.dt, np.nan)
+    traj = {}
+    if record:
+        traj = dict(physical=np.stack(xs, axis=1), belief=np.stack(bs, axis=1),
+                    ego_controls=np.stack(ues, axis=1) if ues else None,
+                    opponent_controls=np.stack(uos, axis=1) if uos else None,
+                    intervened=np.stack(ints, axis=1) if ints else None)
+    return SimulationResult(trials=trials, outcome=outcome, end_step=end_step,
+                            completion_time_s=completion, intervention_steps=interventions,
+                            min_failure_margin=min_margin, dt=scenario.dt, wall_time_s=wall,
+                            ego_time_s=ego_time, **traj)
