@@ -73,7 +73,8 @@ class SimulationResult:
     """Per-trial outcomes (shape ``(N,)``) and, when recorded, trajectories (batch-first).
 
     ``end_step`` is the step at which the trial failed or completed (``max_steps`` on time-out);
-    ``completion_time_s`` is NaN unless completed. Trajectories: ``physical (N, T+1, n)``,
+    ``completion_time_s`` is NaN unless completed; ``active_steps`` counts the steps each trial
+    ran and ``intervention_steps`` those on which a safety layer intervened. Trajectories: ``physical (N, T+1, n)``,
     ``belief (N, T+1, nb)``, ``ego_controls (N, T, m_e)``, ``opponent_controls (N, T, m_o)``
     (applied, i.e. after projection), ``intervened (N, T)``; T is the number of steps run.
     """
@@ -83,6 +84,7 @@ class SimulationResult:
     end_step: np.ndarray
     completion_time_s: np.ndarray
     intervention_steps: np.ndarray
+    active_steps: np.ndarray
     min_failure_margin: np.ndarray
     dt: float
     wall_time_s: float
@@ -124,11 +126,12 @@ def _check_action(action, size, lower, upper, n, who):
 
 def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: int,
              trials=None, initial: JointState | None = None, distribution: str | None = None,
-             record: bool = True) -> SimulationResult:
+             record: bool = True, on_step=None) -> SimulationResult:
     """Run the trials in lock-step; see the module docstring.
 
     ``trials`` are integer trial indices (default ``range(N)`` with N from ``initial``); the start
     of each trial is ``initial`` if given, else drawn by ``scenario.sample_initial``.
+    ``on_step(t)``, if given, is called after every step (progress bars).
     """
     if initial is None:
         if trials is None:
@@ -158,6 +161,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
     outcome = np.full(n, int(Outcome.TIMEOUT), dtype=np.int64)
     end_step = np.full(n, scenario.max_steps, dtype=np.int64)
     interventions = np.zeros(n, dtype=np.int64)
+    active_steps = np.zeros(n, dtype=np.int64)
     min_margin = g0.copy()
     xs, bs, ues, uos, ints = [z.physical], [z.belief], [], [], []
     start = time.perf_counter()
@@ -180,6 +184,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
             z_next.physical[frozen] = z.physical[frozen]
             z_next.belief[frozen] = z.belief[frozen]
         interventions += intervened & active
+        active_steps += active
         g = margins.failure(z_next.physical)
         min_margin = np.where(active, np.minimum(min_margin, g), min_margin)
         failed = active & (g < 0)
@@ -195,6 +200,8 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
             ues.append(u_e)
             uos.append(u_o)
             ints.append(intervened & ~frozen)
+        if on_step is not None:
+            on_step(t)
         if not np.any(active):
             break
     wall = time.perf_counter() - start
@@ -207,5 +214,6 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
                     intervened=np.stack(ints, axis=1) if ints else None)
     return SimulationResult(trials=trials, outcome=outcome, end_step=end_step,
                             completion_time_s=completion, intervention_steps=interventions,
+                            active_steps=active_steps,
                             min_failure_margin=min_margin, dt=scenario.dt, wall_time_s=wall,
                             ego_time_s=ego_time, **traj)

@@ -1,0 +1,75 @@
+"""``dgshield compare``: ego policies x opponents on seeded trials -> table (+ JSON, figures)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from games import scenario as make_scenario
+
+from ..evaluation import compare, format_table
+from ..registry import describe
+
+NAME = "compare"
+HELP = "compare ego policies against opponents on the same seeded trials"
+
+
+def _names(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    if not names:
+        raise ValueError(f"expected a comma-separated list of names, got {text!r}")
+    return names
+
+
+def add_arguments(parser) -> None:
+    kinds = describe()
+    parser.add_argument("--scenario", required=True, help="scenario name (see dgshield scenarios)")
+    parser.add_argument("--ego", default="lane-keep",
+                        help="comma-separated ego policies: " + ", ".join(kinds["ego"]))
+    parser.add_argument("--opponent", default="noisily-rational",
+                        help="comma-separated opponents: " + ", ".join(kinds["opponent"]))
+    parser.add_argument("--trials", type=int, default=1000, help="number of trials (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
+    parser.add_argument("--distribution", default=None,
+                        help="initial-state distribution (default: the scenario's)")
+    parser.add_argument("--time-limit", type=float, default=None,
+                        help="time limit in seconds (default: the scenario's, 10 s)")
+    parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
+    parser.add_argument("--plot", metavar="DIR",
+                        help="write a snapshot and a belief figure of trial 0 of each pair")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None,
+                   json_path=None, plot_dir=None, progress=True):
+    """Shared by ``compare`` and ``demo``: run, print the table, write JSON and figures."""
+    rows, results = compare(scenario, egos, opponents, trials=trials, seed=seed,
+                            distribution=distribution, progress=progress,
+                            keep_results=plot_dir is not None)
+    print(format_table(rows))
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        with open(json_path, "w") as fh:
+            json.dump([r.as_dict() for r in rows], fh, indent=2)
+    written = []
+    if plot_dir is not None:
+        from ..plots import write_pair_figures
+
+        for (ego, opp), result in results.items():
+            written += write_pair_figures(scenario, result, directory=plot_dir,
+                                          stem=f"{scenario.name}_{ego}_vs_{opp}",
+                                          title=f"{ego} vs {opp}")
+    return rows, written
+
+
+def run(args) -> int:
+    scenario = make_scenario(args.scenario)
+    if args.time_limit is not None:
+        scenario = scenario.with_time_limit(args.time_limit)
+    _, written = run_comparison(scenario, _names(args.ego), _names(args.opponent),
+                                trials=args.trials, seed=args.seed,
+                                distribution=args.distribution, json_path=args.json,
+                                plot_dir=args.plot, progress=not args.no_progress)
+    if written:
+        print(f"figures written to {args.plot}/ ({len(written)} files)")
+    return 0

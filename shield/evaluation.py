@@ -1,0 +1,166 @@
+"""The evaluation harness: ego policies x opponents x seeded trials -> a table of metrics.
+
+Metrics per (ego, opponent) pair over N trials (the same trials, i.e. the same starts and hidden
+opponent parameters, for every pair):
+
+* ``failure_rate``: fraction of trials that entered the failure set (g < 0);
+* ``completion_rate``: fraction that reached the target (l >= 0) without failing;
+* ``timeout_rate``: neither within the time limit;
+* ``incompletion_rate``: failures plus time-outs (the paper's Table 2 metric);
+* ``completion_time_mean`` / ``completion_time_std``: over completed trials only (seconds; NaN,
+  written as null in JSON, when fewer than one / two trials completed);
+* ``intervention_rate``: fraction of simulated steps on which a safety layer intervened (zero for
+  unshielded policies);
+* ``ego_time_s``: wall time spent inside the ego policy (planner time), ``wall_time_s``: the whole
+  simulation, so that planner time is reported apart from simulation time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from games.scenario import Scenario
+from games.simulate import EgoPolicy, Opponent, SimulationResult, simulate
+
+from .registry import make_ego, make_opponent
+
+__all__ = ["ComparisonRow", "summarize", "compare", "format_table"]
+
+
+@dataclass(frozen=True)
+class ComparisonRow:
+    scenario: str
+    ego: str
+    opponent: str
+    trials: int
+    seed: int
+    distribution: str
+    failure_rate: float
+    completion_rate: float
+    timeout_rate: float
+    incompletion_rate: float
+    completion_time_mean: float
+    completion_time_std: float
+    intervention_rate: float
+    wall_time_s: float
+    ego_time_s: float
+
+    def as_dict(self) -> dict:
+        """JSON-ready: NaN becomes None."""
+        out = asdict(self)
+        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
+
+
+def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: str, seed: int,
+              distribution: str) -> ComparisonRow:
+    n = result.num_trials
+    done = result.completion_time_s[result.completed]
+    steps = int(result.active_steps.sum())
+    return ComparisonRow(
+        scenario=scenario, ego=ego, opponent=opponent, trials=n, seed=seed,
+        distribution=distribution,
+        failure_rate=float(result.failed.mean()),
+        completion_rate=float(result.completed.mean()),
+        timeout_rate=float(result.timed_out.mean()),
+        incompletion_rate=float(1.0 - result.completed.mean()),
+        completion_time_mean=float(done.mean()) if done.size else math.nan,
+        completion_time_std=float(done.std(ddof=1)) if done.size > 1 else math.nan,
+        intervention_rate=float(result.intervention_steps.sum() / steps) if steps else 0.0,
+        wall_time_s=float(result.wall_time_s),
+        ego_time_s=float(result.ego_time_s),
+    )
+
+
+def _resolve(item, scenario: Scenario, make):
+    if isinstance(item, str):
+        return item, make(item, scenario)
+    name, policy = item
+    return str(name), policy
+
+
+def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
+            opponents: Sequence[str | tuple[str, Opponent]], *, trials: int, seed: int,
+            distribution: str | None = None, progress: bool = True, record: bool = False,
+            keep_results: bool = False):
+    """Run every (ego, opponent) pair on the same ``trials`` seeded trials.
+
+    ``egos`` / ``opponents`` are registry names or ``(name, policy)`` pairs. Returns the rows and,
+    with ``keep_results``, a dict ``{(ego, opponent): SimulationResult}`` (else an empty dict).
+    """
+    if int(trials) < 1:
+        raise ValueError(f"trials: expected >= 1, got {trials}")
+    dist = scenario.default_distribution if distribution is None else distribution
+    trial_ids = np.arange(int(trials))
+    initial = scenario.sample_initial(seed, trial_ids, dist)
+    pairs = [(e, o) for e in egos for o in opponents]
+    rows, results = [], {}
+    bar = _progress(len(pairs) * scenario.max_steps, progress)
+    try:
+        for ego_item, opp_item in pairs:
+            ego_name, ego = _resolve(ego_item, scenario, make_ego)
+            opp_name, opp = _resolve(opp_item, scenario, make_opponent)
+            bar.set_description(f"{ego_name} vs {opp_name}")
+            seen = [0]
+
+            def tick(t, seen=seen):
+                seen[0] = t + 1
+                bar.update(1)
+
+            result = simulate(scenario, ego, opp, seed=seed, trials=trial_ids,
+                              initial=initial, record=record or keep_results, on_step=tick)
+            bar.update(scenario.max_steps - seen[0])
+            rows.append(summarize(result, scenario=scenario.name, ego=ego_name,
+                                  opponent=opp_name, seed=seed, distribution=dist))
+            if keep_results:
+                results[(ego_name, opp_name)] = result
+    finally:
+        bar.close()
+    return rows, results
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def set_description(self, text):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="step", leave=False, dynamic_ncols=True)
+
+
+def _fmt_pct(x: float) -> str:
+    return f"{100 * x:5.1f} %"
+
+
+def _fmt_time(mean: float, std: float) -> str:
+    if math.isnan(mean):
+        return "   -"
+    return f"{mean:5.2f} +- {std:4.2f}" if not math.isnan(std) else f"{mean:5.2f}"
+
+
+def format_table(rows: Iterable[ComparisonRow]) -> str:
+    """A plain-text table like the paper's (rates in percent, time in seconds)."""
+    header = (f"{'scenario':<13} {'ego':<22} {'opponent':<28} {'trials':>6} {'fail':>8} "
+              f"{'complete':>9} {'incomplete':>10} {'time (s)':>14} {'interv.':>8}")
+    lines = [header, "-" * len(header)]
+    for r in rows:
+        lines.append(
+            f"{r.scenario:<13} {r.ego:<22} {r.opponent:<28} {r.trials:>6} "
+            f"{_fmt_pct(r.failure_rate):>8} {_fmt_pct(r.completion_rate):>9} "
+            f"{_fmt_pct(r.incompletion_rate):>10} "
+            f"{_fmt_time(r.completion_time_mean, r.completion_time_std):>14} "
+            f"{_fmt_pct(r.intervention_rate):>8}")
+    return "\n".join(lines)
