@@ -28,7 +28,8 @@ import numpy as np
 from .joint import JointState
 from .scenario import Scenario
 
-__all__ = ["EgoPolicy", "Opponent", "ControlDecision", "Outcome", "SimulationResult", "simulate"]
+__all__ = ["EgoPolicy", "Opponent", "ControlDecision", "Outcome", "SimulationResult", "simulate",
+           "concatenate_results"]
 
 
 class ControlDecision(NamedTuple):
@@ -217,3 +218,38 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
                             active_steps=active_steps,
                             min_failure_margin=min_margin, dt=scenario.dt, wall_time_s=wall,
                             ego_time_s=ego_time, **traj)
+
+
+def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
+    """Join results of disjoint trial sets (e.g. from several processes) in the given order.
+
+    Trajectories of different lengths are padded with their final (frozen) state; padded steps
+    carry zero controls and no intervention.
+    """
+    if not results:
+        raise ValueError("expected at least one result, got none")
+    if len(results) == 1:
+        return results[0]
+    cat = {name: np.concatenate([getattr(r, name) for r in results])
+           for name in ("trials", "outcome", "end_step", "completion_time_s",
+                        "intervention_steps", "active_steps", "min_failure_margin")}
+    traj = {}
+    if all(r.physical is not None for r in results):
+        steps = max(r.physical.shape[1] for r in results)
+
+        def pad(a, length, zero):
+            extra = length - a.shape[1]
+            if extra == 0:
+                return a
+            tail = np.zeros_like(a[:, -1:]) if zero else a[:, -1:]
+            return np.concatenate([a, np.repeat(tail, extra, axis=1)], axis=1)
+
+        traj["physical"] = np.concatenate([pad(r.physical, steps, False) for r in results])
+        traj["belief"] = np.concatenate([pad(r.belief, steps, False) for r in results])
+        for name in ("ego_controls", "opponent_controls", "intervened"):
+            parts = [getattr(r, name) for r in results]
+            if all(p is not None for p in parts):
+                traj[name] = np.concatenate([pad(p, steps - 1, True) for p in parts])
+    return SimulationResult(**cat, dt=results[0].dt,
+                            wall_time_s=max(r.wall_time_s for r in results),
+                            ego_time_s=sum(r.ego_time_s for r in results), **traj)

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from games.scenario import Scenario
-from games.simulate import EgoPolicy, Opponent, SimulationResult, simulate
+from games.simulate import EgoPolicy, Opponent, SimulationResult, concatenate_results, simulate
 
 from .registry import make_ego, make_opponent
 
@@ -82,44 +82,91 @@ def _resolve(item, scenario: Scenario, make):
     return str(name), policy
 
 
+def _run_chunk(scenario, ego_item, opp_item, seed, trials, initial, record):
+    """One pair on one chunk of trials (runs in a worker process when workers > 1)."""
+    _, ego = _resolve(ego_item, scenario, make_ego)
+    _, opp = _resolve(opp_item, scenario, make_opponent)
+    return simulate(scenario, ego, opp, seed=seed, trials=trials, initial=initial, record=record)
+
+
 def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
             opponents: Sequence[str | tuple[str, Opponent]], *, trials: int, seed: int,
             distribution: str | None = None, progress: bool = True, record: bool = False,
-            keep_results: bool = False):
+            keep_results: bool = False, workers: int = 1):
     """Run every (ego, opponent) pair on the same ``trials`` seeded trials.
 
-    ``egos`` / ``opponents`` are registry names or ``(name, policy)`` pairs. Returns the rows and,
-    with ``keep_results``, a dict ``{(ego, opponent): SimulationResult}`` (else an empty dict).
+    ``egos`` / ``opponents`` are registry names or ``(name, policy)`` pairs (policy objects must
+    be picklable when ``workers > 1``). ``workers > 1`` splits the trials over that many
+    processes; since a trial depends only on (seed, trial index), the results are identical to a
+    single process. Returns the rows and, with ``keep_results``, a dict
+    ``{(ego, opponent): SimulationResult}`` (else an empty dict).
     """
     if int(trials) < 1:
         raise ValueError(f"trials: expected >= 1, got {trials}")
+    if int(workers) < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
     dist = scenario.default_distribution if distribution is None else distribution
     trial_ids = np.arange(int(trials))
     initial = scenario.sample_initial(seed, trial_ids, dist)
     pairs = [(e, o) for e in egos for o in opponents]
+    keep = record or keep_results
     rows, results = [], {}
-    bar = _progress(len(pairs) * scenario.max_steps, progress)
+    if workers > 1:
+        runner = _ParallelRunner(int(workers), scenario, seed, trial_ids, initial, keep)
+    bar = _progress(len(pairs) * (scenario.max_steps if workers == 1 else workers), progress)
     try:
         for ego_item, opp_item in pairs:
-            ego_name, ego = _resolve(ego_item, scenario, make_ego)
-            opp_name, opp = _resolve(opp_item, scenario, make_opponent)
+            ego_name = ego_item if isinstance(ego_item, str) else str(ego_item[0])
+            opp_name = opp_item if isinstance(opp_item, str) else str(opp_item[0])
             bar.set_description(f"{ego_name} vs {opp_name}")
-            seen = [0]
+            if workers > 1:
+                result = runner.run(ego_item, opp_item, on_chunk=lambda: bar.update(1))
+            else:
+                _, ego = _resolve(ego_item, scenario, make_ego)
+                _, opp = _resolve(opp_item, scenario, make_opponent)
+                seen = [0]
 
-            def tick(t, seen=seen):
-                seen[0] = t + 1
-                bar.update(1)
+                def tick(t, seen=seen):
+                    seen[0] = t + 1
+                    bar.update(1)
 
-            result = simulate(scenario, ego, opp, seed=seed, trials=trial_ids,
-                              initial=initial, record=record or keep_results, on_step=tick)
-            bar.update(scenario.max_steps - seen[0])
+                result = simulate(scenario, ego, opp, seed=seed, trials=trial_ids,
+                                  initial=initial, record=keep, on_step=tick)
+                bar.update(scenario.max_steps - seen[0])
             rows.append(summarize(result, scenario=scenario.name, ego=ego_name,
                                   opponent=opp_name, seed=seed, distribution=dist))
             if keep_results:
                 results[(ego_name, opp_name)] = result
     finally:
         bar.close()
+        if workers > 1:
+            runner.close()
     return rows, results
+
+
+class _ParallelRunner:
+    """Splits the trials into contiguous chunks and runs each chunk in a spawned process."""
+
+    def __init__(self, workers, scenario, seed, trial_ids, initial, record):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        self._chunks = [c for c in np.array_split(np.arange(trial_ids.size), workers) if c.size]
+        self._args = (scenario, seed, trial_ids, initial, record)
+
+    def run(self, ego_item, opp_item, on_chunk):
+        scenario, seed, trial_ids, initial, record = self._args
+        futures = [self._pool.submit(_run_chunk, scenario, ego_item, opp_item, seed,
+                                     trial_ids[c], initial[c], record) for c in self._chunks]
+        parts = []
+        for f in futures:
+            parts.append(f.result())
+            on_chunk()
+        return concatenate_results(parts)
+
+    def close(self):
+        self._pool.shutdown()
 
 
 class _NoBar:

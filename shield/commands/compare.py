@@ -37,15 +37,17 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
     parser.add_argument("--plot", metavar="DIR",
                         help="write a snapshot and a belief figure of trial 0 of each pair")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes to split the trials over (default 1; same results)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None,
-                   json_path=None, plot_dir=None, progress=True):
+                   json_path=None, plot_dir=None, progress=True, workers=1):
     """Shared by ``compare`` and ``demo``: run, print the table, write JSON and figures."""
     rows, results = compare(scenario, egos, opponents, trials=trials, seed=seed,
                             distribution=distribution, progress=progress,
-                            keep_results=plot_dir is not None)
+                            keep_results=plot_dir is not None, workers=workers)
     print(format_table(rows))
     if json_path:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
@@ -69,7 +71,8 @@ def run(args) -> int:
     _, written = run_comparison(scenario, _names(args.ego), _names(args.opponent),
                                 trials=args.trials, seed=args.seed,
                                 distribution=args.distribution, json_path=args.json,
-                                plot_dir=args.plot, progress=not args.no_progress)
+                                plot_dir=args.plot, progress=not args.no_progress,
+                                workers=args.workers)
     if written:
         print(f"figures written to {args.plot}/ ({len(written)} files)")
     return 0
