@@ -59,6 +59,10 @@ class BayesianUpdater:
         for fam in self.space.families:
             axes = list(fam.observed_axes)
             observed = opponent_action[..., None, axes]
+            if fam.uses_set_centres:  # one Gaussian per hypothesis, all at once
+                diff = observed - fam.centres(state)[..., axes]  # (..., K, |A|)
+                out.append(-np.sum(diff * diff, axis=-1) / (2.0 * fam.sigma**2))
+                continue
             per_hypothesis = []
             for hyp in fam.hypotheses:
                 diff = observed - hyp.means(state)[..., axes]  # (..., C, |A|)

@@ -277,7 +277,8 @@ class CrossingDynamics:
 
     def __post_init__(self):
         if abs(self.ego.dt - self.opponent.dt) > 1e-12:
-            raise ValueError(f"expected equal dt, got ego {self.ego.dt}, opponent {self.opponent.dt}")
+            raise ValueError(f"expected equal dt, got ego {self.ego.dt}, "
+                             f"opponent {self.opponent.dt}")
 
     @property
     def dt(self) -> float:

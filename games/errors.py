@@ -14,7 +14,8 @@ def as_float_array(value, name: str) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected an array of numbers, got {type(value).__name__}") from exc
+        raise TypeError(f"{name}: expected an array of numbers, got "
+                        f"{type(value).__name__}") from exc
     return array
 
 

@@ -63,7 +63,8 @@ class BoxSet:
     def __post_init__(self):
         lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)
         if lo.shape != hi.shape or lo.ndim != 1:
-            raise ValueError(f"expected 1-D lower/upper of equal length, got {lo.shape}, {hi.shape}")
+            raise ValueError(f"expected 1-D lower/upper of equal length, got {lo.shape}, "
+                             f"{hi.shape}")
         if np.any(lo > hi):
             raise ValueError(f"expected lower <= upper, got {self.lower}, {self.upper}")
 
@@ -151,8 +152,10 @@ class HypothesisFamily:
     threshold: float
     sigma: float
     observed_axes: tuple[int, ...]
+    _stacked: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        object.__setattr__(self, "_stacked", _stack_sets([h.control_set for h in self.hypotheses]))
         if len(self.hypotheses) < 1:
             raise ValueError(f"family {self.name!r}: expected at least one hypothesis")
         if not 0.0 <= self.threshold <= 1.0:
@@ -174,8 +177,45 @@ class HypothesisFamily:
 
     def boxes(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-hypothesis boxes, ``(..., K, m)`` each."""
+        stacked = self._stacked
+        if stacked is not None and stacked[0] == "box":
+            shape = state.shape[:-1] + stacked[1].shape
+            return np.broadcast_to(stacked[1], shape), np.broadcast_to(stacked[2], shape)
+        if stacked is not None and stacked[0] == "band":
+            _, goals, gain, half, lo, hi, pos = stacked
+            v = np.clip(gain * (state[..., None, list(pos)] - goals), lo, hi)
+            return np.maximum(v - half, lo), np.minimum(v + half, hi)
         los, his = zip(*(h.control_set.box(state) for h in self.hypotheses), strict=True)
         return np.stack(los, axis=-2), np.stack(his, axis=-2)
+
+    def centres(self, state: np.ndarray) -> np.ndarray:
+        """Per-hypothesis set centres (goal bands: the saturated nominal velocity), (..., K, m)."""
+        stacked = self._stacked
+        if stacked is not None and stacked[0] == "band":
+            _, goals, gain, _, lo, hi, pos = stacked
+            return np.clip(gain * (state[..., None, list(pos)] - goals), lo, hi)
+        return np.stack([h.control_set.centre(state) for h in self.hypotheses], axis=-2)
+
+    @property
+    def uses_set_centres(self) -> bool:
+        """True when every likelihood mean is its set's centre (one component each)."""
+        return all(h.likelihood_means is None for h in self.hypotheses)
+
+
+def _stack_sets(sets) -> tuple | None:
+    """A vectorised form of a family's sets when they are all constant boxes, or all goal bands
+    with equal parameters; None otherwise (then each set is evaluated on its own)."""
+    if all(isinstance(c, BoxSet) for c in sets):
+        return ("box", np.array([c.lower for c in sets], float),
+                np.array([c.upper for c in sets], float))
+    if all(isinstance(c, GoalBandSet) for c in sets):
+        first = sets[0]
+        keys = ("gain", "half_width", "full_lower", "full_upper", "position_index")
+        if all(getattr(c, k) == getattr(first, k) for c in sets for k in keys):
+            return ("band", np.array([c.goal for c in sets], float), np.asarray(first.gain, float),
+                    np.asarray(first.half_width, float), np.asarray(first.full_lower, float),
+                    np.asarray(first.full_upper, float), tuple(first.position_index))
+    return None
 
 
 @dataclass(frozen=True)
@@ -220,11 +260,18 @@ def project_onto_union(action, lower, upper, active):
     """
     if not np.all(np.any(active, axis=-1)):
         raise ValueError("expected at least one active box per element, got an empty union")
-    clipped = np.clip(action[..., None, :], lower, upper)
-    dist = np.sum((clipped - action[..., None, :]) ** 2, axis=-1)
+    # per component: (..., J) arrays are much faster than reductions over a tiny last axis
+    dist, parts = None, []
+    for k in range(action.shape[-1]):
+        a_k = action[..., None, k]
+        c_k = np.minimum(np.maximum(a_k, lower[..., k]), upper[..., k])
+        parts.append(c_k)
+        d_k = c_k - a_k
+        dist = d_k * d_k if dist is None else dist + d_k * d_k
     dist = np.where(active, dist, np.inf)
     index = np.argmin(dist, axis=-1)
-    point = np.take_along_axis(clipped, index[..., None, None], axis=-2)[..., 0, :]
+    point = np.stack([np.take_along_axis(c, index[..., None], axis=-1)[..., 0] for c in parts],
+                     axis=-1)
     return point, index
 
 

@@ -75,9 +75,10 @@ class SimulationResult:
 
     ``end_step`` is the step at which the trial failed or completed (``max_steps`` on time-out);
     ``completion_time_s`` is NaN unless completed; ``active_steps`` counts the steps each trial
-    ran and ``intervention_steps`` those on which a safety layer intervened. Trajectories: ``physical (N, T+1, n)``,
-    ``belief (N, T+1, nb)``, ``ego_controls (N, T, m_e)``, ``opponent_controls (N, T, m_o)``
-    (applied, i.e. after projection), ``intervened (N, T)``; T is the number of steps run.
+    ran and ``intervention_steps`` those on which a safety layer intervened. Trajectories:
+    ``physical (N, T+1, n)``, ``belief (N, T+1, nb)``, ``ego_controls (N, T, m_e)``,
+    ``opponent_controls (N, T, m_o)`` (applied, i.e. after projection), ``intervened (N, T)``;
+    T is the number of steps run.
     """
 
     trials: np.ndarray

@@ -8,7 +8,8 @@ import sys
 
 from .commands import COMMANDS
 
-DESCRIPTION = """Learning-aware robot safety: the Deception Game as a least-restrictive safety shield.
+DESCRIPTION = """Learning-aware robot safety: the Deception Game as a least-restrictive
+safety shield.
 
 Subcommands (each has --help):
 """
