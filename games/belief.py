@@ -14,9 +14,11 @@ For each family with hypotheses theta_1..theta_K, sigma and observed axes A::
 
 where mu_{theta,c} are the hypothesis's likelihood component means (the centre of its control set
 unless overridden). The Gaussian normaliser is the same for every hypothesis of a family and
-cancels. The floor (paper Remark 1) keeps every hypothesis at probability >= floor so it can
-regain mass; ``floor = 0`` disables it. The update works in log space: it cannot underflow to an
-all-zero belief or produce NaN.
+cancels, and so does the term -|u_A|^2 / (2 sigma^2): the exponent is computed as
+(u_A . mu - |mu|^2 / 2) / sigma^2, linear in u, so that a huge action (|u| ~ 1e200) cannot
+overflow |u - mu|^2 to inf and turn the belief into NaN (inf - inf). The floor (paper Remark 1)
+keeps every hypothesis at probability >= floor so it can regain mass; ``floor = 0`` disables it.
+The update works in log space: it cannot underflow to an all-zero belief or produce NaN.
 """
 
 from __future__ import annotations
@@ -41,6 +43,12 @@ class BeliefUpdater(Protocol):
                opponent_action: np.ndarray) -> np.ndarray: ...
 
 
+def _exponent(observed: np.ndarray, mean: np.ndarray, sigma: float) -> np.ndarray:
+    """-(|u - mu|^2 - |u|^2) / (2 sigma^2) = (u . mu - |mu|^2 / 2) / sigma^2, summed over the
+    last axis; the dropped -|u|^2 / (2 sigma^2) is common to the whole family."""
+    return np.sum(observed * mean - 0.5 * mean * mean, axis=-1) / sigma**2
+
+
 @dataclass(frozen=True)
 class BayesianUpdater:
     """Bayes rule with a Gaussian (mixture) likelihood per family and a probability floor."""
@@ -54,19 +62,18 @@ class BayesianUpdater:
             raise ValueError(f"floor: expected 0 <= floor < 1/{worst}, got {self.floor}")
 
     def log_likelihood(self, state: np.ndarray, opponent_action: np.ndarray) -> list[np.ndarray]:
-        """Per family, ``(..., K)`` log-likelihoods (up to a per-family constant)."""
+        """Per family, ``(..., K)`` log-likelihoods, up to a constant common to the family (it
+        may depend on the action: the -|u|^2 / (2 sigma^2) term is dropped, see above)."""
         out = []
         for fam in self.space.families:
             axes = list(fam.observed_axes)
             observed = opponent_action[..., None, axes]
             if fam.uses_set_centres:  # one Gaussian per hypothesis, all at once
-                diff = observed - fam.centres(state)[..., axes]  # (..., K, |A|)
-                out.append(-np.sum(diff * diff, axis=-1) / (2.0 * fam.sigma**2))
+                out.append(_exponent(observed, fam.centres(state)[..., axes], fam.sigma))
                 continue
             per_hypothesis = []
             for hyp in fam.hypotheses:
-                diff = observed - hyp.means(state)[..., axes]  # (..., C, |A|)
-                expo = -np.sum(diff * diff, axis=-1) / (2.0 * fam.sigma**2)
+                expo = _exponent(observed, hyp.means(state)[..., axes], fam.sigma)  # (..., C)
                 top = np.max(expo, axis=-1)
                 per_hypothesis.append(
                     top + np.log(np.mean(np.exp(expo - top[..., None]), axis=-1)))

@@ -67,8 +67,9 @@ def _time_to_bound(value, rate, lower, upper):
     t = np.full(np.shape(value), np.inf)
     up = rate > 0.0
     down = rate < 0.0
-    t = np.where(up, (upper - value) / np.where(up, rate, 1.0), t)
-    t = np.where(down, (lower - value) / np.where(down, rate, 1.0), t)
+    with np.errstate(over="ignore"):  # a subnormal rate gives t = inf, which is right
+        t = np.where(up, (upper - value) / np.where(up, rate, 1.0), t)
+        t = np.where(down, (lower - value) / np.where(down, rate, 1.0), t)
     return np.maximum(t, 0.0)
 
 

@@ -1,0 +1,39 @@
+"""Shared fixtures and Hypothesis settings for the test suite.
+
+Scenarios are immutable (frozen dataclasses), so one instance per session is shared by every test.
+Hypothesis runs without deadlines (the 2-core machine is shared, timings vary) and with a modest
+number of examples so that the default run stays fast; ``HYPOTHESIS_PROFILE=thorough`` runs more.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, settings
+
+import games
+
+settings.register_profile(
+    "default", deadline=None, max_examples=40,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.register_profile(
+    "thorough", deadline=None, max_examples=400,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+@pytest.fixture(scope="session")
+def crossing18d():
+    return games.scenario("crossing-18d")
+
+
+@pytest.fixture(scope="session")
+def crossing5d():
+    return games.scenario("crossing-5d")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
