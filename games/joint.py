@@ -25,6 +25,14 @@ from .hypotheses import HypothesisSpace
 __all__ = ["JointState", "JointDynamics"]
 
 
+def _broadcast_control(control: np.ndarray, batch: tuple[int, ...], name: str) -> np.ndarray:
+    try:
+        return np.broadcast_to(control, batch + control.shape[-1:])
+    except ValueError:
+        raise ValueError(f"{name}: expected a batch shape that broadcasts to the state's {batch}, "
+                         f"got {control.shape[:-1]}") from None
+
+
 @dataclass(frozen=True)
 class JointState:
     """Physical state ``physical (..., n)`` and belief ``belief (..., nb)``."""
@@ -69,8 +77,8 @@ class JointDynamics:
         if not project:
             opp = self.physical.opponent
             check_control(u_o, opp.control_lower, opp.control_upper, "opponent_control")
-        u_e = np.broadcast_to(u_e, z.batch_shape + u_e.shape[-1:])
-        u_o = np.broadcast_to(u_o, z.batch_shape + u_o.shape[-1:])
+        u_e = _broadcast_control(u_e, z.batch_shape, "ego_control")
+        u_o = _broadcast_control(u_o, z.batch_shape, "opponent_control")
         return self.step_unchecked(z, u_e, u_o, project=project)
 
     def step_unchecked(self, z: JointState, ego_control: np.ndarray,
