@@ -24,6 +24,15 @@ from games.scenarios.crossing18d import GOALS
 FLOOR = 1e-6
 
 
+@pytest.fixture(scope="module")
+def crossing5d():
+    """The provisional crossing-5d these checks were written for (sigma 10, mixing floor 1e-6);
+    the default crossing-5d now uses a clamped log-odds update (see its module docstring)."""
+    import games
+
+    return games.scenario("crossing-5d", sigma=10.0, belief_model="floored", belief_floor=1e-6)
+
+
 def floored(post, k):
     return FLOOR + (1 - k * FLOOR) * np.asarray(post)
 

@@ -1,7 +1,7 @@
 """``crossing-5d``: the paper's low-dimensional case (section 4.1), defined here.
 
-The authors released no code for it; the parameters below are ours, chosen so that the game is
-small enough for an exact grid solution and still makes caution cost time.
+The authors released no code for it; the parameters below are ours, chosen so that the game has an
+exact grid solution (``learned_values.grid_crossing``) and still makes caution cost time.
 
 Physical state ``x = [p_x, p_y, v, y_h]``: ego point mass (longitudinal position, lateral
 position, speed) and the human's y on the crossing line ``x = 90 m``. Belief
@@ -14,20 +14,49 @@ b_pedestrian) in R^5, which is also the observation layout.
   [0.9, 10.6]. Collision: centre distance below 3 m.
 * Failure margin g = min(p_y - 0.9, 10.6 - p_y, |(p_x, p_y) - (90, y_h)| - 3).
 * Target margin l = p_x - 100 (the paper's completion line).
-* Learning dynamics: Bayes with a Gaussian likelihood centred on the mean of each type's set
-  (vy = 0 for the pedestrian, -4 for the segway), sigma = 10 m/s by default. With sigma = 10 a
-  segway at full speed (-8) moves b_pedestrian from 0.5 to 0.2 in about 6 steps, while vy = -2
-  (the pedestrian's fastest descent) is equally likely under both types: deception is possible.
-  The issue on the grid solver sweeps sigma. Belief floor 1e-6.
 * Threshold epsilon = 0.2 (paper).
 * Goal-directed human models walk to y = -1 (below the road) or y = 12.5 (above it).
 * Starts ("default"): p_x ~ U[40, 55], p_y ~ U[1, 5] (the right lane), v ~ U[10, 14],
-  y_h ~ U[2, 16], b_pedestrian ~ U[0, 1] (then floored), rejected while g < 0.
+  y_h ~ U[2, 16], b_pedestrian ~ U[0, 1] (then clamped to [floor, 1 - floor]), rejected while
+  g < 0.
+
+Learning dynamics (changed by the grid-DP issue, with the reasons)
+-----------------------------------------------------------------
+Bayes rule with a Gaussian likelihood centred on the mean of each type's set (vy = 0 for the
+pedestrian, -4 for the segway), written in log-odds ``s = log(b_pedestrian / b_segway)``::
+
+    s' = clip(s + Delta(u), -s_max, s_max),   Delta(u) = ((u + 4)^2 - u^2) / (2 sigma^2)
+                                                       = (4 u + 8) / sigma^2
+
+(``ClampedLogOddsUpdater``). Two choices, both made for the exact grid solution:
+
+* **sigma = sqrt(32 / ln 4) = 4.8045 m/s** (was 10). Then ``8 / sigma^2 = ln(4) / 4``, so every
+  opponent speed on the 2 m/s lattice {-8, -6, -4, -2, 0, 2} (the lattice that keeps the human on
+  the 0.2 m position grid) moves the log-odds by a whole number of steps ``delta = ln(4)/4``
+  (-3, -2, -1, 0, +1, +2 steps), and the thresholds b = 0.2 and b = 0.8 (log-odds -+ ln 4) are
+  exactly 4 steps from 0: belief transitions between lattice nodes are exact and the threshold
+  discontinuity of the inferred bound sits on a node. The likelihood is still ambiguous where it
+  matters: vy = -2 (the pedestrian's fastest descent) is equally likely under both types and
+  leaves the belief unchanged, so a segway can walk down at -2 m/s for ever without being found
+  out; a full-speed segway (-8) moves b from 0.8 to 0.586 in one step and to 0.2 in 2.7 steps.
+  ``sigma`` remains an option (the grid issue sweeps it: sigma_k = sqrt(8 k / ln 4) keeps the
+  lattice exact with k steps from 0 to a threshold).
+* **A clamp instead of the mixing floor**: ``|s| <= s_max = 2.5 ln 4``, i.e. b_pedestrian stays
+  in [1/33, 32/33] (``belief_floor = 1/33``, was 1e-6). Like the floor (paper Remark 1) it keeps
+  every hypothesis able to regain mass, but it commutes with the lattice (the mixing floor
+  ``b' = f + (1 - 2 f) b`` shifts every node off the lattice and drags b toward 0.5 under
+  uninformative actions), and it bounds the belief range the grid has to cover: 21 log-odds
+  nodes. The floor 1/33 ~ 0.03 stays below the 0.05 of the paper's unmodelled opponent.
+
+``belief_model="floored"`` restores ``games.belief.BayesianUpdater`` (mixing floor) for the same
+scenario, e.g. ``make(sigma=10, belief_model="floored", belief_floor=1e-6)`` is the provisional
+crossing-5d of the foundation issue.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,9 +67,12 @@ from ..hypotheses import BoxSet, Hypothesis, HypothesisFamily, HypothesisSpace
 from ..joint import JointDynamics
 from ..scenario import InitialDistribution, Scenario
 
-__all__ = ["make", "CrossingLineMargins"]
+__all__ = ["make", "CrossingLineMargins", "ClampedLogOddsUpdater", "DEFAULT_SIGMA",
+           "DEFAULT_BELIEF_FLOOR"]
 
 LINE_X = 90.0
+DEFAULT_SIGMA = math.sqrt(32.0 / math.log(4.0))
+DEFAULT_BELIEF_FLOOR = 1.0 / 33.0
 
 
 @dataclass(frozen=True)
@@ -69,6 +101,52 @@ class CrossingLineMargins:
         return state[..., 0] - self.completion_x
 
 
+@dataclass(frozen=True)
+class ClampedLogOddsUpdater:
+    """Bayes rule in log-odds with a clamp, for families of exactly two hypotheses.
+
+    For a family (theta_0, theta_1) with belief (b, 1 - b): ``s = log(b / (1 - b))``,
+    ``s' = clip(s + log p(u | theta_0) - log p(u | theta_1), -s_max, s_max)`` with
+    ``s_max = log((1 - floor) / floor)``, ``b' = sigmoid(s')``. The likelihoods are those of
+    ``games.belief.BayesianUpdater``. Called exactly once per step, like every updater.
+    """
+
+    space: HypothesisSpace
+    floor: float = DEFAULT_BELIEF_FLOOR
+
+    def __post_init__(self):
+        sizes = [f.size for f in self.space.families]
+        if any(k != 2 for k in sizes):
+            raise ValueError(f"ClampedLogOddsUpdater: expected families of two hypotheses, got "
+                             f"sizes {sizes}")
+        if not 0.0 < self.floor < 0.5:
+            raise ValueError(f"floor: expected 0 < floor < 0.5, got {self.floor}")
+        object.__setattr__(self, "_bayes", BayesianUpdater(self.space, floor=0.0))
+
+    @property
+    def max_log_odds(self) -> float:
+        return math.log((1.0 - self.floor) / self.floor)
+
+    def log_odds_step(self, state: np.ndarray, opponent_action: np.ndarray) -> list[np.ndarray]:
+        """Per family, the unclamped change of the log-odds ``(...)`` caused by the action."""
+        likelihood = self._bayes.log_likelihood(state, opponent_action)
+        return [ll[..., 0] - ll[..., 1] for ll in likelihood]
+
+    def update(self, belief: np.ndarray, state: np.ndarray,
+               opponent_action: np.ndarray) -> np.ndarray:
+        parts = []
+        s_max = self.max_log_odds
+        for sl, step in zip(self.space.slices(), self.log_odds_step(state, opponent_action),
+                            strict=True):
+            b = belief[..., sl]
+            with np.errstate(divide="ignore"):
+                s = np.log(b[..., 0]) - np.log(b[..., 1])
+            s = np.clip(s + step, -s_max, s_max)
+            first = 1.0 / (1.0 + np.exp(-s))
+            parts.append(np.stack([first, 1.0 - first], axis=-1))
+        return np.concatenate(parts, axis=-1)
+
+
 def _draw_default(rng: np.random.Generator, k: int, *, floor: float = 0.0):
     x = np.stack([
         rng.uniform(40.0, 55.0, k),
@@ -88,8 +166,11 @@ def _opponent_position(x: np.ndarray) -> np.ndarray:
     return np.stack([np.full(x.shape[:-1], LINE_X), x[..., 3]], axis=-1)
 
 
-def make(*, threshold: float = 0.2, sigma: float = 10.0, time_limit_s: float = 10.0,
-         belief_floor: float = 1e-6) -> Scenario:
+def make(*, threshold: float = 0.2, sigma: float = DEFAULT_SIGMA, time_limit_s: float = 10.0,
+         belief_floor: float = DEFAULT_BELIEF_FLOOR, belief_model: str = "clamped") -> Scenario:
+    """crossing-5d; see the module docstring for every parameter and why it has its value."""
+    if belief_model not in ("clamped", "floored"):
+        raise ValueError(f"belief_model: expected 'clamped' or 'floored', got {belief_model!r}")
     types = HypothesisFamily(
         "type",
         (Hypothesis("pedestrian", BoxSet((-2.0,), (2.0,))),
@@ -97,10 +178,14 @@ def make(*, threshold: float = 0.2, sigma: float = 10.0, time_limit_s: float = 1
         threshold=threshold, sigma=sigma, observed_axes=(0,))
     space = HypothesisSpace((types,), (-8.0,), (2.0,))
     physical = CrossingDynamics(PointMass3D(), CrossingHuman1D(line_x=LINE_X))
-    updater = BayesianUpdater(space, floor=belief_floor)
+    if belief_model == "clamped":
+        updater = ClampedLogOddsUpdater(space, floor=belief_floor)
+    else:
+        updater = BayesianUpdater(space, floor=belief_floor)
 
     dists = {"default": InitialDistribution(
-        "default", "p_x~U[40,55], p_y~U[1,5], v~U[10,14], y_h~U[2,16], b_pedestrian~U[0,1]",
+        "default", "p_x~U[40,55], p_y~U[1,5], v~U[10,14], y_h~U[2,16], b_pedestrian~U[0,1] "
+        "(then kept in [floor, 1 - floor])",
         functools.partial(_draw_default, floor=belief_floor))}
     return Scenario(
         name="crossing-5d",
