@@ -1,0 +1,367 @@
+"""The least-restrictive shield: certify, blend, or switch to the fallback — with a reason.
+
+``Shield.filter(z, u_nom)`` (batched; an unbatched state gives an unbatched decision):
+
+1. Rows whose state is not finite or whose belief is off the simplex get the default control
+   (``BAD_STATE``): nothing the shield relies on can be trusted there.
+2. The fallback control ``u_fb = fallback.control(z)`` is computed (a failure, a non-finite or an
+   out-of-box fallback gives the default control, ``FALLBACK_ERROR``).
+3. A nominal control that is not finite or lies outside the ego box is not used
+   (``BAD_NOMINAL``: the fallback is applied).
+4. The monitor checks ``u_nom``. Certified rows pass ``u_nom`` unchanged (``CERTIFIED``), unless a
+   latch holds them on the fallback (``LATCHED``). A failing or non-finite monitor gives the
+   fallback (``MONITOR_ERROR`` / ``NONFINITE_VALUE``).
+5. Rows not certified: ``mode="switch"`` applies ``u_fb`` (``SWITCHED``). ``mode="blend"`` solves
+   the QP of ``shield.qp`` — the control closest to ``u_nom`` (weighted) inside the box with
+   ``Q(z, u_fb) + dQ/du (u - u_fb) >= margin`` (Q linearised at the fallback) — then re-checks the
+   blended control with the monitor: ``BLENDED`` when certified, else the fallback
+   (``BLEND_INFEASIBLE``, ``BLEND_SOLVER_ERROR``, ``BLEND_RECHECK_FAILED``).
+6. A last guard replaces any non-finite or out-of-box control by the default control
+   (``OUTPUT_GUARD``; it should never fire).
+
+The returned control is always finite and inside the ego box. Latching (optional): once the
+shield intervenes on a row it keeps the fallback for at least ``min_hold_steps`` steps and until
+the monitor's value for ``u_nom`` is at least ``margin + release_hysteresis``; ``reset()`` clears
+every latch (call it at each episode start).
+
+The default control is full braking with the other inputs zero (clipped to the box), unless
+configured.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from games.joint import JointState
+from games.scenario import Scenario
+
+from .monitors import MonitorResult, RolloutMonitor, ValueMonitor
+from .protocols import Adversary, FallbackPolicy, ValueFunction
+from .qp import QPStatus, closed_form_blend, qpsolvers_blend
+
+__all__ = ["Reason", "ShieldConfig", "ShieldDecision", "Shield"]
+
+
+class Reason(enum.IntEnum):
+    CERTIFIED = 0
+    LATCHED = 1
+    SWITCHED = 2
+    BLENDED = 3
+    BLEND_INFEASIBLE = 4
+    BLEND_SOLVER_ERROR = 5
+    BLEND_RECHECK_FAILED = 6
+    NONFINITE_VALUE = 7
+    BAD_NOMINAL = 8
+    BAD_STATE = 9
+    MONITOR_ERROR = 10
+    FALLBACK_ERROR = 11
+    OUTPUT_GUARD = 12
+    PLANNER_ERROR = 13
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """Settings of a shield (validated).
+
+    mode: "switch" or "blend"; monitor: "value" or "rollout"; margin: certify when the monitor's
+    value is >= margin (value monitor) — the rollout monitor certifies on "no imagined failure";
+    horizon: rollout steps of the fallback after the nominal step; terminal_margin: optional
+    final-value check of the rollout; blend_weights: diagonal weights of the QP norm (None = 1);
+    qp_backend: "closed-form" (2-D box + one half-space, exact) or a qpsolvers solver name;
+    gradient_step: relative step (fraction of the box width) of the finite-difference gradient
+    used when the value function has no ``q_value_and_gradient``; blend_offset: the blend aims
+    this far inside the linearised condition (so that rounding does not fail the re-check);
+    latch, min_hold_steps, release_hysteresis: see the module docstring; default_control: the
+    control used when nothing else can be trusted (None = full braking).
+    """
+
+    mode: str = "switch"
+    monitor: str = "value"
+    margin: float = 0.0
+    horizon: int = 20
+    terminal_margin: float | None = None
+    project: bool = True
+    blend_weights: tuple[float, ...] | None = None
+    qp_backend: str = "closed-form"
+    gradient_step: float = 1e-3
+    blend_offset: float = 1e-6
+    latch: bool = False
+    min_hold_steps: int = 0
+    release_hysteresis: float = 0.0
+    default_control: tuple[float, ...] | None = None
+
+    def __post_init__(self):
+        if self.mode not in ("switch", "blend"):
+            raise ValueError(f"mode: expected 'switch' or 'blend', got {self.mode!r}")
+        if self.monitor not in ("value", "rollout"):
+            raise ValueError(f"monitor: expected 'value' or 'rollout', got {self.monitor!r}")
+        if not np.isfinite(self.margin):
+            raise ValueError(f"margin: expected a finite number, got {self.margin}")
+        if int(self.horizon) < 0 or int(self.min_hold_steps) < 0:
+            raise ValueError(f"horizon/min_hold_steps: expected >= 0, got {self.horizon}, "
+                             f"{self.min_hold_steps}")
+        if self.release_hysteresis < 0:
+            raise ValueError(f"release_hysteresis: expected >= 0, got {self.release_hysteresis}")
+        if self.blend_offset < 0:
+            raise ValueError(f"blend_offset: expected >= 0, got {self.blend_offset}")
+        if not 0 < self.gradient_step < 1:
+            raise ValueError(f"gradient_step: expected in (0, 1), got {self.gradient_step}")
+
+
+@dataclass(frozen=True)
+class ShieldDecision:
+    """control (N, m); intervened (N,); reason (N,) Reason values; nominal_value (N,) the
+    monitor's value for u_nom (NaN where not evaluated); time_s: wall time of the call."""
+
+    control: np.ndarray
+    intervened: np.ndarray
+    reason: np.ndarray
+    nominal_value: np.ndarray
+    time_s: float
+    extras: dict = field(default_factory=dict)
+
+    def reasons(self) -> list[str]:
+        return [Reason(int(r)).name for r in np.atleast_1d(self.reason)]
+
+    def as_dict(self) -> dict:
+        return {"control": np.asarray(self.control).tolist(),
+                "intervened": np.asarray(self.intervened).tolist(),
+                "reason": self.reasons(), "nominal_value": np.asarray(self.nominal_value).tolist(),
+                "time_s": self.time_s}
+
+
+class Shield:
+    """A least-restrictive shield over one scenario's ego (see the module docstring)."""
+
+    def __init__(self, scenario: Scenario, *, fallback: FallbackPolicy,
+                 value_function: ValueFunction | None = None, adversary: Adversary | None = None,
+                 config: ShieldConfig | None = None, **overrides):
+        if config is None:
+            config = ShieldConfig(**overrides)
+        elif overrides:
+            from dataclasses import replace
+
+            config = replace(config, **overrides)
+        self.scenario, self.config = scenario, config
+        self.fallback, self.value_function, self.adversary = fallback, value_function, adversary
+        ego = scenario.dynamics.ego
+        self._lo, self._hi = ego.control_lower, ego.control_upper
+        if config.monitor == "value" and value_function is None:
+            raise ValueError("monitor='value': expected a value_function, got None")
+        if config.mode == "blend" and value_function is None:
+            raise ValueError("mode='blend': expected a value_function (for the linearised "
+                             "condition), got None")
+        if config.monitor == "rollout" and adversary is None:
+            raise ValueError("monitor='rollout': expected an adversary, got None")
+        if config.monitor == "value":
+            self.monitor = ValueMonitor(value_function, config.margin)
+        else:
+            self.monitor = RolloutMonitor(scenario, fallback, adversary, config.horizon,
+                                          config.project, value_function, config.terminal_margin)
+        if config.default_control is None:
+            default = np.zeros(ego.control_dim)
+            default[0] = ego.control_lower[0]
+        else:
+            default = np.asarray(config.default_control, dtype=np.float64)
+            if default.shape != (ego.control_dim,):
+                raise ValueError(f"default_control: expected {ego.control_dim} values, got "
+                                 f"{default.shape}")
+        self.default_control = np.clip(default, self._lo, self._hi)
+        self._engaged = np.zeros(0, dtype=bool)
+        self._held = np.zeros(0, dtype=np.int64)
+
+    # --- latch state ----------------------------------------------------------------------------
+    def reset(self, num_rows: int | None = None) -> None:
+        """Clear every latch (call at each episode start)."""
+        n = 0 if num_rows is None else int(num_rows)
+        self._engaged = np.zeros(n, dtype=bool)
+        self._held = np.zeros(n, dtype=np.int64)
+
+    def _latch_arrays(self, n: int):
+        if self._engaged.shape != (n,):
+            self.reset(n)
+        return self._engaged, self._held
+
+    # --- the decision ---------------------------------------------------------------------------
+    def filter(self, z: JointState, nominal_control) -> ShieldDecision:
+        start = time.perf_counter()
+        unbatched = np.ndim(z.physical) == 1
+        if unbatched:
+            z = JointState(np.asarray(z.physical, float)[None], np.asarray(z.belief, float)[None])
+            nominal_control = np.asarray(nominal_control, dtype=np.float64)[None]
+        decision = self._filter_batch(z, np.asarray(nominal_control, dtype=np.float64))
+        elapsed = time.perf_counter() - start
+        if unbatched:
+            return ShieldDecision(decision.control[0], decision.intervened[0],
+                                  decision.reason[0], decision.nominal_value[0], elapsed,
+                                  decision.extras)
+        return ShieldDecision(decision.control, decision.intervened, decision.reason,
+                              decision.nominal_value, elapsed, decision.extras)
+
+    __call__ = filter
+
+    def _filter_batch(self, z: JointState, u_nom: np.ndarray) -> ShieldDecision:
+        m = self._lo.size
+        n = z.physical.shape[0]
+        if u_nom.shape != (n, m):
+            raise ValueError(f"nominal_control: expected shape {(n, m)}, got {u_nom.shape}")
+        control = np.tile(self.default_control, (n, 1))
+        reason = np.full(n, int(Reason.BAD_STATE), dtype=np.int64)
+        nominal_value = np.full(n, np.nan)
+        ok = self._valid_rows(z)
+        rows = np.flatnonzero(ok)
+        fallback_control = control.copy()
+        if rows.size:
+            zs = z[rows]
+            u_fb, fb_ok = self._fallback_rows(zs)
+            fallback_control[rows] = u_fb
+            control[rows] = u_fb
+            reason[rows] = np.where(fb_ok, int(Reason.SWITCHED), int(Reason.FALLBACK_ERROR))
+            nom = u_nom[rows]
+            nom_ok = np.all(np.isfinite(nom), axis=1) & np.all(
+                (nom >= self._lo - 1e-9) & (nom <= self._hi + 1e-9), axis=1)
+            reason[rows[fb_ok & ~nom_ok]] = int(Reason.BAD_NOMINAL)
+            check = np.flatnonzero(nom_ok)
+            if check.size:
+                self._decide(zs, nom, u_fb, fb_ok, check, rows, control, reason, nominal_value)
+        self._apply_latch(control, reason, nominal_value, fallback_control)
+        bad = ~np.all(np.isfinite(control), axis=1) | np.any(
+            (control < self._lo - 1e-9) | (control > self._hi + 1e-9), axis=1)
+        if np.any(bad):
+            control[bad] = self.default_control
+            reason[bad] = int(Reason.OUTPUT_GUARD)
+        control = np.clip(control, self._lo, self._hi)  # only rounding: rows were checked above
+        intervened = reason != int(Reason.CERTIFIED)
+        return ShieldDecision(control, intervened, reason, nominal_value, 0.0)
+
+    def _valid_rows(self, z: JointState) -> np.ndarray:
+        space = self.scenario.hypotheses
+        x, b = np.asarray(z.physical, float), np.asarray(z.belief, float)
+        if x.ndim != 2 or x.shape[1] != self.scenario.dynamics.state_dim or \
+                b.shape != (x.shape[0], space.belief_dim):
+            raise ValueError(f"state: expected physical (N, {self.scenario.dynamics.state_dim}) "
+                             f"and belief (N, {space.belief_dim}), got {x.shape}, {b.shape}")
+        ok = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(b), axis=1)
+        ok &= np.all(b >= -1e-9, axis=1)
+        for sl in space.slices():
+            ok &= np.abs(b[:, sl].sum(axis=1) - 1.0) <= 1e-6
+        return ok
+
+    def _fallback_rows(self, z: JointState):
+        n = z.physical.shape[0]
+        try:
+            u = np.asarray(self.fallback.control(z), dtype=np.float64)
+        except Exception:  # noqa: BLE001 - a failing fallback means the default control
+            return np.tile(self.default_control, (n, 1)), np.zeros(n, dtype=bool)
+        if u.shape != (n, self._lo.size):
+            return np.tile(self.default_control, (n, 1)), np.zeros(n, dtype=bool)
+        ok = np.all(np.isfinite(u), axis=1) & np.all(
+            (u >= self._lo - 1e-9) & (u <= self._hi + 1e-9), axis=1)
+        return np.where(ok[:, None], np.clip(u, self._lo, self._hi), self.default_control), ok
+
+    def _check(self, z: JointState, u: np.ndarray) -> tuple[MonitorResult | None, bool]:
+        try:
+            return self.monitor.check(z, u), True
+        except Exception:  # noqa: BLE001 - any failure of value/fallback/adversary: not certified
+            return None, False
+
+    def _decide(self, zs, nom, u_fb, fb_ok, check, rows, control, reason, nominal_value):
+        zc = zs[check]
+        result, ran = self._check(zc, nom[check])
+        if not ran:
+            reason[rows[check]] = np.where(fb_ok[check], int(Reason.MONITOR_ERROR),
+                                           int(Reason.FALLBACK_ERROR))
+            return
+        nominal_value[rows[check]] = result.value
+        certified = result.certified
+        passed = check[certified]
+        control[rows[passed]] = nom[passed]
+        reason[rows[passed]] = int(Reason.CERTIFIED)
+        nonfinite = check[~certified & ~result.finite]
+        reason[rows[nonfinite]] = np.where(fb_ok[nonfinite], int(Reason.NONFINITE_VALUE),
+                                           int(Reason.FALLBACK_ERROR))
+        if self.config.mode == "blend":
+            todo = check[~certified & result.finite & fb_ok[check]]
+            if todo.size:
+                self._blend(zs[todo], nom[todo], u_fb[todo], rows[todo], control, reason)
+
+    def _q_and_gradient(self, z: JointState, u: np.ndarray):
+        vf = self.value_function
+        if hasattr(vf, "q_value_and_gradient"):
+            q, grad = vf.q_value_and_gradient(z, u)
+            return np.asarray(q, float), np.asarray(grad, float)
+        n, m = u.shape
+        h = self.config.gradient_step * (self._hi - self._lo)
+        probes = [u]
+        for k in range(m):
+            for sign in (1.0, -1.0):
+                p = u.copy()
+                p[:, k] = np.clip(p[:, k] + sign * h[k], self._lo[k], self._hi[k])
+                probes.append(p)
+        big = JointState(np.tile(z.physical, (len(probes), 1)), np.tile(z.belief, (len(probes), 1)))
+        q_all = np.asarray(vf.q_value(big, np.concatenate(probes)), float).reshape(len(probes), n)
+        grad = np.empty((n, m))
+        for k in range(m):
+            up, down = probes[1 + 2 * k], probes[2 + 2 * k]
+            grad[:, k] = (q_all[1 + 2 * k] - q_all[2 + 2 * k]) / np.maximum(
+                up[:, k] - down[:, k], 1e-12)
+        return q_all[0], grad
+
+    def _blend(self, z, nom, u_fb, out_rows, control, reason):
+        cfg = self.config
+        try:
+            q_fb, grad = self._q_and_gradient(z, u_fb)
+        except Exception:  # noqa: BLE001 - a failing value keeps the fallback
+            reason[out_rows] = int(Reason.BLEND_SOLVER_ERROR)
+            return
+        usable = np.isfinite(q_fb) & np.all(np.isfinite(grad), axis=1)
+        b = cfg.margin + cfg.blend_offset - q_fb + np.einsum("ij,ij->i", grad, u_fb)
+        n = nom.shape[0]
+        lo, hi = np.tile(self._lo, (n, 1)), np.tile(self._hi, (n, 1))
+        grad_s = np.where(usable[:, None], grad, 0.0)
+        b_s = np.where(usable, b, 1.0)
+        if cfg.qp_backend == "closed-form":
+            res = closed_form_blend(nom, lo, hi, grad_s, b_s, cfg.blend_weights)
+        else:
+            res = qpsolvers_blend(nom, lo, hi, grad_s, b_s, cfg.blend_weights,
+                                  solver=cfg.qp_backend)
+        solved = (res.status == QPStatus.SOLVED) & usable
+        reason[out_rows[~solved]] = np.where(res.status[~solved] == QPStatus.INFEASIBLE,
+                                             int(Reason.BLEND_INFEASIBLE),
+                                             int(Reason.BLEND_SOLVER_ERROR))
+        idx = np.flatnonzero(solved)
+        if not idx.size:
+            return
+        blended = np.clip(res.control[idx], self._lo, self._hi)
+        # never farther from the nominal than the fallback (it is the cheaper safe answer then)
+        w = np.ones(self._lo.size) if cfg.blend_weights is None else np.asarray(cfg.blend_weights)
+        d_blend = np.sum(w * (blended - nom[idx]) ** 2, axis=1)
+        d_fb = np.sum(w * (u_fb[idx] - nom[idx]) ** 2, axis=1)
+        closer = d_blend <= d_fb + 1e-12
+        reason[out_rows[idx[~closer]]] = int(Reason.SWITCHED)
+        idx, blended = idx[closer], blended[closer]
+        if not idx.size:
+            return
+        recheck, ran = self._check(z[idx], blended)
+        good = recheck.certified if ran else np.zeros(idx.size, dtype=bool)
+        control[out_rows[idx[good]]] = blended[good]
+        reason[out_rows[idx[good]]] = int(Reason.BLENDED)
+        reason[out_rows[idx[~good]]] = int(Reason.BLEND_RECHECK_FAILED)
+
+    def _apply_latch(self, control, reason, nominal_value, fallback_control):
+        cfg = self.config
+        if not cfg.latch:
+            return
+        engaged, held = self._latch_arrays(control.shape[0])
+        release = (held >= cfg.min_hold_steps) & (
+            nominal_value >= cfg.margin + cfg.release_hysteresis)
+        keep = engaged & ~release & (reason == int(Reason.CERTIFIED))
+        control[keep] = fallback_control[keep]
+        reason[keep] = int(Reason.LATCHED)
+        intervened = reason != int(Reason.CERTIFIED)
+        held[:] = np.where(intervened, np.where(engaged, held + 1, 1), 0)
+        engaged[:] = intervened

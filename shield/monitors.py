@@ -1,0 +1,116 @@
+"""Monitors: does a proposed ego control keep the robot recoverably safe? (batched)
+
+* ``ValueMonitor``: certify ``u`` when ``Q(z, u) >= margin`` (the one-step game value of applying
+  ``u`` now and the fallback game afterwards, worst case over the imagined adversary).
+* ``RolloutMonitor`` (imagined gameplay): apply ``u`` for one step against the imagined adversary,
+  then the fallback policy against the adversary for ``horizon`` steps through the joint dynamics
+  F (belief updated, adversary projected onto the inferred bound when ``project``); certify when
+  the imagined game never fails (g >= 0 at every imagined state; reaching the target ends the
+  check as safe) and, when ``terminal_margin`` is set, ends with ``V >= terminal_margin``.
+
+Both return a ``MonitorResult``: ``certified (N,)``, ``value (N,)`` (Q for the value monitor; the
+smallest failure margin along the imagined game for the rollout monitor) and ``finite (N,)``
+(False where the check itself produced non-finite numbers; such rows are never certified).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from games.joint import JointState
+from games.scenario import Scenario
+
+from .protocols import Adversary, FallbackPolicy, ValueFunction
+
+__all__ = ["MonitorResult", "ValueMonitor", "RolloutMonitor", "MonitorError"]
+
+
+class MonitorError(RuntimeError):
+    """A part the monitor relies on (value, fallback, adversary) failed or returned garbage."""
+
+
+@dataclass(frozen=True)
+class MonitorResult:
+    certified: np.ndarray
+    value: np.ndarray
+    finite: np.ndarray
+
+
+def _checked_rows(array, shape, what: str) -> np.ndarray:
+    array = np.asarray(array, dtype=np.float64)
+    if array.shape != shape:
+        raise MonitorError(f"{what}: expected shape {shape}, got {array.shape}")
+    return array
+
+
+@dataclass(frozen=True)
+class ValueMonitor:
+    value_function: ValueFunction
+    margin: float = 0.0
+
+    def check(self, z: JointState, ego_control: np.ndarray) -> MonitorResult:
+        n = ego_control.shape[0]
+        q = _checked_rows(self.value_function.q_value(z, ego_control), (n,), "q_value")
+        finite = np.isfinite(q)
+        return MonitorResult(certified=finite & (q >= self.margin), value=q, finite=finite)
+
+
+@dataclass(frozen=True)
+class RolloutMonitor:
+    scenario: Scenario
+    fallback: FallbackPolicy
+    adversary: Adversary
+    horizon: int = 20
+    project: bool = True
+    value_function: ValueFunction | None = None
+    terminal_margin: float | None = None
+
+    def __post_init__(self):
+        if int(self.horizon) < 0:
+            raise ValueError(f"horizon: expected >= 0, got {self.horizon}")
+        if self.terminal_margin is not None and self.value_function is None:
+            raise ValueError("terminal_margin: expected a value_function to evaluate it")
+
+    def _opponent(self, z: JointState, u: np.ndarray) -> np.ndarray:
+        opp = self.scenario.dynamics.opponent
+        a = _checked_rows(self.adversary.action(z, u), u.shape[:1] + (opp.control_dim,),
+                          "adversary action")
+        if not np.all(np.isfinite(a)):
+            raise MonitorError("adversary returned a non-finite action")
+        return np.clip(a, opp.control_lower, opp.control_upper)
+
+    def _fallback(self, z: JointState, n: int) -> np.ndarray:
+        ego = self.scenario.dynamics.ego
+        u = _checked_rows(self.fallback.control(z), (n, ego.control_dim), "fallback control")
+        if not np.all(np.isfinite(u)):
+            raise MonitorError("fallback returned a non-finite control")
+        if np.any(u < ego.control_lower - 1e-9) or np.any(u > ego.control_upper + 1e-9):
+            raise MonitorError("fallback returned a control outside the ego box")
+        return u
+
+    def check(self, z: JointState, ego_control: np.ndarray) -> MonitorResult:
+        game, margins = self.scenario.game, self.scenario.margins
+        n = ego_control.shape[0]
+        alive = np.ones(n, dtype=bool)  # still being checked
+        failed = np.zeros(n, dtype=bool)
+        worst = np.full(n, np.inf)
+        u = ego_control
+        for k in range(int(self.horizon) + 1):
+            if k > 0:
+                u = self._fallback(z, n)
+            z, _ = game.step_unchecked(z, u, self._opponent(z, u), project=self.project)
+            g = margins.failure(z.physical)
+            worst = np.where(alive, np.minimum(worst, g), worst)
+            failed |= alive & ~(g >= 0)  # NaN counts as failure
+            alive &= ~failed & ~(margins.target(z.physical) >= 0)
+            if not np.any(alive):
+                break
+        finite = np.isfinite(worst) | ~failed
+        certified = ~failed
+        if self.terminal_margin is not None:
+            v = _checked_rows(self.value_function.value(z), (n,), "value")
+            finite &= np.isfinite(v) | ~alive
+            certified &= ~alive | (np.isfinite(v) & (v >= self.terminal_margin))
+        return MonitorResult(certified=certified & finite, value=worst, finite=finite)

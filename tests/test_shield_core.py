@@ -1,0 +1,233 @@
+"""Shield mechanics against stub value functions whose answers are known in closed form."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import games
+from games.joint import JointState
+from games.simulate import simulate
+from shield.core import Shield
+from shield.monitors import RolloutMonitor
+from shield.qp import qpsolvers_blend
+from shield.wrappers import ShieldedPolicy, shielded
+
+SC = games.scenario("crossing-5d")
+LO, HI = SC.dynamics.ego.control_lower, SC.dynamics.ego.control_upper
+BRAKE = np.array([-6.0, 0.0])
+
+
+class LinearQ:
+    """Q(z, u) = c + a . u (so the linearised blend condition is exact)."""
+
+    def __init__(self, c=0.0, a=(0.1, 0.0), nan=False, fail=False):
+        self.c, self.a, self.nan, self.fail = c, np.asarray(a, float), nan, fail
+
+    def value(self, z):
+        return np.full(z.physical.shape[0], self.c)
+
+    def q_value(self, z, u):
+        if self.fail:
+            raise RuntimeError("value network exploded")
+        q = self.c + u @ self.a
+        return np.full_like(q, np.nan) if self.nan else q
+
+
+class Constant:
+    def __init__(self, u, fail=False):
+        self.u, self.fail = np.asarray(u, float), fail
+
+    def control(self, z):
+        if self.fail:
+            raise RuntimeError("fallback exploded")
+        return np.tile(self.u, (z.physical.shape[0], 1))
+
+    def action(self, z, u):
+        return np.tile(self.u, (z.physical.shape[0], 1))
+
+
+def _states(n=4):
+    return SC.sample_initial(0, range(n))
+
+
+def _shield(value, mode="switch", fallback=BRAKE, **kw):
+    return Shield(SC, fallback=Constant(fallback), value_function=value, mode=mode, **kw)
+
+
+def test_certified_nominal_passes_unchanged():
+    z = _states()
+    u = np.tile([1.0, 0.5], (4, 1))
+    d = _shield(LinearQ(c=0.0, a=(0.1, 0.0))).filter(z, u)  # Q = 0.1 >= 0
+    assert np.array_equal(d.control, u) and not d.intervened.any()
+    assert d.reasons() == ["CERTIFIED"] * 4
+    assert np.allclose(d.nominal_value, 0.1)
+
+
+def test_switch_applies_the_fallback_when_not_certified():
+    z = _states()
+    u = np.tile([-1.0, 0.0], (4, 1))
+    d = _shield(LinearQ(c=0.0, a=(0.1, 0.0))).filter(z, u)  # Q = -0.1 < 0
+    assert np.array_equal(d.control, np.tile(BRAKE, (4, 1))) and d.intervened.all()
+    assert set(d.reasons()) == {"SWITCHED"}
+
+
+def test_blend_is_the_qp_solution_of_the_exact_linear_condition():
+    z = _states()
+    a = np.array([0.1, 0.05])
+    u = np.tile([-2.0, -1.5], (4, 1))  # Q = -0.275
+    shield = _shield(LinearQ(c=0.0, a=a), mode="blend", fallback=(4.0, 2.0), margin=0.05,
+                     blend_weights=(1.0, 2.0))
+    d = shield.filter(z, u)
+    ref = qpsolvers_blend(u, np.tile(LO, (4, 1)), np.tile(HI, (4, 1)), np.tile(a, (4, 1)),
+                          np.full(4, 0.05), np.array([1.0, 2.0]))
+    assert set(d.reasons()) == {"BLENDED"}
+    assert np.allclose(d.control, ref.control, atol=1e-5)
+    assert np.allclose(d.control @ a, 0.05, atol=1e-5)  # on the boundary of the condition
+
+
+def test_blend_uses_finite_differences_that_match_the_analytic_gradient():
+    z = _states(2)
+    shield = _shield(LinearQ(c=0.0, a=(0.1, 0.05)), mode="blend", fallback=(4.0, 2.0))
+    q, grad = shield._q_and_gradient(z, np.tile([0.0, 0.0], (2, 1)))
+    assert np.allclose(grad, [[0.1, 0.05]] * 2) and np.allclose(q, 0.0)
+
+
+def test_infeasible_blend_switches_to_the_fallback():
+    z = _states(2)
+    shield = _shield(LinearQ(c=-10.0, a=(0.1, 0.0)), mode="blend", fallback=(4.0, 0.0))
+    d = shield.filter(z, np.zeros((2, 2)))
+    assert set(d.reasons()) == {"BLEND_INFEASIBLE"}
+    assert np.array_equal(d.control, np.tile([4.0, 0.0], (2, 1)))
+
+
+@pytest.mark.parametrize("value, fallback_fails, nominal, reason, control", [
+    (LinearQ(nan=True), False, [1.0, 0.0], "NONFINITE_VALUE", BRAKE),
+    (LinearQ(fail=True), False, [1.0, 0.0], "MONITOR_ERROR", BRAKE),
+    (LinearQ(), False, [np.nan, 0.0], "BAD_NOMINAL", BRAKE),
+    (LinearQ(), False, [9.0, 0.0], "BAD_NOMINAL", BRAKE),
+    (LinearQ(c=-1.0), True, [1.0, 0.0], "FALLBACK_ERROR", BRAKE),
+])
+def test_never_a_silent_pass(value, fallback_fails, nominal, reason, control):
+    z = _states(3)
+    shield = Shield(SC, fallback=Constant([-6.0, 0.0], fail=fallback_fails),
+                    value_function=value)
+    d = shield.filter(z, np.tile(nominal, (3, 1)))
+    assert d.reasons() == [reason] * 3
+    assert np.array_equal(d.control, np.tile(control, (3, 1))) and d.intervened.all()
+
+
+def test_bad_state_rows_get_the_default_control_and_others_are_unaffected():
+    z = _states(3)
+    x, b = z.physical.copy(), z.belief.copy()
+    x[0, 1] = np.nan
+    b[1] = [0.7, 0.7]  # off the simplex
+    d = _shield(LinearQ(c=1.0)).filter(JointState(x, b), np.zeros((3, 2)))
+    assert d.reasons() == ["BAD_STATE", "BAD_STATE", "CERTIFIED"]
+    assert np.array_equal(d.control[:2], np.tile(BRAKE, (2, 1)))
+
+
+def test_wrong_nominal_shape_is_a_clear_error():
+    with pytest.raises(ValueError, match=r"nominal_control: expected shape \(4, 2\)"):
+        _shield(LinearQ()).filter(_states(), np.zeros((4, 3)))
+
+
+def test_latch_holds_until_release_with_hysteresis_and_reset_clears_it():
+    value = LinearQ(c=-1.0)
+    shield = _shield(value, latch=True, release_hysteresis=0.5)
+    z = _states(1)
+    u = np.zeros((1, 2))
+    assert shield.filter(z, u).reasons() == ["SWITCHED"]
+    value.c = 0.2  # certified, but below margin + hysteresis: stay latched
+    assert shield.filter(z, u).reasons() == ["LATCHED"]
+    value.c = 0.6  # above margin + hysteresis: release
+    assert shield.filter(z, u).reasons() == ["CERTIFIED"]
+    value.c = -1.0
+    shield.filter(z, u)
+    shield.reset()
+    value.c = 0.2
+    assert shield.filter(z, u).reasons() == ["CERTIFIED"]
+
+
+def test_unbatched_state_gives_an_unbatched_decision():
+    z = _states(1)
+    d = _shield(LinearQ(c=1.0)).filter(z[0], np.array([1.0, 0.0]))
+    assert d.control.shape == (2,) and d.reasons() == ["CERTIFIED"]
+
+
+def test_rollout_monitor_equals_a_hand_rolled_imagined_game():
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.uniform(60, 80, 40), np.full(40, 3.0), np.full(40, 14.0),
+                         rng.uniform(0, 8, 40)])
+    z = JointState(x, np.tile([0.5, 0.5], (40, 1)))
+    u = np.tile([4.0, 0.0], (40, 1))
+    fallback, adversary = Constant([-6.0, 0.0]), Constant([-2.0])
+    monitor = RolloutMonitor(SC, fallback, adversary, horizon=15)
+    result = monitor.check(z, u)
+    for i in range(40):
+        zi, ok, act = z[i:i + 1], True, u[i:i + 1]
+        for _ in range(16):
+            zi, _ = SC.game.step(zi, act, np.array([[-2.0]]), project=True)
+            if SC.margins.failure(zi.physical)[0] < 0:
+                ok = False
+                break
+            if SC.margins.target(zi.physical)[0] >= 0:
+                break
+            act = np.array([[-6.0, 0.0]])
+        assert result.certified[i] == ok
+    assert 0 < result.certified.sum() < 40  # both outcomes occur
+
+
+def test_shielded_policy_in_the_simulator_reports_planner_errors():
+    class Exploding:
+        def reset(self, *args):
+            pass
+
+        def act(self, z, step):
+            if step == 3:
+                raise RuntimeError("solver crashed")
+            return np.tile([1.0, 0.0], (z.physical.shape[0], 1))
+
+    policy = ShieldedPolicy(Exploding(), _shield(LinearQ(c=1.0)))
+    from planners import NoisilyRationalHuman
+
+    seen = []
+
+    class Spy(ShieldedPolicy):
+        def act(self, z, step):
+            out = super().act(z, step)
+            seen.append(self.last_decision.reasons())
+            return out
+
+    spy = Spy(policy.nominal, policy.shield)
+    result = simulate(SC, spy, NoisilyRationalHuman(), seed=0, trials=range(5), record=True)
+    assert seen[3] == ["PLANNER_ERROR"] * 5 and seen[2] == ["CERTIFIED"] * 5
+    assert result.intervention_steps.min() == 1
+
+
+def test_shielded_single_state_callable():
+    guard = shielded(lambda z: np.array([1.0, 0.0]), _shield(LinearQ(c=-1.0)))
+    control, decision = guard(_states(1)[0])
+    assert np.array_equal(control, BRAKE) and decision.reasons() == ["SWITCHED"]
+
+
+nominals = st.lists(st.one_of(st.floats(-10, 10), st.just(np.nan), st.just(np.inf)),
+                    min_size=2, max_size=2)
+
+
+@settings(max_examples=80, deadline=None)
+@given(nominals, st.floats(-0.5, 0.5), st.floats(-0.2, 0.2), st.floats(-0.2, 0.2),
+       st.sampled_from(["switch", "blend"]), st.sampled_from([(4.0, 2.0), (-6.0, 0.0)]))
+def test_properties_finite_in_box_least_restrictive(nominal, c, a0, a1, mode, fallback):
+    z = _states(1)
+    u = np.array([nominal], dtype=float)
+    shield = _shield(LinearQ(c=c, a=(a0, a1)), mode=mode, fallback=fallback)
+    d = shield.filter(z, u)
+    assert np.all(np.isfinite(d.control))
+    assert np.all(d.control >= LO) and np.all(d.control <= HI)
+    in_box = np.all(np.isfinite(u)) and np.all((u >= LO) & (u <= HI))
+    if in_box and c + u[0] @ np.array([a0, a1]) >= 0:
+        assert np.array_equal(d.control, u) and d.reasons() == ["CERTIFIED"]
+    if in_box:
+        dist = np.sum((d.control - u) ** 2)
+        assert dist <= np.sum((np.asarray(fallback) - u) ** 2) + 1e-9
