@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from games.hypotheses import BoxSet
@@ -66,6 +65,8 @@ class NoisilyRationalHuman:
         self._ready = False
 
     def reset(self, scenario: Scenario, initial: JointState, trials, seed: int) -> None:
+        import control  # python-control is slow to import; only this model needs it
+
         opp = scenario.dynamics.opponent
         m = opp.control_dim
         a, b = np.eye(m), opp.dt * np.eye(m)
