@@ -124,8 +124,9 @@ class ScriptedDeceptiveHuman:
     """Heads for the ego's lateral position, alternating type-typical vertical speeds.
 
     ``pedestrian_speed`` and ``segway_speed`` are the typical |vy| of each type (defaults: the
-    authors' likelihood means, 1 and 5 m/s). The segway cannot move up (vy <= 0), so when the
-    ego is above the human the segway-typical action is to stand still.
+    authors' likelihood means, 1 and 5 m/s). The pedestrian-typical action moves toward the ego's
+    lateral position; the segway-typical action is always downward (a segway cannot move up), so
+    a human below the ego alternates between approaching and backing off.
     """
 
     pedestrian_speed: float = 1.0
@@ -149,8 +150,7 @@ class ScriptedDeceptiveHuman:
         down = ego_y < human_y
         b_ped = z.belief[..., self._ped]
         play_segway = b_ped >= 0.5
-        vy = np.where(play_segway,
-                      np.where(down, -self.segway_speed, 0.0),
+        vy = np.where(play_segway, -self.segway_speed,
                       np.where(down, -self.pedestrian_speed, self.pedestrian_speed))
         u = np.zeros(z.physical.shape[:-1] + (self._lo.size,))
         u[..., -1] = vy
