@@ -128,9 +128,12 @@ class ShieldDecision:
         return [Reason(int(r)).name for r in np.atleast_1d(self.reason)]
 
     def as_dict(self) -> dict:
+        """JSON-ready; an unbatched decision gives scalars (a reason string)."""
+        reasons = self.reasons()
         return {"control": np.asarray(self.control).tolist(),
                 "intervened": np.asarray(self.intervened).tolist(),
-                "reason": self.reasons(), "nominal_value": np.asarray(self.nominal_value).tolist(),
+                "reason": reasons[0] if np.ndim(self.reason) == 0 else reasons,
+                "nominal_value": np.asarray(self.nominal_value).tolist(),
                 "time_s": self.time_s}
 
 
