@@ -31,6 +31,7 @@ configured.
 from __future__ import annotations
 
 import enum
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -176,6 +177,9 @@ class Shield:
         self.default_control = np.clip(default, self._lo, self._hi)
         self._engaged = np.zeros(0, dtype=bool)
         self._held = np.zeros(0, dtype=np.int64)
+        self._n, self._m = scenario.dynamics.state_dim, ego.control_dim
+        self._nb = scenario.hypotheses.belief_dim
+        self._family_starts = np.array([sl.start for sl in scenario.hypotheses.slices()])
 
     # --- latch state ----------------------------------------------------------------------------
     def reset(self, num_rows: int | None = None) -> None:
@@ -206,6 +210,64 @@ class Shield:
                               decision.nominal_value, elapsed, decision.extras)
 
     __call__ = filter
+
+    def filter_single(self, physical, belief, nominal_control):
+        """Fast path for one state (the 100 Hz loop): same decision as ``filter`` for the value
+        monitor in switch mode without latching; other configurations use ``filter``.
+
+        Returns ``(control (m,), reason: Reason, nominal_value: float)``. Value functions may
+        provide ``q_value_single(physical, belief, u) -> float`` and fallbacks
+        ``control_single(physical, belief) -> (m,)`` to avoid batch overhead; otherwise their
+        batched methods are called on a batch of one.
+        """
+        cfg = self.config
+        if cfg.monitor != "value" or cfg.mode != "switch" or cfg.latch:
+            d = self.filter(JointState(np.asarray(physical, float), np.asarray(belief, float)),
+                            nominal_control)
+            return d.control, Reason(int(d.reason)), float(d.nominal_value)
+        x = np.asarray(physical, dtype=np.float64)
+        b = np.asarray(belief, dtype=np.float64)
+        u = np.asarray(nominal_control, dtype=np.float64)
+        if x.shape != (self._n,) or b.shape != (self._nb,) or u.shape != (self._m,):
+            raise ValueError(f"expected physical ({self._n},), belief ({self._nb},), control "
+                             f"({self._m},), got {x.shape}, {b.shape}, {u.shape}")
+        sums = np.add.reduceat(b, self._family_starts)
+        if not (np.isfinite(x).all() and np.isfinite(b).all() and b.min() >= -1e-9
+                and np.abs(sums - 1.0).max() <= 1e-6):
+            return self.default_control.copy(), Reason.BAD_STATE, math.nan
+        if not (np.isfinite(u).all() and (u >= self._lo - 1e-9).all()
+                and (u <= self._hi + 1e-9).all()):
+            return self._single_fallback(x, b, Reason.BAD_NOMINAL, math.nan)
+        try:
+            q = float(self._q_single(x, b, u))
+        except Exception:  # noqa: BLE001 - a failing value means the fallback
+            return self._single_fallback(x, b, Reason.MONITOR_ERROR, math.nan)
+        if q >= cfg.margin:  # False for NaN
+            return u, Reason.CERTIFIED, q
+        return self._single_fallback(
+            x, b, Reason.SWITCHED if math.isfinite(q) else Reason.NONFINITE_VALUE, q)
+
+    def _q_single(self, x, b, u):
+        vf = self.value_function
+        if hasattr(vf, "q_value_single"):
+            return vf.q_value_single(x, b, u)
+        return vf.q_value(JointState(x[None], b[None]), u[None])[0]
+
+    def _single_fallback(self, x, b, reason, value):
+        """(fallback control, reason, value); the default control if the fallback fails."""
+        failed = (self.default_control.copy(), Reason.FALLBACK_ERROR, value)
+        try:
+            if hasattr(self.fallback, "control_single"):
+                u = np.asarray(self.fallback.control_single(x, b), dtype=np.float64)
+            else:
+                u = np.asarray(self.fallback.control(JointState(x[None], b[None])),
+                               dtype=np.float64)[0]
+        except Exception:  # noqa: BLE001 - a failing fallback means the default control
+            return failed
+        if u.shape != (self._m,) or not (np.isfinite(u).all() and (u >= self._lo - 1e-9).all()
+                                         and (u <= self._hi + 1e-9).all()):
+            return failed
+        return np.minimum(np.maximum(u, self._lo), self._hi), reason, value
 
     def _filter_batch(self, z: JointState, u_nom: np.ndarray) -> ShieldDecision:
         m = self._lo.size

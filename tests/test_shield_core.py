@@ -231,3 +231,23 @@ def test_properties_finite_in_box_least_restrictive(nominal, c, a0, a1, mode, fa
     if in_box:
         dist = np.sum((d.control - u) ** 2)
         assert dist <= np.sum((np.asarray(fallback) - u) ** 2) + 1e-9
+
+
+@settings(max_examples=80, deadline=None)
+@given(nominals, st.floats(-0.5, 0.5), st.floats(-0.2, 0.2),
+       st.sampled_from([None, "nan_state", "bad_belief", "value_fails", "fallback_fails"]))
+def test_single_state_fast_path_agrees_with_the_batched_filter(nominal, c, a0, trouble):
+    z = _states(1)
+    x, b = z.physical[0].copy(), z.belief[0].copy()
+    if trouble == "nan_state":
+        x[2] = np.nan
+    if trouble == "bad_belief":
+        b[:] = [0.9, 0.9]
+    value = LinearQ(c=c, a=(a0, 0.0), fail=trouble == "value_fails")
+    shield = Shield(SC, fallback=Constant(BRAKE, fail=trouble == "fallback_fails"),
+                    value_function=value)
+    u = np.array(nominal, dtype=float)
+    control, reason, _ = shield.filter_single(x, b, u)
+    d = shield.filter(JointState(x, b), u)
+    assert reason.name == d.reasons()[0]
+    assert np.array_equal(control, d.control)
