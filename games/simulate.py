@@ -96,6 +96,7 @@ class SimulationResult:
     ego_controls: np.ndarray | None = None
     opponent_controls: np.ndarray | None = None
     intervened: np.ndarray | None = None
+    ego_timing: dict | None = None
 
     @property
     def num_trials(self) -> int:
@@ -207,6 +208,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
         if not np.any(active):
             break
     wall = time.perf_counter() - start
+    timing = ego.timing() if hasattr(ego, "timing") else None
     completion = np.where(outcome == Outcome.COMPLETED, end_step * scenario.dt, np.nan)
     traj = {}
     if record:
@@ -218,7 +220,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
                             completion_time_s=completion, intervention_steps=interventions,
                             active_steps=active_steps,
                             min_failure_margin=min_margin, dt=scenario.dt, wall_time_s=wall,
-                            ego_time_s=ego_time, **traj)
+                            ego_time_s=ego_time, ego_timing=timing, **traj)
 
 
 def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
@@ -251,6 +253,10 @@ def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
             parts = [getattr(r, name) for r in results]
             if all(p is not None for p in parts):
                 traj[name] = np.concatenate([pad(p, steps - 1, True) for p in parts])
+    timing = None
+    if all(r.ego_timing for r in results):
+        timing = {k: sum(r.ego_timing[k] for r in results) for k in results[0].ego_timing}
     return SimulationResult(**cat, dt=results[0].dt,
                             wall_time_s=max(r.wall_time_s for r in results),
-                            ego_time_s=sum(r.ego_time_s for r in results), **traj)
+                            ego_time_s=sum(r.ego_time_s for r in results), ego_timing=timing,
+                            **traj)

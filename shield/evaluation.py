@@ -11,8 +11,9 @@ opponent parameters, for every pair):
   written as null in JSON, when fewer than one / two trials completed);
 * ``intervention_rate``: fraction of simulated steps on which a safety layer intervened (zero for
   unshielded policies);
-* ``ego_time_s``: wall time spent inside the ego policy (planner time), ``wall_time_s``: the whole
-  simulation, so that planner time is reported apart from simulation time.
+* ``ego_time_s``: wall time spent inside the ego policy, ``wall_time_s``: the whole simulation, so
+  that planner time is reported apart from simulation time; for shielded egos also
+  ``planner_time_s`` (the nominal) and ``shield_time_s`` (the shield), else null.
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ class ComparisonRow:
     intervention_rate: float
     wall_time_s: float
     ego_time_s: float
+    planner_time_s: float = math.nan
+    shield_time_s: float = math.nan
 
     def as_dict(self) -> dict:
         """JSON-ready: NaN becomes None."""
@@ -72,19 +75,25 @@ def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: st
         intervention_rate=float(result.intervention_steps.sum() / steps) if steps else 0.0,
         wall_time_s=float(result.wall_time_s),
         ego_time_s=float(result.ego_time_s),
+        planner_time_s=float((result.ego_timing or {}).get("planner_time_s", math.nan)),
+        shield_time_s=float((result.ego_timing or {}).get("shield_time_s", math.nan)),
     )
 
 
-def _resolve(item, scenario: Scenario, make):
+def _resolve(item, scenario: Scenario, make, **options):
     if isinstance(item, str):
-        return item, make(item, scenario)
+        return item, make(item, scenario, **options)
     name, policy = item
     return str(name), policy
 
 
-def _run_chunk(scenario, ego_item, opp_item, seed, trials, initial, record):
+def _ego_options(item, shield_config):
+    return {"shield_config": shield_config} if isinstance(item, str) and "+" in item else {}
+
+
+def _run_chunk(scenario, ego_item, opp_item, seed, trials, initial, record, shield_config):
     """One pair on one chunk of trials (runs in a worker process when workers > 1)."""
-    _, ego = _resolve(ego_item, scenario, make_ego)
+    _, ego = _resolve(ego_item, scenario, make_ego, **_ego_options(ego_item, shield_config))
     _, opp = _resolve(opp_item, scenario, make_opponent)
     return simulate(scenario, ego, opp, seed=seed, trials=trials, initial=initial, record=record)
 
@@ -92,14 +101,15 @@ def _run_chunk(scenario, ego_item, opp_item, seed, trials, initial, record):
 def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
             opponents: Sequence[str | tuple[str, Opponent]], *, trials: int, seed: int,
             distribution: str | None = None, progress: bool = True, record: bool = False,
-            keep_results: bool = False, workers: int = 1):
+            keep_results: bool = False, workers: int = 1, shield_config=None):
     """Run every (ego, opponent) pair on the same ``trials`` seeded trials.
 
     ``egos`` / ``opponents`` are registry names or ``(name, policy)`` pairs (policy objects must
-    be picklable when ``workers > 1``). ``workers > 1`` splits the trials over that many
-    processes; since a trial depends only on (seed, trial index), the results are identical to a
-    single process. Returns the rows and, with ``keep_results``, a dict
-    ``{(ego, opponent): SimulationResult}`` (else an empty dict).
+    be picklable when ``workers > 1``). An ego name ``"NOMINAL+VALUE"`` is the nominal shielded
+    by the value source VALUE with ``shield_config`` (a ``ShieldConfig``). ``workers > 1``
+    splits the trials over that many processes; since a trial depends only on (seed, trial
+    index), the results equal those of a single process. Returns the rows and, with
+    ``keep_results``, a dict ``{(ego, opponent): SimulationResult}`` (else an empty dict).
     """
     if int(trials) < 1:
         raise ValueError(f"trials: expected >= 1, got {trials}")
@@ -112,7 +122,8 @@ def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
     keep = record or keep_results
     rows, results = [], {}
     if workers > 1:
-        runner = _ParallelRunner(int(workers), scenario, seed, trial_ids, initial, keep)
+        runner = _ParallelRunner(int(workers), scenario, seed, trial_ids, initial, keep,
+                                 shield_config)
     bar = _progress(len(pairs) * (scenario.max_steps if workers == 1 else workers), progress)
     try:
         for ego_item, opp_item in pairs:
@@ -122,7 +133,8 @@ def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
             if workers > 1:
                 result = runner.run(ego_item, opp_item, on_chunk=lambda: bar.update(1))
             else:
-                _, ego = _resolve(ego_item, scenario, make_ego)
+                _, ego = _resolve(ego_item, scenario, make_ego,
+                                  **_ego_options(ego_item, shield_config))
                 _, opp = _resolve(opp_item, scenario, make_opponent)
                 seen = [0]
 
@@ -147,18 +159,19 @@ def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
 class _ParallelRunner:
     """Splits the trials into contiguous chunks and runs each chunk in a spawned process."""
 
-    def __init__(self, workers, scenario, seed, trial_ids, initial, record):
+    def __init__(self, workers, scenario, seed, trial_ids, initial, record, shield_config):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
         self._chunks = [c for c in np.array_split(np.arange(trial_ids.size), workers) if c.size]
-        self._args = (scenario, seed, trial_ids, initial, record)
+        self._args = (scenario, seed, trial_ids, initial, record, shield_config)
 
     def run(self, ego_item, opp_item, on_chunk):
-        scenario, seed, trial_ids, initial, record = self._args
+        scenario, seed, trial_ids, initial, record, shield_config = self._args
         futures = [self._pool.submit(_run_chunk, scenario, ego_item, opp_item, seed,
-                                     trial_ids[c], initial[c], record) for c in self._chunks]
+                                     trial_ids[c], initial[c], record, shield_config)
+                   for c in self._chunks]
         parts = []
         for f in futures:
             parts.append(f.result())

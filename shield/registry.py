@@ -18,7 +18,8 @@ from planners import LaneKeeper, NoisilyRationalHuman, RandomInBound, ScriptedDe
 
 __all__ = [
     "register_ego", "register_opponent", "make_ego", "make_opponent", "ego_names",
-    "opponent_names", "describe",
+    "opponent_names", "describe", "ValueSource", "register_value_source", "make_value_source",
+    "value_source_names", "make_shielded_ego",
 ]
 
 
@@ -30,13 +31,24 @@ class _Entry:
 
 _EGOS: dict[str, _Entry] = {}
 _OPPONENTS: dict[str, _Entry] = {}
+_VALUES: dict[str, _Entry] = {}
+
+
+@dataclass(frozen=True)
+class ValueSource:
+    """What a shield needs from one value function: the value, its fallback policy and the
+    imagined adversary (see ``shield.protocols``)."""
+
+    value_function: object
+    fallback: object
+    adversary: object
 
 
 def _register(table: dict[str, _Entry], kind: str, name: str, factory, description: str,
               replace: bool) -> None:
-    if not name or any(c in name for c in ", "):
-        raise ValueError(f"{kind} name: expected a non-empty name without commas or spaces, "
-                         f"got {name!r}")
+    if not name or any(c in name for c in ", +"):
+        raise ValueError(f"{kind} name: expected a non-empty name without commas, spaces or "
+                         f"'+', got {name!r}")
     if name in table and not replace:
         raise ValueError(f"{kind} {name!r} is registered already")
     table[name] = _Entry(factory, description)
@@ -58,8 +70,41 @@ def _make(table: dict[str, _Entry], kind: str, name: str, scenario: Scenario, op
     return table[name].factory(scenario, **options)
 
 
+def register_value_source(name: str, factory: Callable[..., ValueSource], description: str, *,
+                          replace: bool = False) -> None:
+    """``factory(scenario) -> ValueSource``; raise ValueError for scenarios it does not cover."""
+    _register(_VALUES, "value source", name, factory, description, replace)
+
+
+def make_value_source(name: str, scenario: Scenario, **options) -> ValueSource:
+    return _make(_VALUES, "value source", name, scenario, options)
+
+
+def value_source_names() -> tuple[str, ...]:
+    return tuple(_VALUES)
+
+
 def make_ego(name: str, scenario: Scenario, **options) -> EgoPolicy:
+    """An ego by name; ``"NOMINAL+VALUE"`` is NOMINAL shielded by the value source VALUE
+    (options: ``shield_config``, a ``ShieldConfig``)."""
+    if "+" in name:
+        return make_shielded_ego(name, scenario, **options)
     return _make(_EGOS, "ego", name, scenario, options)
+
+
+def make_shielded_ego(name: str, scenario: Scenario, *, shield_config=None, **options):
+    from .core import Shield, ShieldConfig
+    from .wrappers import ShieldedPolicy
+
+    nominal_name, _, value_name = name.partition("+")
+    if not nominal_name or not value_name:
+        raise ValueError(f"expected a shielded ego name NOMINAL+VALUE, got {name!r}")
+    nominal = _make(_EGOS, "ego", nominal_name, scenario, options)
+    source = make_value_source(value_name, scenario)
+    shield = Shield(scenario, fallback=source.fallback, value_function=source.value_function,
+                    adversary=source.adversary,
+                    config=shield_config if shield_config is not None else ShieldConfig())
+    return ShieldedPolicy(nominal, shield)
 
 
 def make_opponent(name: str, scenario: Scenario, **options) -> Opponent:
@@ -76,7 +121,8 @@ def opponent_names() -> tuple[str, ...]:
 
 def describe() -> dict[str, dict[str, str]]:
     return {"ego": {k: v.description for k, v in _EGOS.items()},
-            "opponent": {k: v.description for k, v in _OPPONENTS.items()}}
+            "opponent": {k: v.description for k, v in _OPPONENTS.items()},
+            "value": {k: v.description for k, v in _VALUES.items()}}
 
 
 register_ego("lane-keep", lambda scenario, **kw: LaneKeeper(**kw),

@@ -51,6 +51,10 @@ class ShieldedPolicy:
         except Exception:  # noqa: BLE001 - a failing planner means the fallback, with a reason
             return np.full((n, m), np.nan), True
 
+    def timing(self) -> dict:
+        """Seconds spent in the nominal planner and in the shield since the last reset."""
+        return {"planner_time_s": self.nominal_time_s, "shield_time_s": self.shield_time_s}
+
     def act(self, z: JointState, step: int) -> ControlDecision:
         import time
 

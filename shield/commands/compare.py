@@ -37,17 +37,28 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
     parser.add_argument("--plot", metavar="DIR",
                         help="write a snapshot and a belief figure of trial 0 of each pair")
+    parser.add_argument("--shield", default="none",
+                        help="value source shielding every ego (none = unshielded); the row's ego "
+                        "is then EGO+SHIELD. Sources: " + (", ".join(kinds["value"]) or "none yet"))
+    parser.add_argument("--shield-mode", choices=("switch", "blend"), default="switch")
+    parser.add_argument("--monitor", choices=("value", "rollout"), default="value")
+    parser.add_argument("--margin", type=float, default=0.0,
+                        help="value-monitor margin (certify when Q >= margin; default 0)")
+    parser.add_argument("--horizon", type=int, default=20,
+                        help="rollout-monitor horizon in steps (default 20)")
     parser.add_argument("--workers", type=int, default=1,
                         help="processes to split the trials over (default 1; same results)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None,
-                   json_path=None, plot_dir=None, progress=True, workers=1):
+                   json_path=None, plot_dir=None, progress=True, workers=1,
+                   shield_config=None):
     """Shared by ``compare`` and ``demo``: run, print the table, write JSON and figures."""
     rows, results = compare(scenario, egos, opponents, trials=trials, seed=seed,
                             distribution=distribution, progress=progress,
-                            keep_results=plot_dir is not None, workers=workers)
+                            keep_results=plot_dir is not None, workers=workers,
+                            shield_config=shield_config)
     print(format_table(rows))
     if json_path:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
@@ -68,11 +79,19 @@ def run(args) -> int:
     scenario = make_scenario(args.scenario)
     if args.time_limit is not None:
         scenario = scenario.with_time_limit(args.time_limit)
-    _, written = run_comparison(scenario, _names(args.ego), _names(args.opponent),
+    egos = _names(args.ego)
+    config = None
+    if args.shield != "none":
+        from ..core import ShieldConfig
+
+        config = ShieldConfig(mode=args.shield_mode, monitor=args.monitor, margin=args.margin,
+                              horizon=args.horizon)
+        egos = [f"{e}+{args.shield}" for e in egos]
+    _, written = run_comparison(scenario, egos, _names(args.opponent),
                                 trials=args.trials, seed=args.seed,
                                 distribution=args.distribution, json_path=args.json,
                                 plot_dir=args.plot, progress=not args.no_progress,
-                                workers=args.workers)
+                                workers=args.workers, shield_config=config)
     if written:
         print(f"figures written to {args.plot}/ ({len(written)} files)")
     return 0
