@@ -49,9 +49,9 @@ def test_compare_with_an_unknown_name_raises(crossing5d):
         compare(crossing5d, ["lane-keep"], ["random"], trials=0, seed=0, progress=False)
 
 
-@pytest.mark.parametrize("name", ["", "a,b", "two words"])
+@pytest.mark.parametrize("name", ["", "a,b", "two words", "mpc+map"])
 def test_registration_rejects_bad_names(name):
-    with pytest.raises(ValueError, match="expected a non-empty name without commas or spaces"):
+    with pytest.raises(ValueError, match="expected a non-empty name without commas, spaces or"):
         register_ego(name, lambda scenario: None, "bad")
 
 
