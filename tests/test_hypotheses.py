@@ -329,3 +329,16 @@ def test_config_validation(make, match):
 def test_with_thresholds_checks_length(crossing18d):
     with pytest.raises(ValueError, match="expected 2 thresholds, got 1"):
         crossing18d.hypotheses.with_thresholds([0.1])
+
+
+def test_vectorised_family_boxes_equal_the_per_set_boxes(crossing18d, rng):
+    """The families evaluate their sets stacked (fast path); each set alone is the reference."""
+    x = np.stack([np.full(20, 30.0), np.full(20, 4.0), np.full(20, 12.0), np.zeros(20),
+                  np.zeros(20), rng.uniform(60, 110, 20), rng.uniform(-5, 30, 20)], axis=-1)
+    for fam in crossing18d.hypotheses.families:
+        lo, hi = fam.boxes(x)
+        for k, hyp in enumerate(fam.hypotheses):
+            ref_lo, ref_hi = hyp.control_set.box(x)
+            np.testing.assert_array_equal(lo[:, k], ref_lo)
+            np.testing.assert_array_equal(hi[:, k], ref_hi)
+            np.testing.assert_array_equal(fam.centres(x)[:, k], hyp.control_set.centre(x))

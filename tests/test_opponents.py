@@ -98,8 +98,10 @@ def test_hidden_type_and_goal_depend_only_on_seed_and_trial(crossing18d):
     alone = reset(NoisilyRationalHuman(), crossing18d, np.array([7]), 4)
     assert alone.hidden_type[0] == many.hidden_type[7]
     assert alone.hidden_goal[0] == many.hidden_goal[7]
-    shuffled = reset(NoisilyRationalHuman(), crossing18d, np.array([19, 3, 7]), 4)
-    np.testing.assert_array_equal(shuffled.hidden_goal, many.hidden_goal[[19, 3, 7]])
+    subset = np.array([19, 3, 7, 11, 0, 16, 5, 12, 8, 2, 14, 9])
+    shuffled = reset(NoisilyRationalHuman(), crossing18d, subset, 4)
+    np.testing.assert_array_equal(shuffled.hidden_type, many.hidden_type[subset])
+    np.testing.assert_array_equal(shuffled.hidden_goal, many.hidden_goal[subset])
     other = reset(NoisilyRationalHuman(), crossing18d, np.arange(20), 5)
     assert (other.hidden_goal != many.hidden_goal).any()
 
