@@ -42,7 +42,7 @@ from games.scenario import Scenario
 
 from .monitors import MonitorResult, RolloutMonitor, ValueMonitor
 from .protocols import Adversary, FallbackPolicy, ValueFunction
-from .qp import QPStatus, closed_form_blend, qpsolvers_blend
+from .qp import PersistentOSQPBlend, QPStatus, closed_form_blend, qpsolvers_blend
 
 __all__ = ["Reason", "ShieldConfig", "ShieldDecision", "Shield"]
 
@@ -72,7 +72,8 @@ class ShieldConfig:
     value is >= margin (value monitor) — the rollout monitor certifies on "no imagined failure";
     horizon: rollout steps of the fallback after the nominal step; terminal_margin: optional
     final-value check of the rollout; blend_weights: diagonal weights of the QP norm (None = 1);
-    qp_backend: "closed-form" (2-D box + one half-space, exact) or a qpsolvers solver name;
+    qp_backend: "closed-form" (2-D box + one half-space, exact), "osqp-persistent" (OSQP set up
+    once and updated per call) or a qpsolvers solver name (e.g. "osqp");
     gradient_step: relative step (fraction of the box width) of the finite-difference gradient
     used when the value function has no ``q_value_and_gradient``; blend_offset: the blend aims
     this far inside the linearised condition (so that rounding does not fail the re-check);
@@ -180,6 +181,7 @@ class Shield:
         self._n, self._m = scenario.dynamics.state_dim, ego.control_dim
         self._nb = scenario.hypotheses.belief_dim
         self._family_starts = np.array([sl.start for sl in scenario.hypotheses.slices()])
+        self._osqp = None
 
     # --- latch state ----------------------------------------------------------------------------
     def reset(self, num_rows: int | None = None) -> None:
@@ -391,6 +393,10 @@ class Shield:
         b_s = np.where(usable, b, 1.0)
         if cfg.qp_backend == "closed-form":
             res = closed_form_blend(nom, lo, hi, grad_s, b_s, cfg.blend_weights)
+        elif cfg.qp_backend == "osqp-persistent":
+            if self._osqp is None:
+                self._osqp = PersistentOSQPBlend(self._m, cfg.blend_weights)
+            res = self._osqp.solve(nom, lo, hi, grad_s, b_s)
         else:
             res = qpsolvers_blend(nom, lo, hi, grad_s, b_s, cfg.blend_weights,
                                   solver=cfg.qp_backend)

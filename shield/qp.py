@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["QPStatus", "BlendResult", "closed_form_blend", "qpsolvers_blend"]
+__all__ = ["QPStatus", "BlendResult", "closed_form_blend", "qpsolvers_blend", "PersistentOSQPBlend"]
 
 _TOL = 1e-12
 
@@ -147,3 +147,53 @@ def _says_infeasible(solution) -> bool:
     info = extras.get("info")
     text = str(getattr(info, "status", "")).lower()
     return "infeasible" in text
+
+
+class PersistentOSQPBlend:
+    """The blend QP with one half-space through OSQP, set up once and updated per call.
+
+    The sparsity pattern is fixed (P diagonal; A = [I; a^T] with a dense last row), so each call
+    only updates q, the bounds and the values of the last row of A (``Ax``), then warm-starts.
+    A solve whose status is not "solved" is reported, never used.
+    """
+
+    def __init__(self, control_dim: int, weights=None, *, eps: float = 1e-7):
+        import osqp
+        from scipy import sparse
+
+        m = int(control_dim)
+        self._m = m
+        self._w = np.ones(m) if weights is None else np.asarray(weights, dtype=np.float64)
+        if self._w.shape != (m,) or np.any(self._w <= 0):
+            raise ValueError(f"weights: expected {m} positive numbers, got {self._w}")
+        P = sparse.diags(2.0 * self._w, format="csc")
+        A = sparse.csc_matrix(np.vstack([np.eye(m), np.ones((1, m))]))
+        self._solver = osqp.OSQP()
+        self._solver.setup(P, np.zeros(m), A, np.full(m + 1, -1.0), np.full(m + 1, 1.0),
+                           eps_abs=eps, eps_rel=eps, verbose=False, polishing=False,
+                           max_iter=20000)
+        # CSC stores column by column: for each column k, entries (k, k) then (m, k)
+        self._row_positions = np.arange(1, 2 * m, 2)
+
+    def solve(self, u_nom, lower, upper, a, b) -> BlendResult:
+        u_nom, lower, upper, a = (np.atleast_2d(np.asarray(v, dtype=np.float64))
+                                  for v in (u_nom, lower, upper, a))
+        b = np.atleast_1d(np.asarray(b, dtype=np.float64))
+        n, m = u_nom.shape
+        out = np.full((n, m), np.nan)
+        status = np.full(n, int(QPStatus.SOLVER_ERROR), dtype=np.int64)
+        values = np.empty(2 * m)
+        values[0::2] = 1.0
+        for i in range(n):
+            values[1::2] = a[i]
+            self._solver.update(q=-2.0 * self._w * u_nom[i],
+                                l=np.append(lower[i], b[i]), u=np.append(upper[i], np.inf),
+                                Ax=values)
+            res = self._solver.solve(raise_error=False)
+            text = str(res.info.status).lower()
+            if text == "solved" and np.all(np.isfinite(res.x)):
+                out[i] = np.clip(res.x, lower[i], upper[i])
+                status[i] = int(QPStatus.SOLVED)
+            elif "infeasible" in text:
+                status[i] = int(QPStatus.INFEASIBLE)
+        return BlendResult(control=out, status=status)

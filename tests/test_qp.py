@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shield.qp import QPStatus, closed_form_blend, qpsolvers_blend
+from shield.qp import PersistentOSQPBlend, QPStatus, closed_form_blend, qpsolvers_blend
 
 LO, HI = np.array([-6.0, -2.5]), np.array([4.0, 2.5])
 
@@ -76,3 +76,16 @@ def test_bad_weights_are_rejected():
     with pytest.raises(ValueError, match="weights: expected 2 positive"):
         closed_form_blend(np.zeros((1, 2)), LO[None], HI[None], np.ones((1, 2)), np.zeros(1),
                           np.array([1.0, -1.0]))
+
+
+def test_persistent_osqp_matches_the_closed_form():
+    rng = np.random.default_rng(2)
+    n = 100
+    u_nom, a = rng.uniform(-8, 6, (n, 2)), rng.normal(size=(n, 2))
+    b, w = rng.normal(size=n) * 3, np.array([2.0, 0.5])
+    lo, hi = np.tile(LO, (n, 1)), np.tile(HI, (n, 1))
+    fast = closed_form_blend(u_nom, lo, hi, a, b, w)
+    persistent = PersistentOSQPBlend(2, w).solve(u_nom, lo, hi, a, b)
+    assert np.array_equal(fast.status, persistent.status)
+    ok = fast.status == QPStatus.SOLVED
+    assert np.max(np.abs(fast.control[ok] - persistent.control[ok])) < 1e-4

@@ -86,6 +86,17 @@ def test_blend_is_the_qp_solution_of_the_exact_linear_condition():
     assert np.allclose(d.control @ a, 0.05, atol=1e-5)  # on the boundary of the condition
 
 
+@pytest.mark.parametrize("backend", ["osqp-persistent", "osqp"])
+def test_blend_backends_agree_with_the_closed_form(backend):
+    z = _states(3)
+    kw = dict(mode="blend", fallback=(4.0, 2.0), margin=0.05)
+    u = np.tile([-2.0, -1.5], (3, 1))
+    fast = _shield(LinearQ(c=0.0, a=(0.1, 0.05)), **kw).filter(z, u)
+    other = _shield(LinearQ(c=0.0, a=(0.1, 0.05)), qp_backend=backend, **kw).filter(z, u)
+    assert other.reasons() == fast.reasons() == ["BLENDED"] * 3
+    assert np.allclose(other.control, fast.control, atol=1e-4)
+
+
 def test_blend_uses_finite_differences_that_match_the_analytic_gradient():
     z = _states(2)
     shield = _shield(LinearQ(c=0.0, a=(0.1, 0.05)), mode="blend", fallback=(4.0, 2.0))
