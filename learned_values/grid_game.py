@@ -1,0 +1,426 @@
+"""Exact grid dynamic programming of a discrete-time reach-avoid game (paper eq. 6).
+
+The fixed point of::
+
+    V(z) = min{ g(z), max{ l(z), max_{u_e} min_{u_o in U(z)} V(F(z, u_e, u_o)) } }
+
+is found by value iteration from ``V_0 = min(g, l)``, with ``V(F(...))`` read off the grid by
+multilinear interpolation, until the sup-norm change between two iterates is below a tolerance or
+an iteration cap is reached (``SolveStatus``; both reported in ``ConvergenceReport``).
+
+The game structure (``LineGame``)
+---------------------------------
+State axes, in this order: ``belief`` (log-odds of the first hypothesis, or one node for a
+belief-less game), ``opponent_y`` (an opponent moving on a line), ``ego_y`` (the ego's lateral
+position), ``speed`` and ``ego_x`` (the ego's longitudinal speed and position, a point mass with
+exact speed bounds, ``games.dynamics.PointMass3D``). Controls: the ego picks an acceleration ``a``
+and a lateral speed ``w``; the opponent picks a speed ``u`` from a lattice, admissible at belief
+node b when ``opponent_allowed[b, j]`` (the inferred bound of the belief at that node). The next
+state is::
+
+    belief'     = belief_next[b, j]            (interpolated on the belief axis)
+    opponent_y' = opponent_y + u_j dt          (u_j dt a whole number of opponent_y cells)
+    ego_y'      = ego_y + w dt                 (a whole number of ego_y cells)
+    (v', x')    = PointMass3D step with a      (bilinear interpolation on (speed, ego_x))
+
+Only ``(speed, ego_x)`` (and off-lattice belief transitions) interpolate; the lateral axes move by
+whole cells, which removes the lateral numerical diffusion that makes a chasing opponent look
+harmless (reference notes, pitfall 1).
+
+Edges (documented boundary conditions, never extrapolation):
+
+* ``ego_x'`` beyond the last node: the next state is past the last node, which the caller puts at
+  or beyond the target line; its value is ``beyond_x_value[opponent_y, ego_y]`` (crossing-5d:
+  ``min(road margin, l(x_last))``, the value of a completed trial, a lower bound).
+* ``ego_y'`` off the grid: ``off_grid_y_value`` (crossing-5d: the road margin there, < 0).
+* ``opponent_y'`` off the grid: that opponent action is not available at that node (the
+  opponent is confined to the segment the grid covers). Every node must keep at least one
+  admissible action (checked).
+
+Separable backup
+----------------
+The ego's longitudinal choice ``a`` acts only on (speed, ego_x), ``w`` only on ego_y, the
+opponent only on (belief, opponent_y). So, exactly::
+
+    W_a      = interpolation of V at (v'(a), x'(a))                   one matrix product per a
+    O_a      = min_j  W_a[belief_next[:, j], opponent_y + u_j dt]      belief rows, shifts
+    Q_{a,w}  = O_a[ego_y + w dt]                                       a shift
+    backup   = max_{a, w} Q_{a, w}
+
+(the opponent answers the ego's action, as in max-min; the min over j commutes with the ego_y
+shift because neither the admissible set nor the opponent's motion depends on ego_y). This costs
+about ``|a| (matmul + |u| + |w|)`` passes over the grid instead of ``|a| |w| |u|``
+interpolations; ``brute_force_backup`` computes the same max-min directly, node by node, with
+``Grid.interpolate`` (the test reference).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from games.dynamics import PointMass3D
+
+from .grid import Grid, cell_weights
+
+__all__ = [
+    "AXES", "LineGame", "SolverSettings", "SolveStatus", "ConvergenceReport", "GridSolution",
+    "solve",
+]
+
+AXES = ("belief", "opponent_y", "ego_y", "speed", "ego_x")
+
+
+class SolveStatus(enum.Enum):
+    CONVERGED = "converged"
+    MAX_ITERATIONS = "max_iterations"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolverSettings:
+    """Value-iteration settings.
+
+    tolerance: stop when ``max |V_{k+1} - V_k| < tolerance`` (sup norm over the grid).
+    max_iterations: iteration cap (status ``MAX_ITERATIONS`` when reached first).
+    dtype: ``"float32"`` (default; the solve is memory-bandwidth bound) or ``"float64"``.
+    checkpoint_every: save a resumable checkpoint every this many iterations (0: never).
+    """
+
+    tolerance: float = 1e-4
+    max_iterations: int = 400
+    dtype: str = "float32"
+    checkpoint_every: int = 0
+
+    def __post_init__(self):
+        if not self.tolerance > 0:
+            raise ValueError(f"tolerance: expected > 0, got {self.tolerance}")
+        if int(self.max_iterations) < 1:
+            raise ValueError(f"max_iterations: expected >= 1, got {self.max_iterations}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype: expected 'float32' or 'float64', got {self.dtype!r}")
+        if int(self.checkpoint_every) < 0:
+            raise ValueError(f"checkpoint_every: expected >= 0, got {self.checkpoint_every}")
+
+    def as_dict(self) -> dict:
+        return {"tolerance": self.tolerance, "max_iterations": int(self.max_iterations),
+                "dtype": self.dtype, "checkpoint_every": int(self.checkpoint_every)}
+
+
+@dataclass(frozen=True)
+class ConvergenceReport:
+    status: SolveStatus
+    iterations: int
+    residual: float
+    residuals: tuple[float, ...]
+    solve_time_s: float
+    grid_points: int
+    resumed_from: int = 0
+
+    def as_dict(self) -> dict:
+        return {"status": self.status.value, "iterations": self.iterations,
+                "residual": self.residual, "solve_time_s": self.solve_time_s,
+                "grid_points": self.grid_points, "resumed_from": self.resumed_from,
+                "seconds_per_iteration": self.solve_time_s / max(1, self.iterations
+                                                                  - self.resumed_from),
+                "ns_per_point_per_iteration": 1e9 * self.solve_time_s
+                / max(1, self.iterations - self.resumed_from) / max(1, self.grid_points)}
+
+
+@dataclass(frozen=True)
+class GridSolution:
+    values: np.ndarray
+    report: ConvergenceReport
+
+
+def _lattice_steps(speeds: np.ndarray, dt: float, axis: np.ndarray, name: str) -> np.ndarray:
+    """Whole-cell shifts ``speed * dt / spacing`` (ValueError if not whole)."""
+    speeds = np.asarray(speeds, dtype=np.float64)
+    if axis.size == 1:
+        if np.any(speeds != 0.0):
+            raise ValueError(f"{name}: expected only zero speeds on a one-node axis, got {speeds}")
+        return np.zeros(speeds.size, dtype=np.int64)
+    h = float(np.diff(axis)[0])
+    if np.max(np.abs(np.diff(axis) - h)) > 1e-9 * h:
+        raise ValueError(f"{name}: expected a uniform axis")
+    steps = speeds * dt / h
+    whole = np.round(steps)
+    if np.max(np.abs(steps - whole)) > 1e-6:
+        raise ValueError(f"{name}: expected speeds that move a whole number of cells per step "
+                         f"(spacing {h}, dt {dt}), got {speeds.tolist()}")
+    return whole.astype(np.int64)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LineGame:
+    """The discretised game; see the module docstring. Arrays on nodes use the grid's axis
+    order ``AXES``; ``failure`` and ``target`` have shape ``grid.shape[1:]`` (no belief axis:
+    margins depend on the physical state only)."""
+
+    grid: Grid
+    dt: float
+    accelerations: np.ndarray
+    lateral_speeds: np.ndarray
+    opponent_speeds: np.ndarray
+    belief_next: np.ndarray
+    opponent_allowed: np.ndarray
+    failure: np.ndarray
+    target: np.ndarray
+    beyond_x_value: np.ndarray
+    off_grid_y_value: tuple[float, float]
+    speed_bounds: tuple[float, float]
+    _derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        if self.grid.names != AXES:
+            raise ValueError(f"grid: expected axes {AXES}, got {self.grid.names}")
+        shape = self.grid.shape
+        ko = np.asarray(self.opponent_speeds).size
+        for name, arr, want in (("belief_next", self.belief_next, (shape[0], ko)),
+                                ("opponent_allowed", self.opponent_allowed, (shape[0], ko)),
+                                ("failure", self.failure, shape[1:]),
+                                ("target", self.target, shape[1:]),
+                                ("beyond_x_value", self.beyond_x_value, shape[1:3])):
+            if np.shape(arr) != want:
+                raise ValueError(f"{name}: expected shape {want}, got {np.shape(arr)}")
+        if not self.dt > 0:
+            raise ValueError(f"dt: expected > 0, got {self.dt}")
+        speed = self.grid.axis("speed")
+        lo, hi = self.speed_bounds
+        if abs(speed[0] - lo) > 1e-9 or abs(speed[-1] - hi) > 1e-9:
+            raise ValueError(f"speed axis: expected to span the speed bounds {self.speed_bounds},"
+                             f" got [{speed[0]}, {speed[-1]}]")
+        d = self._derived
+        d["k_opp"] = _lattice_steps(self.opponent_speeds, self.dt,
+                                    self.grid.axis("opponent_y"), "opponent_speeds")
+        d["k_lat"] = _lattice_steps(self.lateral_speeds, self.dt, self.grid.axis("ego_y"),
+                                    "lateral_speeds")
+        belief = self.grid.axis("belief")
+        nxt = np.asarray(self.belief_next, dtype=np.float64)
+        tol = 1e-9 * max(1.0, float(belief[-1] - belief[0]))
+        if np.any(nxt < belief[0] - tol) or np.any(nxt > belief[-1] + tol):
+            raise ValueError("belief_next: expected next beliefs inside the belief axis")
+        i0, t, _ = cell_weights(belief, nxt)
+        t = np.where(t < 1e-9, 0.0, t)
+        snap = t > 1.0 - 1e-9  # exactly on the upper node: use it with weight 0 above
+        i0 = np.where(snap, np.minimum(i0 + 1, belief.size - 1), i0)
+        t = np.where(snap, 0.0, t)
+        d["b_index"], d["b_frac"] = i0, t
+        if not np.all(np.any(self.opponent_allowed, axis=1)):
+            raise ValueError("opponent_allowed: expected at least one action at every belief")
+
+    # --- the ego's longitudinal step on the (speed, ego_x) plane -----------------------------
+    def _ego_model(self) -> PointMass3D:
+        return PointMass3D(dt=self.dt, speed_bounds=tuple(self.speed_bounds),
+                           accel_bounds=(float(np.min(self.accelerations)),
+                                         float(np.max(self.accelerations))),
+                           lateral_speed_bounds=(float(np.min(self.lateral_speeds)),
+                                                 float(np.max(self.lateral_speeds))))
+
+    def longitudinal_next(self, a: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(v', x')`` of every (speed, ego_x) node under acceleration ``a``, ``(V, X)``."""
+        v = self.grid.axis("speed")
+        x = self.grid.axis("ego_x")
+        vv, xx = np.meshgrid(v, x, indexing="ij")
+        state = np.stack([xx, np.zeros_like(xx), vv], axis=-1)
+        control = np.broadcast_to(np.array([a, 0.0]), state.shape[:-1] + (2,))
+        nxt = self._ego_model().step_unchecked(state, control)
+        return nxt[..., 2], nxt[..., 0]
+
+    def interpolation_matrix(self, a: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(M, beyond)``: ``W_plane = V_plane @ M`` for next states inside, and the mask of
+        plane nodes whose next state lies beyond the last ego_x node."""
+        v_axis, x_axis = self.grid.axis("speed"), self.grid.axis("ego_x")
+        nv, nx = v_axis.size, x_axis.size
+        v_next, x_next = self.longitudinal_next(a)
+        iv, tv, ok_v = cell_weights(v_axis, v_next)
+        ix, tx, ok_x = cell_weights(x_axis, x_next)
+        if not np.all(ok_v):
+            raise ValueError("speed axis: a next speed left the axis")
+        if np.any(x_next < x_axis[0] - 1e-9):
+            raise ValueError("ego_x axis: a next position fell below the first node")
+        beyond = ~ok_x
+        m = np.zeros((nv * nx, nv * nx))
+        dst = np.arange(nv * nx).reshape(nv, nx)
+        for cv, wv in ((0, 1.0 - tv), (1, tv)):
+            for cx, wx in ((0, 1.0 - tx), (1, tx)):
+                jv = np.minimum(iv + cv, nv - 1)
+                jx = np.minimum(ix + cx, nx - 1)
+                w = np.where(beyond, 0.0, wv * wx)
+                np.add.at(m, ((jv * nx + jx).ravel(), dst.ravel()), w.ravel())
+        return m, beyond.ravel()
+
+    # --- backups -------------------------------------------------------------------------------
+    def _prepare(self, dtype):
+        key = ("prep", np.dtype(dtype).str)
+        if key not in self._derived:
+            mats = [self.interpolation_matrix(float(a)) for a in self.accelerations]
+            self._derived[key] = [(m.astype(dtype), np.flatnonzero(b)) for m, b in mats]
+        return self._derived[key]
+
+    def separable_backup(self, values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``max_{a,w} min_{u admissible} V(F(z, a, w, u))`` at every node (the separable form
+        of the module docstring). ``values`` has ``grid.shape``."""
+        shape = self.grid.shape
+        nb, ny, npy, nv, nx = shape
+        dtype = values.dtype
+        plane = nv * nx
+        prep = self._prepare(dtype)
+        beyond_vals = np.asarray(self.beyond_x_value, dtype=dtype)
+        k_opp, k_lat = self._derived["k_opp"], self._derived["k_lat"]
+        b_index, b_frac = self._derived["b_index"], self._derived["b_frac"]
+        allowed = np.asarray(self.opponent_allowed, dtype=bool)
+        w_buf = np.empty(shape, dtype=dtype)
+        o_buf = np.empty(shape, dtype=dtype)
+        tmp = np.empty(shape[1:], dtype=dtype)
+        out = np.empty(shape, dtype=dtype) if out is None else out
+        out.fill(-np.inf)
+        low, high = (np.asarray(v, dtype=dtype) for v in self.off_grid_y_value)
+        for m, beyond_cols in prep:
+            np.matmul(values.reshape(-1, plane), m, out=w_buf.reshape(-1, plane))
+            if beyond_cols.size:
+                flat = w_buf.reshape(nb, ny, npy, plane)
+                flat[..., beyond_cols] = beyond_vals[None, :, :, None]
+            o_buf.fill(np.inf)
+            for j, k in enumerate(k_opp):
+                if abs(k) >= ny:
+                    continue
+                dst = slice(max(0, -k), ny - max(0, k))
+                src = slice(max(0, k), ny - max(0, -k))
+                for b in np.flatnonzero(allowed[:, j]):
+                    i0, t = b_index[b, j], b_frac[b, j]
+                    if t == 0.0:
+                        row = w_buf[i0]
+                    else:
+                        np.multiply(w_buf[i0], dtype.type(1.0 - t), out=tmp)
+                        tmp += dtype.type(t) * w_buf[i0 + 1]
+                        row = tmp
+                    np.minimum(o_buf[b, dst], row[src], out=o_buf[b, dst])
+            if np.isinf(o_buf).any():
+                raise ValueError("opponent: expected an admissible action inside the grid at "
+                                 "every node, found a node with none")
+            for k in k_lat:
+                dst = slice(max(0, -k), npy - max(0, k))
+                src = slice(max(0, k), npy - max(0, -k))
+                np.maximum(out[:, :, dst], o_buf[:, :, src], out=out[:, :, dst])
+                if k > 0:
+                    np.maximum(out[:, :, npy - k:], high, out=out[:, :, npy - k:])
+                elif k < 0:
+                    np.maximum(out[:, :, :-k], low, out=out[:, :, :-k])
+        return out
+
+    def next_values(self, values: np.ndarray, a: float, w: float, j: int) -> np.ndarray:
+        """Value of the next state of every node under ``(a, w, u_j)``, by the edge rules and
+        ``Grid.interpolate`` on the full 5-D next state (NaN where u_j leaves the opponent_y
+        axis or is not admissible)."""
+        g = self.grid
+        pts = g.points()
+        b_next = np.asarray(self.belief_next, dtype=np.float64)[:, j]
+        pts[..., 0] = b_next[:, None, None, None, None]
+        pts[..., 1] += self.opponent_speeds[j] * self.dt
+        pts[..., 2] += w * self.dt
+        ego = np.stack([pts[..., 4], pts[..., 2], pts[..., 3]], axis=-1)
+        nxt = self._ego_model().step_unchecked(
+            ego, np.broadcast_to(np.array([a, 0.0]), ego.shape[:-1] + (2,)))
+        pts[..., 3], pts[..., 4] = nxt[..., 2], nxt[..., 0]
+
+        def tol(axis):
+            return 1e-9 * max(1.0, float(axis[-1] - axis[0]))
+
+        out = g.interpolate(values, pts)
+        y_axis, p_axis, x_axis = g.axes[1], g.axes[2], g.axes[4]
+        beyond = pts[..., 4] > x_axis[-1] + tol(x_axis)
+        lateral = Grid((y_axis, p_axis), ("opponent_y", "ego_y"))
+        out = np.where(beyond, lateral.interpolate(self.beyond_x_value, pts[..., 1:3]), out)
+        out = np.where(pts[..., 2] < p_axis[0] - tol(p_axis), self.off_grid_y_value[0], out)
+        out = np.where(pts[..., 2] > p_axis[-1] + tol(p_axis), self.off_grid_y_value[1], out)
+        off_y = (pts[..., 1] < y_axis[0] - tol(y_axis)) | (pts[..., 1] > y_axis[-1] + tol(y_axis))
+        admissible = np.asarray(self.opponent_allowed, bool)[:, j][:, None, None, None, None]
+        return np.where(off_y | ~admissible, np.nan, out)
+
+    def brute_force_backup(self, values: np.ndarray) -> np.ndarray:
+        """The same max-min as ``separable_backup`` from full 5-D next states (for tests)."""
+        best = np.full(self.grid.shape, -np.inf)
+        for a in self.accelerations:
+            for w in self.lateral_speeds:
+                worst = np.full(self.grid.shape, np.inf)
+                for j in range(np.asarray(self.opponent_speeds).size):
+                    q = self.next_values(values, float(a), float(w), j)
+                    worst = np.where(np.isnan(q), worst, np.minimum(worst, q))
+                best = np.maximum(best, worst)
+        return best
+
+    def initial_values(self, dtype) -> np.ndarray:
+        v0 = np.minimum(self.failure, self.target)
+        return np.ascontiguousarray(np.broadcast_to(v0, self.grid.shape), dtype=dtype)
+
+    def apply_margins(self, backup: np.ndarray) -> np.ndarray:
+        """``min(g, max(l, backup))`` in place."""
+        g = np.asarray(self.failure, dtype=backup.dtype)
+        lt = np.asarray(self.target, dtype=backup.dtype)
+        np.maximum(backup, lt, out=backup)
+        np.minimum(backup, g, out=backup)
+        return backup
+
+
+def solve(game: LineGame, settings: SolverSettings | None = None, *,
+          on_iteration: Callable[[int, float], None] | None = None,
+          checkpoint: str | Path | None = None, backup: str = "separable") -> GridSolution:
+    """Value iteration to the fixed point (see the module docstring).
+
+    ``on_iteration(k, residual)`` is called after every iteration (progress bars, logs).
+    ``checkpoint``: a ``.npz`` path; with ``settings.checkpoint_every > 0`` the iterate is saved
+    there periodically, and an existing checkpoint of the same grid shape is resumed from.
+    ``backup``: ``"separable"`` (default) or ``"brute-force"`` (tests).
+    """
+    settings = SolverSettings() if settings is None else settings
+    if backup not in ("separable", "brute-force"):
+        raise ValueError(f"backup: expected 'separable' or 'brute-force', got {backup!r}")
+    dtype = np.dtype(settings.dtype)
+    values = game.initial_values(dtype)
+    residuals: list[float] = []
+    start_iteration = 0
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    if ckpt is not None and ckpt.exists():
+        with np.load(ckpt) as data:
+            if tuple(data["values"].shape) == game.grid.shape:
+                values = data["values"].astype(dtype)
+                residuals = [float(r) for r in data["residuals"]]
+                start_iteration = int(data["iteration"])
+    start = time.perf_counter()
+    status = SolveStatus.MAX_ITERATIONS
+    buffer = np.empty_like(values)
+    iteration = start_iteration
+    residual = math.inf if not residuals else residuals[-1]
+    while iteration < settings.max_iterations:
+        if backup == "separable":
+            new = game.separable_backup(values, out=buffer)
+        else:
+            new = game.brute_force_backup(values.astype(np.float64)).astype(dtype)
+        game.apply_margins(new)
+        residual = float(np.max(np.abs(new - values)))
+        values, buffer = new, values
+        iteration += 1
+        residuals.append(residual)
+        if on_iteration is not None:
+            on_iteration(iteration, residual)
+        if ckpt is not None and settings.checkpoint_every and \
+                iteration % settings.checkpoint_every == 0:
+            tmp = ckpt.with_suffix(".tmp.npz")
+            np.savez(tmp, values=values, residuals=np.array(residuals), iteration=iteration)
+            tmp.replace(ckpt)
+        if residual < settings.tolerance:
+            status = SolveStatus.CONVERGED
+            break
+    if residuals and residuals[-1] < settings.tolerance:
+        status = SolveStatus.CONVERGED
+    report = ConvergenceReport(status=status, iterations=iteration, residual=residual,
+                               residuals=tuple(residuals),
+                               solve_time_s=time.perf_counter() - start,
+                               grid_points=game.grid.size, resumed_from=start_iteration)
+    return GridSolution(values=values, report=report)
