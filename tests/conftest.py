@@ -1,8 +1,8 @@
 """Shared fixtures and Hypothesis settings for the test suite.
 
 Scenarios are immutable (frozen dataclasses), so one instance per session is shared by every test.
-Hypothesis runs without deadlines (the 2-core machine is shared, timings vary) and with a modest
-number of examples so that the default run stays fast; ``HYPOTHESIS_PROFILE=thorough`` runs more.
+Hypothesis runs without deadlines (the 2-core machine is shared, timings vary) and with its usual
+100 examples per property; ``HYPOTHESIS_PROFILE=thorough`` runs 1000.
 """
 
 from __future__ import annotations
@@ -15,13 +15,11 @@ from hypothesis import HealthCheck, settings
 
 import games
 
-settings.register_profile(
-    "default", deadline=None, max_examples=40,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-settings.register_profile(
-    "thorough", deadline=None, max_examples=400,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+_QUIET = [HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+settings.register_profile("library", deadline=None, max_examples=100, suppress_health_check=_QUIET)
+settings.register_profile("thorough", deadline=None, max_examples=1000,
+                          suppress_health_check=_QUIET)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "library"))
 
 
 @pytest.fixture(scope="session")
