@@ -94,6 +94,7 @@ def _project_on_segment(un, lo, hi, an, b):
         t_hi = np.where(~moving & ~inside, -np.inf, t_hi)
     feasible = (t_lo <= t_hi + 1e-12) & ~degenerate
     t = np.clip(0.0, t_lo, np.where(feasible, t_hi, t_lo))  # 0 is the unconstrained minimiser
+    t = np.where(np.isfinite(t), t, 0.0)  # only on infeasible rows (no moving coordinate)
     point = foot + t[..., None] * direction
     return np.clip(point, lo, hi), feasible
 
