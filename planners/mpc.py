@@ -1,0 +1,339 @@
+"""CasADi MPC: multiple shooting over the problem of ``planners.ocp``, built once, warm-started.
+
+Transcription (one SX graph, built in the constructor; every call only changes numbers)::
+
+    w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N]
+    g = [x_1 - f(x_0, u_0),  x_2 - f(x_1, u_1), h(x_1, p_1),  ...,  h(x_N, p_N)]
+
+with the current state imposed as equal bounds on ``x_0``, the control box and the state bounds as
+simple bounds on w, and the stage-wise order (each stage's gap rows, then its path rows) that
+fatrop's ``structure_detection='auto'`` needs. Parameters: the reference ``r`` and the stage
+parameters ``P`` (the opponent prediction).
+
+Solvers (``MPCConfig.solver``):
+
+* ``"sqp"`` (default): CasADi ``sqpmethod`` with the ``qrqp`` active-set QP solver and a
+  Gauss-Newton Hessian (the cost is quadratic, so the Hessian of the objective; the curvature of
+  the dynamics and constraints is left out). Warm-started with the shifted primal and dual
+  solution, it typically needs 1-2 SQP iterations per closed-loop step.
+* ``"fatrop"``: the structure-exploiting interior-point solver shipped in the CasADi wheel.
+* ``"ipopt"``: IPOPT with MUMPS, primal-dual warm start (``warm_start_init_point``).
+
+The default was chosen by ``dgshield bench planners`` (see docs/planners.md for the numbers).
+
+Every call returns a ``PlanResult``. The controls are always inside the box: a solver that
+returns controls outside it by more than 1e-6 is a solver error, and smaller excursions (interior
+point tolerances) are clipped to the box before the rollout. ``X`` is always the rollout of ``U``
+through the model from the current state (not the solver's shooting nodes), and ``cost`` and
+``constraint_violation`` are evaluated on that rollout. A 'success' whose rollout violates the
+constraints by more than ``constraint_tolerance`` is reported as ``SOLVER_ERROR``. On any failure
+the planner returns the previous plan (``warm_start``) shifted by one step when, re-rolled from the
+current state, it still satisfies the current constraints and has been shifted fewer than N times;
+otherwise the problem's stopping controls. The status always says what happened.
+
+The wall-clock budget (``time_budget_s``) is passed to IPOPT as ``max_wall_time``; fatrop and
+sqpmethod cannot be interrupted, so for them the budget is checked when the call returns. A call
+over budget reports ``TIME_BUDGET_EXCEEDED`` and does not use its solution (a real-time loop would
+not have it in time). With no budget (the default) closed-loop results do not depend on the speed of
+the machine.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .codegen import compile_nlp_dependencies
+from .fallback import check_state, check_warm_start, fallback_plan
+from .ocp import HorizonFunctions, OptimalControlProblem
+from .plan import PlanResult, PlanSource, PlanStatus
+
+__all__ = ["MPCConfig", "MPCPlanner", "MPC_SOLVERS"]
+
+MPC_SOLVERS = ("sqp", "fatrop", "ipopt")
+_BOX_TOL = 1e-6
+
+
+@dataclass(frozen=True, kw_only=True)
+class MPCConfig:
+    """Settings of ``MPCPlanner``."""
+
+    horizon: int = 20
+    """N, the number of steps planned (the step is the problem's dt)."""
+    solver: str = "fatrop"
+    """one of ``MPC_SOLVERS``"""
+    max_iterations: int = 50
+    """iteration limit of the solver per call"""
+    tolerance: float = 1e-6
+    """the solver's convergence tolerance (primal feasibility and optimality)"""
+    constraint_tolerance: float = 1e-4
+    """largest constraint violation of a returned plan that still counts as feasible"""
+    time_budget_s: float | None = None
+    """wall-clock budget of one call (None: no budget)"""
+    warm_start_duals: bool = True
+    """also shift and pass the multipliers of the previous solution"""
+    compiled: bool = False
+    """compile the NLP functions to C (cached on disk, see ``planners.codegen``); about 15 s the
+    first time on a machine, then a load; falls back to the interpreted functions without a C
+    compiler (``MPCPlanner.compiled`` tells)"""
+
+    def __post_init__(self):
+        if not (isinstance(self.horizon, int) and self.horizon >= 1):
+            raise ValueError(f"horizon: expected an integer >= 1, got {self.horizon!r}")
+        if self.solver not in MPC_SOLVERS:
+            raise ValueError(f"solver: expected one of {MPC_SOLVERS}, got {self.solver!r}")
+        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
+            raise ValueError(f"max_iterations: expected an integer >= 1, got "
+                             f"{self.max_iterations!r}")
+        for name in ("tolerance", "constraint_tolerance"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise ValueError(f"time_budget_s: expected > 0 or None, got {self.time_budget_s}")
+
+
+class _Layout:
+    """Index bookkeeping of w and g, and the maps that shift a solution by one stage."""
+
+    def __init__(self, n: int, m: int, nc: int, horizon: int):
+        big_n = horizon
+        stride = n + m
+        self.size_w = big_n * stride + n
+        self.x_index = np.array([[k * stride + i for i in range(n)] for k in range(big_n + 1)])
+        self.u_index = np.array([[k * stride + n + i for i in range(m)] for k in range(big_n)])
+        shift_w = np.empty(self.size_w, dtype=np.int64)
+        for k in range(big_n + 1):
+            shift_w[self.x_index[k]] = self.x_index[min(k + 1, big_n)]
+        for k in range(big_n):
+            shift_w[self.u_index[k]] = self.u_index[min(k + 1, big_n - 1)]
+        self.shift_w = shift_w
+        gap, path, row = {}, {}, 0
+        for k in range(big_n):
+            gap[k] = np.arange(row, row + n)
+            row += n
+            if k >= 1 and nc:
+                path[k] = np.arange(row, row + nc)
+                row += nc
+        if nc:
+            path[big_n] = np.arange(row, row + nc)
+            row += nc
+        self.size_g = row
+        shift_g = np.empty(row, dtype=np.int64)
+        for k, rows in gap.items():
+            shift_g[rows] = gap[min(k + 1, big_n - 1)]
+        for k, rows in path.items():
+            shift_g[rows] = path[min(k + 1, big_n)]
+        self.shift_g = shift_g
+        self.equality = np.zeros(row, dtype=bool)
+        for rows in gap.values():
+            self.equality[rows] = True
+
+    def shifts(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """Index maps of w and g that advance a solution by ``count`` stages."""
+        shift_w, shift_g = self.shift_w, self.shift_g
+        for _ in range(count - 1):
+            shift_w, shift_g = shift_w[self.shift_w], shift_g[self.shift_g]
+        return shift_w, shift_g
+
+
+@dataclass(frozen=True)
+class _Duals:
+    """The solver's last iterate and multipliers (for the next warm start)."""
+
+    w: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+
+
+class MPCPlanner:
+    """Multiple-shooting MPC of an ``OptimalControlProblem``; see the module docstring.
+
+    ``plan(x0, parameters=P, warm_start=previous)`` solves from state ``x0 (n,)`` with stage
+    parameters ``P (N+1, p)`` (default: the problem's default parameter at every stage) and the
+    problem's reference unless ``reference (n,)`` is given.
+    """
+
+    def __init__(self, problem: OptimalControlProblem, config: MPCConfig | None = None):
+        if not isinstance(problem, OptimalControlProblem):
+            raise TypeError(f"problem: expected an OptimalControlProblem, got "
+                            f"{type(problem).__name__}")
+        self.problem = problem
+        self.config = MPCConfig() if config is None else config
+        if not isinstance(self.config, MPCConfig):
+            raise TypeError(f"config: expected an MPCConfig, got {type(self.config).__name__}")
+        self.horizon = self.config.horizon
+        self.functions = HorizonFunctions(problem, self.horizon)
+        self.compiled = self.config.compiled  # set to False if compilation was not possible
+        self._build()
+
+    # --- construction ---------------------------------------------------------------------
+    def _build(self) -> None:
+        pb, big_n = self.problem, self.horizon
+        n, m, npar = pb.state_dim, pb.control_dim, pb.parameter_dim
+        nc = pb.num_path_constraints
+        self.layout = lay = _Layout(n, m, nc, big_n)
+        xs = [ca.SX.sym(f"x{k}", n) for k in range(big_n + 1)]
+        us = [ca.SX.sym(f"u{k}", m) for k in range(big_n)]
+        ref = ca.SX.sym("r", n)
+        big_p = ca.SX.sym("P", npar, big_n + 1)
+        w, g, cost = [], [], 0
+        for k in range(big_n):
+            w += [xs[k], us[k]]
+            g.append(xs[k + 1] - pb.dynamics(xs[k], us[k]))
+            if k >= 1 and nc:
+                g += pb._path_rows(xs[k], big_p[:, k])
+            cost += pb.stage_cost(xs[k], us[k], ref)
+        w.append(xs[big_n])
+        if nc:
+            g += pb._path_rows(xs[big_n], big_p[:, big_n])
+        cost += pb.terminal_cost(xs[big_n], ref)
+        w, g = ca.vertcat(*w), ca.vertcat(*g)
+        params = ca.vertcat(ref, ca.vec(big_p))
+        nlp = {"x": w, "f": cost, "g": g, "p": params}
+        # bounds that do not change between calls (x_0's entries are set per call)
+        lbw, ubw = np.empty(lay.size_w), np.empty(lay.size_w)
+        for k in range(big_n + 1):
+            lbw[lay.x_index[k]], ubw[lay.x_index[k]] = pb.state_lower, pb.state_upper
+        for k in range(big_n):
+            lbw[lay.u_index[k]], ubw[lay.u_index[k]] = pb.control_lower, pb.control_upper
+        self._lbw, self._ubw = lbw, ubw
+        self._lbg = ca.DM(np.zeros(lay.size_g))
+        self._ubg = ca.DM(np.where(lay.equality, 0.0, np.inf))
+        self._solvers = self._make_solvers(nlp, cost, w, params)
+
+    def _make_solvers(self, nlp, cost, w, params) -> dict[str, ca.Function]:
+        """Solvers for a cold and a warm start (the same one where the options do not differ)."""
+        cfg = self.config
+        common = {"print_time": False, "error_on_fail": False}
+        if cfg.solver == "sqp":
+            lam_f = ca.SX.sym("lam_f")
+            lam_g = ca.SX.sym("lam_g", self.layout.size_g)
+            hess = ca.Function("nlp_hess_l", [w, params, lam_f, lam_g],
+                               [ca.triu(lam_f * ca.hessian(cost, w)[0])])
+            opts = dict(common, qpsol="qrqp", hess_lag=hess, max_iter=cfg.max_iterations,
+                        tol_pr=cfg.tolerance, tol_du=cfg.tolerance, print_header=False,
+                        print_iteration=False, print_status=False,
+                        qpsol_options={"print_iter": False, "print_header": False,
+                                       "print_info": False, "error_on_fail": False})
+            solver = self._nlpsol("sqpmethod", nlp, opts)
+            return {"cold": solver, "warm": solver}
+        if cfg.solver == "fatrop":
+            def fatrop(mu_init):
+                inner = {"print_level": 0, "max_iter": cfg.max_iterations, "tol": cfg.tolerance,
+                         "mu_init": mu_init}
+                return self._nlpsol("fatrop", nlp, dict(
+                    common, structure_detection="auto", equality=self.layout.equality.tolist(),
+                    expand=True, fatrop=inner))
+            # measured (docs/planners.md): a smaller barrier start helps warm starts; fatrop's
+            # warm_start_init_point made one of 300 closed-loop solves fail, so it is off
+            return {"cold": fatrop(1e-1), "warm": fatrop(1e-2)}
+
+        def ipopt(warm):
+            inner = {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iterations,
+                     "tol": cfg.tolerance}
+            if cfg.time_budget_s is not None:
+                inner["max_wall_time"] = cfg.time_budget_s
+            if warm:
+                inner.update(warm_start_init_point="yes", mu_init=1e-4,
+                             warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6)
+            return self._nlpsol("ipopt", nlp, dict(common, ipopt=inner))
+        return {"cold": ipopt(False), "warm": ipopt(True)}
+
+    def _nlpsol(self, plugin: str, nlp: dict, options: dict) -> ca.Function:
+        solver = ca.nlpsol(f"mpc_{plugin}", plugin, nlp, options)
+        if not self.config.compiled:
+            return solver
+        library = compile_nlp_dependencies(solver, nlp, f"mpc_{plugin}_n{self.horizon}")
+        if library is None:
+            self.compiled = False
+            return solver
+        options = {k: v for k, v in options.items() if k != "expand"}
+        return ca.nlpsol(f"mpc_{plugin}", plugin, library, options)
+
+    # --- one call -----------------------------------------------------------------------------
+    def plan(self, x0, *, parameters=None, reference=None,
+             warm_start: PlanResult | None = None) -> PlanResult:
+        """Solve from ``x0``; see the class and module docstrings."""
+        start = time.perf_counter()
+        pb, lay, big_n = self.problem, self.layout, self.horizon
+        x0 = check_state(x0, pb.state_dim)
+        big_p = pb.parameters(parameters, big_n)
+        ref = (pb.reference if reference is None
+               else check_state(reference, pb.state_dim, "reference"))
+        warm = check_warm_start(warm_start, big_n, pb)
+        args = dict(p=np.concatenate([ref, big_p.reshape(-1)]), lbg=self._lbg, ubg=self._ubg)
+        duals = warm.duals if warm is not None and isinstance(warm.duals, _Duals) else None
+        if duals is not None:  # the solver iterate behind the previous plan, shifted
+            shift_w, shift_g = lay.shifts(warm.shifts + 1)
+            w0 = duals.w[shift_w]
+        else:
+            U0 = (np.vstack([warm.U[1:], warm.U[-1:]]) if warm is not None
+                  else np.tile(np.clip(0.0, pb.control_lower, pb.control_upper), (big_n, 1)))
+            w0 = np.empty(lay.size_w)
+            w0[lay.x_index] = np.asarray(self.functions.rollout(x0, U0.T)).T
+            w0[lay.u_index] = U0
+        w0[lay.x_index[0]] = x0
+        lbw, ubw = self._lbw.copy(), self._ubw.copy()
+        lbw[lay.x_index[0]] = x0
+        ubw[lay.x_index[0]] = x0
+        args.update(x0=w0, lbx=lbw, ubx=ubw)
+        use_duals = duals is not None and self.config.warm_start_duals
+        if use_duals:
+            args["lam_x0"] = duals.lam_x[shift_w]
+            args["lam_g0"] = duals.lam_g[shift_g]
+        solver = self._solvers["warm" if use_duals else "cold"]
+        try:
+            out = solver(**args)
+            stats = solver.stats()
+        except RuntimeError as exc:  # an exception inside the solver
+            return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, 0, start,
+                                  f"solver raised: {exc}")
+        iterations = int(stats.get("iter_count", 0))
+        w = np.asarray(out["x"]).reshape(-1)
+        U = w[lay.u_index]
+        if not np.all(np.isfinite(w)):
+            return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, iterations,
+                                  start, "non-finite solution")
+        if (np.any(U < pb.control_lower - _BOX_TOL) or np.any(U > pb.control_upper + _BOX_TOL)):
+            return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, iterations,
+                                  start, "controls outside the box")
+        U = np.clip(U, pb.control_lower, pb.control_upper)
+        X, cost, violation = self.functions.evaluate(x0, U, big_p, ref)
+        status, message = self._status(stats, violation, iterations)
+        elapsed = time.perf_counter() - start
+        budget = self.config.time_budget_s
+        if budget is not None and elapsed > budget and status is not PlanStatus.INFEASIBLE:
+            status, message = PlanStatus.TIME_BUDGET_EXCEEDED, f"{elapsed:.4g} s > {budget} s"
+        if status is not PlanStatus.SOLVED:
+            return self._fallback(x0, big_p, ref, warm, status, iterations, start, message)
+        duals = _Duals(w, np.asarray(out["lam_x"]).reshape(-1),
+                       np.asarray(out["lam_g"]).reshape(-1))
+        return PlanResult(u0=U[0].copy(), U=U, X=X, status=status, source=PlanSource.OPTIMIZER,
+                          cost=cost, constraint_violation=violation, iterations=iterations,
+                          solve_time_s=time.perf_counter() - start, duals=duals, message=message)
+
+    def _status(self, stats: dict, violation: float, iterations: int) -> tuple[PlanStatus, str]:
+        tol = self.config.constraint_tolerance
+        raw = stats.get("return_status", "")
+        text = str(raw)
+        if stats.get("success", False):
+            if violation > tol:
+                return PlanStatus.SOLVER_ERROR, (f"solver reported success ({text}) but the "
+                                                 f"rollout violates constraints by {violation:.3g}")
+            return PlanStatus.SOLVED, text
+        if text in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
+            return PlanStatus.TIME_BUDGET_EXCEEDED, text
+        if text in ("Infeasible_Problem_Detected",):
+            return PlanStatus.INFEASIBLE, text
+        if text == "Maximum_Iterations_Exceeded" or iterations >= self.config.max_iterations:
+            return PlanStatus.MAX_ITERATIONS, text
+        if violation > tol:  # stalled at an infeasible point (e.g. an infeasible QP in the SQP)
+            return PlanStatus.INFEASIBLE, f"{text}: stopped with violation {violation:.3g}"
+        return PlanStatus.SOLVER_ERROR, text
+
+    def _fallback(self, x0, big_p, ref, warm, status, iterations, start, message) -> PlanResult:
+        return fallback_plan(self.functions, x0, big_p, ref, warm, status, iterations, start,
+                             message, self.config.constraint_tolerance)
