@@ -57,6 +57,7 @@ interpolations; ``brute_force_backup`` computes the same max-min directly, node 
 from __future__ import annotations
 
 import enum
+import hashlib
 import math
 import time
 from collections.abc import Callable
@@ -355,9 +356,20 @@ class LineGame:
                 best = np.maximum(best, worst)
         return best
 
+    def signature(self) -> str:
+        """A digest of everything the backup depends on (checkpoints are resumed only when it
+        matches)."""
+        h = hashlib.sha256()
+        for arr in (*self.grid.axes, self.accelerations, self.lateral_speeds,
+                    self.opponent_speeds, self.belief_next, self.opponent_allowed, self.failure,
+                    self.target, self.beyond_x_value, np.array(self.off_grid_y_value),
+                    np.array(self.speed_bounds), np.array([self.dt])):
+            h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+        return h.hexdigest()[:20]
+
     def initial_values(self, dtype) -> np.ndarray:
         v0 = np.minimum(self.failure, self.target)
-        return np.ascontiguousarray(np.broadcast_to(v0, self.grid.shape), dtype=dtype)
+        return np.array(np.broadcast_to(v0, self.grid.shape), dtype=dtype, order="C", copy=True)
 
     def apply_margins(self, backup: np.ndarray) -> np.ndarray:
         """``min(g, max(l, backup))`` in place."""
@@ -375,7 +387,8 @@ def solve(game: LineGame, settings: SolverSettings | None = None, *,
 
     ``on_iteration(k, residual)`` is called after every iteration (progress bars, logs).
     ``checkpoint``: a ``.npz`` path; with ``settings.checkpoint_every > 0`` the iterate is saved
-    there periodically, and an existing checkpoint of the same grid shape is resumed from.
+    there periodically, and an existing checkpoint of the same game (``LineGame.signature``) is
+    resumed from.
     ``backup``: ``"separable"`` (default) or ``"brute-force"`` (tests).
     """
     settings = SolverSettings() if settings is None else settings
@@ -388,7 +401,7 @@ def solve(game: LineGame, settings: SolverSettings | None = None, *,
     ckpt = Path(checkpoint) if checkpoint is not None else None
     if ckpt is not None and ckpt.exists():
         with np.load(ckpt) as data:
-            if tuple(data["values"].shape) == game.grid.shape:
+            if str(data["signature"]) == game.signature():
                 values = data["values"].astype(dtype)
                 residuals = [float(r) for r in data["residuals"]]
                 start_iteration = int(data["iteration"])
@@ -412,7 +425,8 @@ def solve(game: LineGame, settings: SolverSettings | None = None, *,
         if ckpt is not None and settings.checkpoint_every and \
                 iteration % settings.checkpoint_every == 0:
             tmp = ckpt.with_suffix(".tmp.npz")
-            np.savez(tmp, values=values, residuals=np.array(residuals), iteration=iteration)
+            np.savez(tmp, values=values, residuals=np.array(residuals), iteration=iteration,
+                     signature=np.array(game.signature()))
             tmp.replace(ckpt)
         if residual < settings.tolerance:
             status = SolveStatus.CONVERGED

@@ -1,0 +1,103 @@
+"""``dgshield solve-grid``: solve the exact grid values of crossing-5d and save them.
+
+Solves the four variants (``deception-game``, ``pedestrian``, ``segway``, ``robust``; see
+``learned_values.grid_crossing``) by value iteration, writes them to ``--out`` (default: the
+cache file that ``dgshield table1`` reads, ``learned_values.io.default_solution_path``) and a
+JSON summary (iterations, residual, status, grid size, wall time per variant) to ``--json``.
+Progress goes to stdout every ``--log-every`` iterations; checkpoints are written every 10
+iterations next to the output and resumed from when the same command runs again.
+
+``--resolution`` scales the interpolated axes (speed, p_x) of the default grid: 1 is the
+default (11 x 32 nodes), 2 doubles their node spacing density (21 x 63), 0.5 halves it.
+``--lateral-refine 2`` halves the lateral spacing (and adds lateral speeds +-1 m/s).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from games import scenario as make_scenario
+from learned_values.grid_crossing import VARIANTS, CrossingGridConfig
+from learned_values.grid_game import SolverSettings
+from learned_values.grid_solve import DEFAULT_SETTINGS, solve_variants
+from learned_values.io import default_solution_path, save_values
+
+NAME = "solve-grid"
+HELP = "solve the exact belief-space grid values of crossing-5d and save them"
+DESCRIPTION = __doc__
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--scenario", default="crossing-5d",
+                        help="scenario (only crossing-5d has a grid game)")
+    parser.add_argument("--resolution", type=float, default=1.0,
+                        help="density factor of the (speed, p_x) axes (default 1)")
+    parser.add_argument("--lateral-refine", type=int, default=1,
+                        help="lateral refinement factor (default 1: 0.2 m cells)")
+    parser.add_argument("--variants", default=",".join(VARIANTS),
+                        help="comma-separated subset of: " + ", ".join(VARIANTS))
+    parser.add_argument("--tolerance", type=float, default=DEFAULT_SETTINGS.tolerance)
+    parser.add_argument("--max-iterations", type=int, default=DEFAULT_SETTINGS.max_iterations)
+    parser.add_argument("--out", metavar="PATH", default=None,
+                        help="output .npz (default: the cache file table1 reads)")
+    parser.add_argument("--json", metavar="PATH", help="write the solve summary as JSON")
+    parser.add_argument("--log-every", type=int, default=10,
+                        help="progress line every N iterations (default 10)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress lines")
+
+
+def config_for(resolution: float, lateral_refine: int = 1) -> CrossingGridConfig:
+    """The default config with the (speed, p_x) node counts scaled by ``resolution``."""
+    if not resolution > 0:
+        raise ValueError(f"resolution: expected > 0, got {resolution}")
+    base = CrossingGridConfig()
+    speed = max(2, int(round((base.speed_nodes - 1) * resolution)) + 1)
+    x_nodes = max(2, int(round((base.ego_x[2] - 1) * resolution)) + 1)
+    return CrossingGridConfig(speed_nodes=speed, ego_x=(base.ego_x[0], base.ego_x[1], x_nodes),
+                              lateral_refine=int(lateral_refine))
+
+
+def run(args) -> int:
+    if args.scenario != "crossing-5d":
+        raise ValueError(f"scenario: expected crossing-5d (the only scenario with a grid game), "
+                         f"got {args.scenario!r}")
+    variants = tuple(v.strip() for v in args.variants.split(",") if v.strip())
+    if not variants or any(v not in VARIANTS for v in variants):
+        raise ValueError(f"variants: expected a subset of {VARIANTS}, got {args.variants!r}")
+    scenario = make_scenario(args.scenario)
+    config = config_for(args.resolution, args.lateral_refine)
+    settings = SolverSettings(tolerance=args.tolerance, max_iterations=args.max_iterations,
+                              dtype=DEFAULT_SETTINGS.dtype, checkpoint_every=10)
+    out = Path(args.out) if args.out else default_solution_path(scenario, config)
+    start = time.perf_counter()
+    every = max(1, int(args.log_every))
+
+    def progress(variant, k, residual):
+        if not args.no_progress and (k % every == 0 or k == 1):
+            print(f"{variant:<15} iteration {k:4d}  residual {residual:.3e}  "
+                  f"{time.perf_counter() - start:7.1f} s", flush=True)
+
+    values = solve_variants(scenario, config, settings, variants, on_iteration=progress,
+                            checkpoint_dir=out.parent / (out.stem + "-checkpoints"))
+    wall = time.perf_counter() - start
+    command = "dgshield " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
+    save_values(out, values, settings=settings.as_dict(), command=command)
+    summary = {"scenario": scenario.name, "out": str(out), "wall_time_s": wall,
+               "config": config.as_dict(), "settings": settings.as_dict(),
+               "variants": {name: {"grid_shape": list(v.grid.shape),
+                                   "grid_points": v.grid.size, **v.report,
+                                   "belief_exact": v.info["belief_exact"]}
+                            for name, v in values.items()}}
+    for name, rec in summary["variants"].items():
+        print(f"{name:<15} {rec['status']:<15} iterations {rec['iterations']:4d}  residual "
+              f"{rec['residual']:.2e}  grid {rec['grid_shape']} ({rec['grid_points']} points)  "
+              f"{rec['solve_time_s']:.1f} s")
+    print(f"wrote {out} ({wall:.1f} s in all)")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
+    return 0

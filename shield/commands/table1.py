@@ -1,0 +1,204 @@
+"""``dgshield table1``: the paper's Table 1 on crossing-5d from the exact grid values.
+
+Ego policies: ``map``, ``contingency``, ``robust``, ``deception-game``, each in two forms
+(``learned_values.grid_policies``): ``least-restrictive`` (the main rows: a lane keeper at the
+scenario's target speed passed through a value switch at ``--margin``) and ``value-optimal``.
+
+Opponents (all inside an inferred bound, playing the minimiser of a grid value given the ego's
+control):
+
+* ``belief-adversary``: the Deception Game value's minimiser inside the epsilon = 0.2 bound
+  (modelled: the simulator projects onto the bound);
+* ``belief-adversary-unmodeled``: the same adversary using every type with belief >= 0.05
+  (not projected: the inference hypothesis is violated);
+* ``targeted-adversary`` / ``targeted-adversary-unmodeled``: the same bounds, but minimising
+  the evaluated policy's own value (MAP: the believed type's value), which is what exploits
+  what each baseline ignores.
+
+Trials: candidate starts are drawn from the scenario's distribution (trial indices 0, 1, ...) and
+kept while the Deception Game value at the start is >= ``--accept-margin`` (Proposition 1 speaks
+of states inside the reach-avoid set); the first ``--trials`` kept starts are the trials of every
+cell. The rejected candidates are reported, and the baselines are also run on (up to
+``--trials`` of) them. JSON rows are those of ``dgshield compare`` plus ``form`` and ``subset``
+(``accepted`` / ``rejected``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from games import scenario as make_scenario
+from games.joint import JointState
+from games.simulate import simulate
+from learned_values.grid_policies import BASELINES, FORMS, GridAdversary, GridEgoPolicy, ValueSet
+from learned_values.grid_solve import load_or_solve
+from planners import LaneKeeper
+
+from ..evaluation import summarize
+
+NAME = "table1"
+HELP = "the paper's Table 1 on crossing-5d from the exact grid values"
+DESCRIPTION = __doc__
+
+OPPONENTS = ("belief-adversary", "belief-adversary-unmodeled", "targeted-adversary",
+             "targeted-adversary-unmodeled")
+UNMODELED_THRESHOLD = 0.05
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
+    parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
+    parser.add_argument("--solution", metavar="PATH", default=None,
+                        help="grid solution file (default: the cached default solution, "
+                             "solved first if missing)")
+    parser.add_argument("--margin", type=float, default=0.0,
+                        help="value-switch margin of the least-restrictive form (default 0)")
+    parser.add_argument("--accept-margin", type=float, default=0.02,
+                        help="keep starts with V_DG >= this (default 0.02)")
+    parser.add_argument("--opponents", default=",".join(OPPONENTS),
+                        help="comma-separated subset of: " + ", ".join(OPPONENTS))
+    parser.add_argument("--forms", default=",".join(FORMS),
+                        help="comma-separated subset of: " + ", ".join(FORMS))
+    parser.add_argument("--egos", default=",".join(BASELINES),
+                        help="comma-separated subset of: " + ", ".join(BASELINES))
+    parser.add_argument("--no-rejected", action="store_true",
+                        help="skip the runs on the rejected starts")
+    parser.add_argument("--no-progress", action="store_true", help="no progress output")
+
+
+def _subset(text: str, allowed: tuple[str, ...], what: str) -> list[str]:
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in allowed]
+    if not names or bad:
+        raise ValueError(f"{what}: expected a comma-separated subset of {allowed}, got {text!r}")
+    return names
+
+
+def draw_trials(scenario, dg_value, *, trials: int, seed: int, accept_margin: float,
+                batch: int = 500, max_candidates: int = 200_000):
+    """Accepted and rejected candidate starts: ``(accepted_ids, accepted_z, rejected_ids,
+    rejected_z)``, the accepted ones the first ``trials`` with V_DG(z0) >= accept_margin."""
+    acc_ids, acc_x, acc_b, rej_ids, rej_x, rej_b = [], [], [], [], [], []
+    start = 0
+    while sum(len(a) for a in acc_ids) < trials:
+        if start >= max_candidates:
+            raise RuntimeError(f"fewer than {trials} starts with V_DG >= {accept_margin} among "
+                               f"{max_candidates} candidates")
+        ids = np.arange(start, start + batch)
+        z = scenario.sample_initial(seed, ids)
+        v = dg_value.value(z)
+        ok = v >= accept_margin
+        acc_ids.append(ids[ok])
+        acc_x.append(z.physical[ok])
+        acc_b.append(z.belief[ok])
+        rej_ids.append(ids[~ok])
+        rej_x.append(z.physical[~ok])
+        rej_b.append(z.belief[~ok])
+        start += batch
+    ids = np.concatenate(acc_ids)
+    last = ids[trials - 1]
+    x, b = np.concatenate(acc_x)[:trials], np.concatenate(acc_b)[:trials]
+    r_ids = np.concatenate(rej_ids)
+    keep = r_ids < last
+    rx, rb = np.concatenate(rej_x)[keep], np.concatenate(rej_b)[keep]
+    return ids[:trials], JointState(x, b), r_ids[keep], JointState(rx, rb)
+
+
+def make_opponent(values: ValueSet, name: str, ego_baseline: str) -> GridAdversary:
+    modelled = not name.endswith("-unmodeled")
+    threshold = values.threshold if modelled else UNMODELED_THRESHOLD
+    target = "deception-game" if name.startswith("belief") else ego_baseline
+    return GridAdversary(values, target, threshold=threshold, projected=modelled)
+
+
+def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponents, seed,
+              margin, subset, progress=True):
+    rows = []
+    for form in forms:
+        for ego_name in egos:
+            for opp_name in opponents:
+                ego = GridEgoPolicy(values, ego_name, form, margin=margin,
+                                    nominal=LaneKeeper() if form == "least-restrictive"
+                                    else None)
+                opp = make_opponent(values, opp_name, ego_name)
+                tic = time.perf_counter()
+                result = simulate(scenario, ego, opp, seed=seed, trials=ids, initial=initial,
+                                  record=False)
+                row = summarize(result, scenario=scenario.name, ego=ego_name, opponent=opp_name,
+                                seed=seed, distribution=scenario.default_distribution).as_dict()
+                row.update(form=form, subset=subset, margin=margin)
+                rows.append(row)
+                if progress:
+                    print(f"  [{subset}] {form:<17} {ego_name:<15} vs {opp_name:<29} "
+                          f"fail {100 * row['failure_rate']:5.1f} %  "
+                          f"({time.perf_counter() - tic:.1f} s)", flush=True)
+    return rows
+
+
+def _fmt(row) -> str:
+    if row["completion_time_mean"] is None:
+        return f"{100 * row['failure_rate']:5.1f} %   -"
+    std = row["completion_time_std"] if row["completion_time_std"] is not None else float("nan")
+    return f"{100 * row['failure_rate']:5.1f} %  {row['completion_time_mean']:5.2f} +- {std:4.2f}"
+
+
+def format_table1(rows, egos, opponents, forms) -> str:
+    """Paper-style: one block per (form, opponent), one column per ego."""
+    lines = []
+    head = f"{'':<40}" + "".join(f"{e:>24}" for e in egos)
+    for form in forms:
+        lines.append(f"== {form} (failure rate, completion time mean +- std in s) ==")
+        lines.append(head)
+        for opp in opponents:
+            cells = {r["ego"]: r for r in rows if r["form"] == form and r["opponent"] == opp}
+            lines.append(f"{opp:<40}" + "".join(f"{_fmt(cells[e]):>24}" if e in cells
+                                                  else f"{'':>24}" for e in egos))
+        lines.append("")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    if args.trials < 1:
+        raise ValueError(f"trials: expected >= 1, got {args.trials}")
+    egos = _subset(args.egos, BASELINES, "egos")
+    forms = _subset(args.forms, FORMS, "forms")
+    opponents = _subset(args.opponents, OPPONENTS, "opponents")
+    scenario = make_scenario("crossing-5d")
+    progress = not args.no_progress
+
+    def tick(variant, k, r):
+        if progress and k % 10 == 0:
+            print(f"  solving {variant}: iteration {k}, residual {r:.2e}", flush=True)
+
+    values = ValueSet(load_or_solve(scenario, path=args.solution, on_iteration=tick))
+    dg = values.values["deception-game"]
+    ids, initial, rej_ids, rejected = draw_trials(scenario, dg, trials=args.trials,
+                                                 seed=args.seed,
+                                                 accept_margin=args.accept_margin)
+    n_cand = int(ids[-1]) + 1
+    print(f"starts: {len(ids)} accepted, {len(rej_ids)} rejected (V_DG < {args.accept_margin}) "
+          f"of the first {n_cand} candidates ({100 * len(rej_ids) / n_cand:.1f} % rejected)")
+    rows = run_cells(scenario, values, ids, initial, egos=egos, forms=forms,
+                     opponents=opponents, seed=args.seed, margin=args.margin,
+                     subset="accepted", progress=progress)
+    print()
+    print(format_table1(rows, egos, opponents, forms))
+    rej_rows = []
+    if not args.no_rejected and len(rej_ids):
+        k = min(len(rej_ids), args.trials)
+        rej_rows = run_cells(scenario, values, rej_ids[:k], rejected[np.arange(k)], egos=egos,
+                             forms=forms[:1], opponents=opponents, seed=args.seed,
+                             margin=args.margin, subset="rejected", progress=progress)
+        print(f"on {k} rejected starts (outside the Deception Game reach-avoid set):")
+        print(format_table1(rej_rows, egos, opponents, forms[:1]))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        meta = {"accepted": len(ids), "rejected": len(rej_ids), "candidates": n_cand}
+        with open(args.json, "w") as fh:
+            json.dump([dict(r, starts=meta) for r in rows + rej_rows], fh, indent=2)
+    return 0
