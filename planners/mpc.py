@@ -212,7 +212,7 @@ class MPCPlanner:
             lam_f = ca.SX.sym("lam_f")
             lam_g = ca.SX.sym("lam_g", self.layout.size_g)
             hess = ca.Function("nlp_hess_l", [w, params, lam_f, lam_g],
-                               [ca.triu(lam_f * ca.hessian(cost, w)[0])])
+                               [lam_f * ca.hessian(cost, w)[0]])
             opts = dict(common, qpsol="qrqp", hess_lag=hess, max_iter=cfg.max_iterations,
                         tol_pr=cfg.tolerance, tol_du=cfg.tolerance, print_header=False,
                         print_iteration=False, print_status=False,
@@ -273,7 +273,7 @@ class MPCPlanner:
             U0 = (np.vstack([warm.U[1:], warm.U[-1:]]) if warm is not None
                   else np.tile(np.clip(0.0, pb.control_lower, pb.control_upper), (big_n, 1)))
             w0 = np.empty(lay.size_w)
-            w0[lay.x_index] = np.asarray(self.functions.rollout(x0, U0.T)).T
+            w0[lay.x_index] = self.functions.rollout_states(x0, U0)
             w0[lay.u_index] = U0
         w0[lay.x_index[0]] = x0
         lbw, ubw = self._lbw.copy(), self._ubw.copy()

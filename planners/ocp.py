@@ -42,6 +42,8 @@ from games.scenario import Scenario
 from games.scenarios.crossing5d import CrossingLineMargins
 from games.scenarios.crossing18d import RoadCrossingMargins
 
+from .fastcall import BufferedFunction
+
 __all__ = [
     "OptimalControlProblem",
     "LinearDynamics",
@@ -398,9 +400,16 @@ class HorizonFunctions:
             for k in range(1, big_n + 1):
                 worst = ca.fmax(worst, ca.mmax(-pb.constraint_rows(xs[k], big_p[:, k])))
         self.rollout_cost = ca.Function("rollout_cost", [x0, big_u, big_p, ref],
-                                        [big_x, cost, worst])
+                                        [ca.densify(big_x), ca.densify(cost), ca.densify(worst)])
+        self._rollout = BufferedFunction(ca.Function("rollout", [x0, big_u],
+                                                     [ca.densify(big_x)]))
+        self._rollout_cost = BufferedFunction(self.rollout_cost)
 
     def evaluate(self, x0: np.ndarray, U: np.ndarray, P: np.ndarray, reference: np.ndarray):
         """Rollout of ``U (N, m)`` from ``x0``: ``(X (N+1, n), cost, violation)``."""
-        big_x, cost, worst = self.rollout_cost(x0, U.T, P.T, reference)
-        return np.asarray(big_x).T, float(cost), float(worst)
+        big_x, cost, worst = self._rollout_cost(x0, U, P, reference)
+        return big_x.reshape(self.horizon + 1, -1), float(cost[0]), float(worst[0])
+
+    def rollout_states(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """``X (N+1, n)``, the rollout of ``U (N, m)`` from ``x0``."""
+        return self._rollout(x0, U)[0].reshape(self.horizon + 1, -1)
