@@ -1,9 +1,23 @@
-"""Nominal controllers: simple tracking controllers and non-learned opponent models.
+"""Nominal controllers: the CasADi MPC and the iLQR (with their plan record), simple tracking
+controllers, and non-learned opponent models.
 
-(The CasADi MPC and the iLQR come with the planner issue.)
+``MPCPlanner`` / ``ILQRPlanner`` solve an ``OptimalControlProblem`` (``crossing_problem(scenario)``
+for the crossing egos) and return a ``PlanResult``; ``PlannerPolicy`` runs either as a batched
+ego policy in the simulator. See docs/planners.md.
 """
 
+from .ilqr import ILQRConfig, ILQRPlanner
 from .lane_keep import LaneKeeper
+from .mpc import MPCConfig, MPCPlanner
+from .ocp import LinearDynamics, OptimalControlProblem, TrackingWeights, crossing_problem
 from .opponents import NoisilyRationalHuman, RandomInBound, ScriptedDeceptiveHuman
+from .plan import PlanResult, PlanSource, PlanStatus
+from .policy import PlannerPolicy
+from .prediction import opponent_parameters, predict_opponent
 
-__all__ = ["LaneKeeper", "NoisilyRationalHuman", "RandomInBound", "ScriptedDeceptiveHuman"]
+__all__ = [
+    "ILQRConfig", "ILQRPlanner", "LaneKeeper", "LinearDynamics", "MPCConfig", "MPCPlanner",
+    "NoisilyRationalHuman", "OptimalControlProblem", "PlanResult", "PlanSource", "PlanStatus",
+    "PlannerPolicy", "RandomInBound", "ScriptedDeceptiveHuman", "TrackingWeights",
+    "crossing_problem", "opponent_parameters", "predict_opponent",
+]

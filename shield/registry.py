@@ -270,3 +270,16 @@ for _name, _game, _proj, _text in (
                           f"crossing-18d: {_text}")
 _register_dispatching(_VALUES, register_value_source, "deception-game", _learned_value_source,
                       "crossing-18d: the learned Deception Game critic, policy and adversary")
+
+
+def _planner_ego(kind: str, options: dict):
+    from planners import PlannerPolicy
+
+    return PlannerPolicy(planner=kind, **options)
+
+
+register_ego("mpc", lambda scenario, **kw: _planner_ego("mpc", kw),
+             "CasADi MPC (fatrop, N = 20) tracking lane and speed, avoiding the MAP-predicted "
+             "opponent")
+register_ego("ilqr", lambda scenario, **kw: _planner_ego("ilqr", kw),
+             "compiled iLQR (box-DDP + augmented Lagrangian, N = 20), same problem as mpc")

@@ -1,0 +1,148 @@
+"""The MPC or the iLQR as a batched ego policy (``games.simulate.EgoPolicy``).
+
+The simulator runs N trials in lock-step; the policy keeps one warm-start record (the last
+``PlanResult``) per trial and calls the one planner, built once, trial by trial. A trial's plans
+depend only on its own states and its own previous plan, never on the other trials. Each step:
+
+1. predict the opponent over the horizon from the joint state (``planners.prediction``, default
+   the MAP hypothesis's set centre held constant);
+2. ``plan(ego state, parameters=prediction, warm_start=that trial's last plan)``;
+3. apply the plan's ``u0`` (inside the control box whatever the status; see ``planners.plan``).
+
+Trials whose state has failed or completed (the simulator freezes them) are not planned for; they
+get the box point nearest to zero, which the simulator ignores.
+
+The policy object holds only its settings until ``reset``: the CasADi problem and solver are built
+there (and kept while the scenario stays the same), and dropped when the object is pickled, so
+the policy can be sent to worker processes, each of which builds its own solver.
+
+``statistics()`` summarises the calls since ``reset``: counts per (status, source), iterations
+and solve times (p50 / p99 / max).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from games.joint import JointState
+from games.scenario import Scenario
+
+from .ilqr import ILQRConfig, ILQRPlanner
+from .mpc import MPCConfig, MPCPlanner
+from .ocp import TrackingWeights, crossing_problem
+from .plan import PlanResult
+from .prediction import PREDICTIONS, opponent_parameters, predict_opponent
+
+__all__ = ["PlannerPolicy", "PLANNERS"]
+
+PLANNERS = ("mpc", "ilqr")
+
+
+@dataclass
+class PlannerPolicy:
+    """A nominal planner driving the ego of a crossing scenario; see the module docstring."""
+
+    planner: str = "mpc"
+    """``"mpc"`` (``MPCPlanner``) or ``"ilqr"`` (``ILQRPlanner``)"""
+    config: MPCConfig | ILQRConfig | None = None
+    """the planner's settings (default: its defaults)"""
+    prediction: str = "map-constant-velocity"
+    """one of ``planners.prediction.PREDICTIONS``"""
+    weights: TrackingWeights | None = None
+    """tracking cost weights (default ``TrackingWeights()``)"""
+    collision_margin: float = 0.5
+    """added to the scenario's collision radius in the planner's constraint (m)"""
+    road_margin: float = 0.1
+    """kept from the road edges by the footprint (m)"""
+    _planner: object = field(default=None, init=False, repr=False)
+    _key: tuple | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self):
+        if self.planner not in PLANNERS:
+            raise ValueError(f"planner: expected one of {PLANNERS}, got {self.planner!r}")
+        kind = MPCConfig if self.planner == "mpc" else ILQRConfig
+        if self.config is None:
+            self.config = kind()
+        if not isinstance(self.config, kind):
+            raise TypeError(f"config: expected a {kind.__name__} for planner {self.planner!r}, "
+                            f"got {type(self.config).__name__}")
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"prediction: expected one of {PREDICTIONS}, got "
+                             f"{self.prediction!r}")
+        self._last: list[PlanResult | None] = []
+        self._log: list[tuple[str, str, int, float]] = []
+        self._scenario: Scenario | None = None
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.update(_planner=None, _key=None, _scenario=None, _last=[], _log=[])
+        return state
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    def build(self, scenario: Scenario):
+        """The planner for ``scenario`` (built on first use, then reused)."""
+        key = (scenario.name, scenario.lane_y, scenario.target_speed, scenario.dt)
+        if self._planner is None or self._key != key:
+            problem = crossing_problem(scenario, weights=self.weights,
+                                       collision_margin=self.collision_margin,
+                                       road_margin=self.road_margin)
+            kind = MPCPlanner if self.planner == "mpc" else ILQRPlanner
+            self._planner, self._key = kind(problem, self.config), key
+        return self._planner
+
+    def reset(self, scenario: Scenario, initial: JointState, trials, seed: int) -> None:
+        self.build(scenario)
+        self._scenario = scenario
+        self._last = [None] * int(np.asarray(trials).size)
+        self._log = []
+
+    def act(self, z: JointState, step: int) -> np.ndarray:
+        if self._scenario is None:
+            raise RuntimeError("PlannerPolicy.act called before reset")
+        sc, planner = self._scenario, self._planner
+        physical = np.asarray(z.physical)
+        if physical.shape[0] != len(self._last):
+            raise ValueError(f"z: expected {len(self._last)} trials (as at reset), got "
+                             f"{physical.shape[0]}")
+        ended = (sc.margins.failure(physical) < 0) | (sc.margins.target(physical) >= 0)
+        ego_state, _ = sc.dynamics.split(physical)
+        problem = planner.problem
+        controls = np.tile(np.clip(0.0, problem.control_lower, problem.control_upper),
+                           (physical.shape[0], 1))
+        running = np.flatnonzero(~ended)
+        if running.size == 0:
+            return controls
+        positions = predict_opponent(sc, z[running], self.horizon, self.prediction)
+        parameters = opponent_parameters(positions, present=self.prediction != "none")
+        for j, i in enumerate(running):
+            result = planner.plan(ego_state[i], parameters=parameters[j],
+                                  warm_start=self._last[i])
+            self._last[i] = result
+            controls[i] = result.u0
+            self._log.append((result.status.value, result.source.value, result.iterations,
+                              result.solve_time_s))
+        return controls
+
+    def last_plans(self) -> list[PlanResult | None]:
+        """The latest plan of every trial (None where none was made)."""
+        return list(self._last)
+
+    def statistics(self) -> dict:
+        """Counts per ``status/source``, iterations and solve times since ``reset``."""
+        if not self._log:
+            return {"calls": 0}
+        times = np.array([entry[3] for entry in self._log])
+        iters = np.array([entry[2] for entry in self._log])
+        counts = Counter(f"{entry[0]}/{entry[1]}" for entry in self._log)
+        return {"calls": len(self._log), "outcomes": dict(counts),
+                "solve_time_p50_s": float(np.percentile(times, 50)),
+                "solve_time_p99_s": float(np.percentile(times, 99)),
+                "solve_time_max_s": float(times.max()), "solve_time_total_s": float(times.sum()),
+                "iterations_p50": float(np.percentile(iters, 50)),
+                "iterations_max": int(iters.max())}
