@@ -297,12 +297,13 @@ class MPCPlanner:
         if not np.all(np.isfinite(w)):
             return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, iterations,
                                   start, "non-finite solution")
-        if (np.any(U < pb.control_lower - _BOX_TOL) or np.any(U > pb.control_upper + _BOX_TOL)):
-            return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, iterations,
-                                  start, "controls outside the box")
+        in_box = not (np.any(U < pb.control_lower - _BOX_TOL)
+                      or np.any(U > pb.control_upper + _BOX_TOL))
         U = np.clip(U, pb.control_lower, pb.control_upper)
         X, cost, violation = self.functions.evaluate(x0, U, big_p, ref)
         status, message = self._status(stats, violation, iterations)
+        if status is PlanStatus.SOLVED and not in_box:
+            status, message = PlanStatus.SOLVER_ERROR, "solver returned controls outside the box"
         elapsed = time.perf_counter() - start
         budget = self.config.time_budget_s
         if budget is not None and elapsed > budget and status is not PlanStatus.INFEASIBLE:
