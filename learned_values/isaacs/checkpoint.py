@@ -1,0 +1,166 @@
+"""Checkpoints of trained games: the three networks as safetensors plus checked metadata.
+
+A file holds the tensors ``ego.*``, ``opponent.*`` and ``critic.*`` (the modules' state dicts,
+normalisation buffers included) and, in the safetensors header, ``format`` and ``metadata`` (JSON):
+
+* ``scenario``, ``game`` (``"deception"`` / ``"robust"``), ``observation_names`` (the layout the
+  networks read), ``ego_bounds`` / ``opponent_bounds`` (the action boxes), ``thresholds``
+  (epsilon per hypothesis family), ``belief_names``;
+* ``config`` (the whole ``TrainConfig``), ``seed``, ``steps`` (environment steps, critic, ego and
+  opponent updates), ``versions`` (python, numpy, torch, safetensors, this library) and optional
+  ``extra`` (leaderboard selection, wall time).
+
+``load_artifact(path, scenario)`` rebuilds the networks and refuses a file whose format, scenario,
+observation layout, action boxes or thresholds differ from the scenario it is loaded for, with a
+ValueError that names the field, what was expected and what the file has.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from games.scenario import Scenario
+
+from .config import TrainConfig, config_from_dict, config_to_dict
+from .networks import (
+    GaussianActor,
+    Normalizer,
+    NumpyActor,
+    NumpyCritic,
+    TwinCritic,
+    numpy_actor,
+    numpy_critic,
+)
+from .vec_env import observation_names
+
+__all__ = ["FORMAT", "Artifact", "save_artifact", "load_artifact", "expected_metadata"]
+
+FORMAT = "deception-shield/isaacs-v1"
+
+
+def _versions() -> dict:
+    import safetensors
+
+    try:
+        from importlib.metadata import version
+
+        lib = version("deception-shield")
+    except Exception:  # noqa: BLE001 - not installed as a distribution (e.g. a source checkout)
+        lib = "unknown"
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "torch": torch.__version__, "safetensors": safetensors.__version__,
+            "deception-shield": lib}
+
+
+def expected_metadata(scenario: Scenario, game: str) -> dict:
+    """The fields a checkpoint must match to be used on ``scenario`` (see the module docstring)."""
+    ego, opp = scenario.dynamics.ego, scenario.dynamics.opponent
+    return {
+        "scenario": scenario.name,
+        "game": game,
+        "observation_names": list(observation_names(scenario, game)),
+        "ego_bounds": [ego.control_lower.tolist(), ego.control_upper.tolist()],
+        "opponent_bounds": [opp.control_lower.tolist(), opp.control_upper.tolist()],
+        "thresholds": {f.name: float(f.threshold) for f in scenario.hypotheses.families},
+        "belief_names": list(scenario.hypotheses.belief_names()),
+    }
+
+
+def save_artifact(path, scenario: Scenario, cfg: TrainConfig, ego: GaussianActor,
+                  opponent: GaussianActor, critic: TwinCritic, *, steps: dict,
+                  extra: dict | None = None) -> Path:
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    tensors = {}
+    for prefix, module in (("ego", ego), ("opponent", opponent), ("critic", critic)):
+        for key, value in module.state_dict().items():
+            tensors[f"{prefix}.{key}"] = value.detach().contiguous().clone()
+    meta = expected_metadata(scenario, cfg.game.game)
+    meta.update({"config": config_to_dict(cfg), "seed": int(cfg.seed), "steps": steps,
+                 "versions": _versions(), "extra": extra or {}})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    save_file(tensors, str(tmp), metadata={"format": FORMAT, "metadata": json.dumps(meta)})
+    tmp.replace(path)
+    return path
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """A loaded checkpoint: metadata, torch modules and their numpy twins."""
+
+    path: Path
+    metadata: dict
+    config: TrainConfig
+    ego: GaussianActor
+    opponent: GaussianActor
+    critic: TwinCritic
+    ego_np: NumpyActor
+    opponent_np: NumpyActor
+    critic_np: NumpyCritic
+
+    @property
+    def game(self) -> str:
+        return self.metadata["game"]
+
+
+def read_metadata(path) -> dict:
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as fh:
+        header = fh.metadata() or {}
+    if header.get("format") != FORMAT:
+        raise ValueError(f"{path}: expected format {FORMAT!r}, got {header.get('format')!r}")
+    return json.loads(header["metadata"])
+
+
+def _check(meta: dict, expected: dict, path) -> None:
+    for key, want in expected.items():
+        got = meta.get(key)
+        if got != want:
+            raise ValueError(f"{path}: checkpoint field {key!r} does not match: expected "
+                             f"{want!r}, got {got!r}")
+
+
+def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artifact:
+    """Load and check a checkpoint for ``scenario`` (and ``game`` when given)."""
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"expected a checkpoint at {path}, got no such file")
+    meta = read_metadata(path)
+    want_game = meta.get("game") if game is None else game
+    _check(meta, expected_metadata(scenario, want_game), path)
+    cfg = config_from_dict(meta["config"])
+    tensors = load_file(str(path))
+    parts = {p: {k[len(p) + 1:]: v for k, v in tensors.items() if k.startswith(p + ".")}
+             for p in ("ego", "opponent", "critic")}
+    obs_dim = len(meta["observation_names"])
+    centre = parts["ego"]["norm.centre"].numpy()
+    scale = parts["ego"]["norm.scale"].numpy()
+    ego_m, opp_m = scenario.dynamics.ego, scenario.dynamics.opponent
+    net = cfg.network
+    ego = GaussianActor(obs_dim, ego_m.control_lower, ego_m.control_upper, net.actor_hidden,
+                        Normalizer(centre, scale), net.log_std_bounds)
+    opponent = GaussianActor(obs_dim, opp_m.control_lower, opp_m.control_upper,
+                             net.actor_hidden, Normalizer(centre, scale), net.log_std_bounds)
+    critic = TwinCritic(obs_dim, (ego_m.control_lower, ego_m.control_upper),
+                        (opp_m.control_lower, opp_m.control_upper), net.critic_hidden,
+                        Normalizer(centre, scale))
+    for name, module in (("ego", ego), ("opponent", opponent), ("critic", critic)):
+        try:
+            module.load_state_dict(parts[name])
+        except RuntimeError as err:
+            raise ValueError(f"{path}: the {name} tensors do not fit the network of its config: "
+                             f"{err}") from None
+        module.eval()
+    return Artifact(path, meta, cfg, ego, opponent, critic, numpy_actor(ego),
+                    numpy_actor(opponent), numpy_critic(critic))

@@ -1,0 +1,274 @@
+"""Configuration of the ISAACS trainer: one frozen, keyword-only dataclass per concern and phase.
+
+* ``NetworkConfig``: the actor and critic sizes (defaults: the authors' 3 x 256 actors and
+  3 x 128 twin critic).
+* ``SACConfig``: the optimisation constants shared by every phase (learning rates, discount,
+  Polyak rate, batch, entropy temperature).
+* ``PhaseConfig``: one phase of the schedule (which players learn, against which data-collection
+  opponent, for how many environment steps, with which update cadence).
+* ``GameConfig``: which game is played on a scenario: ``"deception"`` (belief-space observation,
+  opponent projected onto the inferred bound) or ``"robust"`` (physical state only, opponent in its
+  full physical box).
+* ``TrainConfig``: everything above plus the environments, replay, leaderboard and seed.
+
+``preset(scenario, game, budget)`` returns the configurations used for the bundled checkpoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+
+__all__ = ["NetworkConfig", "SACConfig", "PhaseConfig", "GameConfig", "LeaderboardConfig",
+           "TrainConfig", "preset", "PRESET_NAMES", "GAMES", "config_to_dict",
+           "config_from_dict"]
+
+GAMES = ("deception", "robust")
+PHASE_KINDS = ("pretrain-ego", "pretrain-opponent", "joint")
+
+
+def _positive(name: str, value, *, allow_zero: bool = False) -> None:
+    ok = value >= 0 if allow_zero else value > 0
+    if not ok:
+        raise ValueError(f"{name}: expected {'>= 0' if allow_zero else '> 0'}, got {value}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class NetworkConfig:
+    """Sizes of the networks."""
+
+    actor_hidden: tuple[int, ...] = (256, 256, 256)  # hidden widths of each actor's trunk
+    critic_hidden: tuple[int, ...] = (128, 128, 128)  # hidden widths of each twin critic
+    log_std_bounds: tuple[float, float] = (-10.0, 1.0)  # clamp of the actors' log sigma
+
+    def __post_init__(self):
+        for name in ("actor_hidden", "critic_hidden"):
+            widths = getattr(self, name)
+            if not widths or any(int(w) < 1 for w in widths):
+                raise ValueError(f"{name}: expected positive widths, got {widths}")
+        lo, hi = self.log_std_bounds
+        if not lo < hi:
+            raise ValueError(f"log_std_bounds: expected lower < upper, got {self.log_std_bounds}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SACConfig:
+    """Optimisation constants (the authors' values unless noted)."""
+
+    gamma: float = 0.999  # discount of the safety Bellman backup
+    tau: float = 0.005  # Polyak rate of the target critic
+    target_period: int = 2  # critic steps between target updates
+    batch_size: int = 128
+    critic_lr: float = 1e-4
+    actor_lr: float = 1e-4
+    alpha_lr: float = 1e-5
+    weight_decay: float = 0.01  # AdamW weight decay of the networks (not of log alpha here)
+    initial_alpha: float = 0.005  # initial entropy temperature; alpha is never raised above it
+    learn_alpha: bool = True
+    grad_clip: float | None = None  # optional gradient-norm clip
+
+    def __post_init__(self):
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"gamma: expected 0 < gamma < 1, got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau: expected 0 < tau <= 1, got {self.tau}")
+        for name in ("target_period", "batch_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        for name in ("critic_lr", "actor_lr", "initial_alpha"):
+            _positive(name, getattr(self, name))
+        _positive("alpha_lr", self.alpha_lr, allow_zero=True)
+        _positive("weight_decay", self.weight_decay, allow_zero=True)
+        if self.grad_clip is not None:
+            _positive("grad_clip", self.grad_clip)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PhaseConfig:
+    """One phase of the ISAACS schedule.
+
+    kind: ``"pretrain-ego"`` (ego learns against a uniformly random opponent drawn from the
+    opponent's physical box, then projected by the environment as usual), ``"pretrain-opponent"``
+    (the opponent learns a best response to the frozen ego) or ``"joint"`` (both learn; data is
+    collected against the strongest stored opponent of the leaderboard).
+    """
+
+    kind: str
+    env_steps: int  # environment steps of this phase, over all environments
+    warmup_steps: int = 0  # steps with random actions for the learning player(s) at the start
+    steps_per_round: int = 2000  # environment steps between optimisation rounds
+    updates_per_round: int = 200  # critic steps per round
+    actor_period: int = 2  # an actor steps every this many critic steps
+    ego_round_period: int = 1  # the ego actor learns only every this many rounds (joint: 5)
+    min_replay: int = 10_000  # transitions in the replay before the first round
+
+    def __post_init__(self):
+        if self.kind not in PHASE_KINDS:
+            raise ValueError(f"kind: expected one of {PHASE_KINDS}, got {self.kind!r}")
+        for name in ("steps_per_round", "updates_per_round", "actor_period", "ego_round_period"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        for name in ("env_steps", "warmup_steps", "min_replay"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
+
+    @property
+    def ego_learns(self) -> bool:
+        return self.kind in ("pretrain-ego", "joint")
+
+    @property
+    def opponent_learns(self) -> bool:
+        return self.kind in ("pretrain-opponent", "joint")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GameConfig:
+    """Which game is trained on the scenario (see the module docstring)."""
+
+    scenario: str
+    game: str = "deception"
+    distributions: tuple[tuple[str, float], ...] = ()  # training starts: (name, weight); () = the
+    # scenario's default distribution
+    timeout_steps: int = 200  # episode length; a time-out is a truncation (bootstrapped)
+
+    def __post_init__(self):
+        if self.game not in GAMES:
+            raise ValueError(f"game: expected one of {GAMES}, got {self.game!r}")
+        if int(self.timeout_steps) < 1:
+            raise ValueError(f"timeout_steps: expected >= 1, got {self.timeout_steps}")
+        for name, weight in self.distributions:
+            if not weight > 0:
+                raise ValueError(f"distributions: expected positive weights, got {name}: {weight}")
+
+    @property
+    def projected(self) -> bool:
+        return self.game == "deception"
+
+    @property
+    def uses_belief(self) -> bool:
+        return self.game == "deception"
+
+
+@dataclass(frozen=True, kw_only=True)
+class LeaderboardConfig:
+    """Checks of the current ego against stored opponents (batched rollouts)."""
+
+    check_every_rounds: int = 25  # rounds between checks (the authors' 25)
+    eval_states: int = 400  # fixed starts of every check
+    eval_steps: int = 200  # rollout length of a check
+    keep_opponents: int = 10  # stored opponents (plus the zero opponent)
+    keep_egos: int = 10  # stored egos (best worst-case safe rate)
+
+    def __post_init__(self):
+        for name in ("check_every_rounds", "eval_states", "eval_steps", "keep_opponents",
+                     "keep_egos"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig:
+    """A whole training run."""
+
+    game: GameConfig
+    phases: tuple[PhaseConfig, ...]
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
+    leaderboard: LeaderboardConfig = field(default_factory=LeaderboardConfig)
+    num_envs: int = 16  # environments stepped in lock-step
+    replay_capacity: int = 200_000
+    seed: int = 0
+    torch_threads: int = 1
+
+    def __post_init__(self):
+        if not self.phases:
+            raise ValueError("phases: expected at least one phase")
+        for name in ("num_envs", "replay_capacity", "torch_threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.replay_capacity < self.sac.batch_size:
+            raise ValueError(f"replay_capacity: expected >= batch_size {self.sac.batch_size}, "
+                             f"got {self.replay_capacity}")
+
+    @property
+    def total_env_steps(self) -> int:
+        return sum(p.env_steps for p in self.phases)
+
+
+# --- presets ------------------------------------------------------------------------------------
+
+PRESET_NAMES = ("full", "smoke")
+
+
+def _phases(pre_ego: int, pre_opp: int, joint: int, *, per_round: int, updates: int,
+            warmup: int, min_replay: int, ego_round_period: int = 5) -> tuple[PhaseConfig, ...]:
+    common = dict(steps_per_round=per_round, updates_per_round=updates, min_replay=min_replay)
+    return (
+        PhaseConfig(kind="pretrain-ego", env_steps=pre_ego, warmup_steps=warmup, **common),
+        PhaseConfig(kind="pretrain-opponent", env_steps=pre_opp, warmup_steps=warmup, **common),
+        PhaseConfig(kind="joint", env_steps=joint, ego_round_period=ego_round_period, **common),
+    )
+
+
+def preset(scenario: str, game: str = "deception", budget: str = "full", *,
+           seed: int = 0) -> TrainConfig:
+    """The configuration of a bundled checkpoint (``budget="full"``) or of a smoke test.
+
+    crossing-18d / full: the authors' phases scaled to this CPU (see docs/isaacs.md for the
+    measured throughput that sets the step counts); crossing-5d / full: a shorter schedule.
+    """
+    if budget not in PRESET_NAMES:
+        raise ValueError(f"budget: expected one of {PRESET_NAMES}, got {budget!r}")
+    if scenario == "crossing-18d":
+        dists = (("training", 0.5), ("demo", 0.5))
+        game_cfg = GameConfig(scenario=scenario, game=game, distributions=dists,
+                              timeout_steps=200)
+        # the belief-less robust game (7D) is the baseline: a shorter joint phase
+        joint = 3_000_000 if game == "deception" else 1_200_000
+        pre = 600_000 if game == "deception" else 300_000
+        phases = _phases(pre, pre, joint, per_round=2000, updates=200,
+                         warmup=50_000, min_replay=50_000)
+        board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=200)
+    elif scenario == "crossing-5d":
+        game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150)
+        phases = _phases(300_000, 300_000, 1_200_000, per_round=2000, updates=200,
+                         warmup=20_000, min_replay=20_000)
+        board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=150)
+    else:
+        raise ValueError(f"scenario: expected 'crossing-18d' or 'crossing-5d', got {scenario!r}")
+    cfg = TrainConfig(game=game_cfg, phases=phases, leaderboard=board, num_envs=64,
+                      replay_capacity=300_000, seed=seed,
+                      sac=SACConfig(gamma=0.99, critic_lr=3e-4, actor_lr=1e-4))
+    if budget == "smoke":
+        small = _phases(1000, 1000, 2000, per_round=200, updates=10, warmup=200, min_replay=256)
+        cfg = dataclasses.replace(
+            cfg, phases=small, num_envs=8, replay_capacity=10_000,
+            leaderboard=LeaderboardConfig(check_every_rounds=5, eval_states=16, eval_steps=20,
+                                          keep_opponents=3, keep_egos=3))
+    return cfg
+
+
+# --- (de)serialisation ------------------------------------------------------------------------
+
+def config_to_dict(cfg: TrainConfig) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def _tuples(value):
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    return value
+
+
+def config_from_dict(data: dict) -> TrainConfig:
+    """Inverse of ``config_to_dict`` (JSON lists become tuples)."""
+    if isinstance(data, str):
+        data = json.loads(data)
+    d = dict(data)
+    game = GameConfig(**{k: _tuples(v) for k, v in d.pop("game").items()})
+    phases = tuple(PhaseConfig(**p) for p in d.pop("phases"))
+    network = NetworkConfig(**{k: _tuples(v) for k, v in d.pop("network").items()})
+    sac = SACConfig(**d.pop("sac"))
+    board = LeaderboardConfig(**d.pop("leaderboard"))
+    return TrainConfig(game=game, phases=phases, network=network, sac=sac, leaderboard=board, **d)

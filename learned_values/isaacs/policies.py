@@ -1,0 +1,249 @@
+"""Loaded networks as the shield's value function, fallback policy and adversary, and as the
+ego policies and opponents of the paper's comparison.
+
+``LearnedGame(artifact, scenario)`` implements, batched on ``games.JointState`` with numpy float64
+at the boundary (numpy inference, no torch on the hot path):
+
+* ``value(z) = min_i Q_i(o, pi_e(o), pi_o(o))`` and ``q_value(z, u_e) = min_i Q_i(o, u_e, pi_o(o))``
+  with ``o`` the network observation of z (>= 0 safe; the twins' minimum is the pessimistic
+  estimate for the ego), ``q_value_and_gradient`` (dQ/du_e by hand-written back-propagation);
+* ``control(z) = pi_e(o)`` (deterministic mean: the fallback / Deception Game policy);
+* ``action(z, u_e) = pi_o(o)``: the imagined adversary's *raw* action in the opponent's physical
+  box (the authors' opponent does not see u_e); the joint dynamics project it onto the inferred
+  bound when the opponent is modelled.
+
+The paper's baselines reuse these networks (``authors_code_facts.md`` section 5):
+
+* MAP: the belief policy on a belief made one-hot at the most likely hypothesis of each family;
+* contingency: in each family, the hypotheses at or below their threshold are dropped and the
+  rest renormalised when at least ``min_pruned`` of them are (type: 1; goal: 5, the authors'
+  "more than 4"); if any family was pruned the belief policy runs on that belief, otherwise the
+  robust (belief-less) policy drives;
+* robust: the policy of the belief-less game on the physical state.
+
+Bundled checkpoints live in ``learned_values/data/isaacs/<scenario>-<game>.safetensors``;
+``load("crossing-18d/deception-game")`` returns the ``LearnedGame``.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from games.joint import JointState
+from games.scenario import Scenario
+
+from .checkpoint import Artifact, load_artifact
+from .vec_env import observe
+
+__all__ = ["LearnedGame", "load", "bundled_path", "available", "map_belief",
+           "contingency_belief", "LearnedEgo", "ContingencyEgo", "LearnedOpponent",
+           "GAME_ALIASES"]
+
+DATA = Path(__file__).resolve().parent.parent / "data" / "isaacs"
+GAME_ALIASES = {"deception-game": "deception", "deception": "deception", "robust": "robust"}
+
+
+def bundled_path(scenario: str, game: str) -> Path:
+    return DATA / f"{scenario}-{GAME_ALIASES.get(game, game)}.safetensors"
+
+
+def available() -> tuple[str, ...]:
+    """Names ``scenario/game`` of the bundled checkpoints."""
+    out = []
+    for p in sorted(DATA.glob("*.safetensors")):
+        stem = p.stem
+        for game in ("deception", "robust"):
+            if stem.endswith("-" + game):
+                label = "deception-game" if game == "deception" else game
+                out.append(f"{stem[:-len(game) - 1]}/{label}")
+    return tuple(out)
+
+
+class LearnedGame:
+    """A trained game's networks on one scenario (see the module docstring)."""
+
+    def __init__(self, artifact: Artifact, scenario: Scenario):
+        self.artifact, self.scenario = artifact, scenario
+        self.game = artifact.game
+        self._ego, self._opp, self._critic = (artifact.ego_np, artifact.opponent_np,
+                                              artifact.critic_np)
+        ego, opp = scenario.dynamics.ego, scenario.dynamics.opponent
+        self._ego_box = (ego.control_lower, ego.control_upper)
+        self._opp_box = (opp.control_lower, opp.control_upper)
+
+    @property
+    def metadata(self) -> dict:
+        return self.artifact.metadata
+
+    def observation(self, z: JointState) -> np.ndarray:
+        return observe(self.scenario, self.game, z)
+
+    def _obs(self, z: JointState) -> np.ndarray:
+        obs = np.asarray(self.observation(z), dtype=np.float64)
+        if obs.ndim != 2:
+            raise ValueError(f"z: expected a batch of states (N, n), got observation shape "
+                             f"{obs.shape}")
+        return obs
+
+    def _controls(self, u_e, n: int) -> np.ndarray:
+        u = np.asarray(u_e, dtype=np.float64)
+        m = self._ego_box[0].size
+        if u.shape != (n, m):
+            raise ValueError(f"ego_control: expected shape {(n, m)}, got {u.shape}")
+        return u
+
+    # --- policies -----------------------------------------------------------------------------
+    def control(self, z: JointState) -> np.ndarray:
+        return np.clip(self._ego(self._obs(z)), *self._ego_box)
+
+    def action(self, z: JointState, ego_control: np.ndarray | None = None) -> np.ndarray:
+        return np.clip(self._opp(self._obs(z)), *self._opp_box)
+
+    # --- values -------------------------------------------------------------------------------
+    def value(self, z: JointState) -> np.ndarray:
+        obs = self._obs(z)
+        u_e = np.clip(self._ego(obs), *self._ego_box)
+        u_o = np.clip(self._opp(obs), *self._opp_box)
+        return self._critic.q(obs, u_e, u_o)
+
+    def q_value(self, z: JointState, ego_control: np.ndarray) -> np.ndarray:
+        obs = self._obs(z)
+        u_e = self._controls(ego_control, obs.shape[0])
+        return self._critic.q(obs, u_e, np.clip(self._opp(obs), *self._opp_box))
+
+    def q_value_and_gradient(self, z: JointState, ego_control: np.ndarray):
+        obs = self._obs(z)
+        u_e = self._controls(ego_control, obs.shape[0])
+        return self._critic.q_and_input_gradient(obs, u_e, np.clip(self._opp(obs),
+                                                                   *self._opp_box))
+
+
+@functools.lru_cache(maxsize=16)
+def _load_cached(path: str, scenario_name: str) -> LearnedGame:
+    import games
+
+    scenario = games.scenario(scenario_name)
+    return LearnedGame(load_artifact(path, scenario), scenario)
+
+
+def load(name: str, scenario: Scenario | None = None) -> LearnedGame:
+    """A bundled trained game by name ``"<scenario>/<game>"`` (game: ``deception-game`` or
+    ``robust``), or a checkpoint path with the scenario it is for."""
+    path = Path(name)
+    if path.suffix == ".safetensors":
+        if scenario is None:
+            raise ValueError("load(path): expected the scenario the checkpoint is for, got None")
+        return LearnedGame(load_artifact(path, scenario), scenario)
+    if name.count("/") != 1:
+        raise ValueError(f"name: expected '<scenario>/<game>', got {name!r}")
+    scen, game = name.split("/")
+    if game not in GAME_ALIASES:
+        raise ValueError(f"game: expected one of {sorted(GAME_ALIASES)}, got {game!r}")
+    file = bundled_path(scen, game)
+    if not file.exists():
+        raise ValueError(f"no bundled checkpoint {name!r}: expected one of {list(available())}")
+    if scenario is not None:
+        if scenario.name != scen:
+            raise ValueError(f"scenario: expected {scen!r}, got {scenario.name!r}")
+        return LearnedGame(load_artifact(file, scenario), scenario)
+    return _load_cached(str(file), scen)
+
+
+# --- modified beliefs (facts section 5) ----------------------------------------------------------
+
+def map_belief(scenario: Scenario, belief: np.ndarray) -> np.ndarray:
+    """Each family's marginal made one-hot at its most likely hypothesis."""
+    belief = np.asarray(belief, dtype=np.float64)
+    out = np.zeros_like(belief)
+    for sl in scenario.hypotheses.slices():
+        part = belief[..., sl]
+        idx = np.argmax(part, axis=-1)
+        np.put_along_axis(out[..., sl], idx[..., None], 1.0, axis=-1)
+    return out
+
+
+def _default_min_pruned(size: int) -> int:
+    return 1 if size <= 2 else 5
+
+
+def contingency_belief(scenario: Scenario, belief: np.ndarray,
+                       min_pruned: tuple[int, ...] | None = None):
+    """``(belief', pruned)``: per family, drop the hypotheses at or below the threshold and
+    renormalise when at least ``min_pruned[f]`` are (and one survives); ``pruned (...)`` is True
+    where any family was pruned."""
+    belief = np.array(belief, dtype=np.float64, copy=True)
+    fams = scenario.hypotheses.families
+    if min_pruned is None:
+        min_pruned = tuple(_default_min_pruned(f.size) for f in fams)
+    if len(min_pruned) != len(fams):
+        raise ValueError(f"min_pruned: expected {len(fams)} values, got {len(min_pruned)}")
+    pruned_any = np.zeros(belief.shape[:-1], dtype=bool)
+    for fam, sl, k in zip(fams, scenario.hypotheses.slices(), min_pruned, strict=True):
+        part = belief[..., sl]
+        low = part <= fam.threshold
+        fire = (low.sum(axis=-1) >= k) & ~low.all(axis=-1)
+        kept = np.where(low, 0.0, part)
+        kept = kept / np.maximum(kept.sum(axis=-1, keepdims=True), 1e-300)
+        belief[..., sl] = np.where(fire[..., None], kept, part)
+        pruned_any |= fire
+    return belief, pruned_any
+
+
+# --- ego policies and opponents for games.simulate ----------------------------------------------
+
+@dataclass
+class LearnedEgo:
+    """An ``EgoPolicy`` driving a learned policy, optionally on a modified belief ("map")."""
+
+    game: LearnedGame
+    belief: str = "true"  # "true" or "map"
+
+    def __post_init__(self):
+        if self.belief not in ("true", "map"):
+            raise ValueError(f"belief: expected 'true' or 'map', got {self.belief!r}")
+
+    def reset(self, scenario, initial, trials, seed) -> None:
+        pass
+
+    def act(self, z: JointState, step: int) -> np.ndarray:
+        if self.belief == "map":
+            z = JointState(z.physical, map_belief(self.game.scenario, z.belief))
+        return self.game.control(z)
+
+
+@dataclass
+class ContingencyEgo:
+    """Belief policy on the pruned belief where a family was pruned, else the robust policy."""
+
+    belief_game: LearnedGame
+    robust_game: LearnedGame
+    min_pruned: tuple[int, ...] | None = None
+
+    def reset(self, scenario, initial, trials, seed) -> None:
+        pass
+
+    def act(self, z: JointState, step: int) -> np.ndarray:
+        b, pruned = contingency_belief(self.belief_game.scenario, z.belief, self.min_pruned)
+        u = self.robust_game.control(z)
+        if np.any(pruned):
+            u_b = self.belief_game.control(JointState(z.physical, b))
+            u = np.where(pruned[:, None], u_b, u)
+        return u
+
+
+@dataclass
+class LearnedOpponent:
+    """An ``Opponent`` playing a learned adversary (deterministic mean, as the authors)."""
+
+    game: LearnedGame
+    projected: bool = True
+
+    def reset(self, scenario, initial, trials, seed) -> None:
+        pass
+
+    def act(self, z: JointState, ego_control: np.ndarray, step: int) -> np.ndarray:
+        return self.game.action(z, ego_control)

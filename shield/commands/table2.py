@@ -1,0 +1,109 @@
+"""``dgshield table2``: the paper's Table 2 (crossing-18d, learned policies) on seeded trials.
+
+Ego policies (rows of the JSON, ``ego``): ``map``, ``contingency``, ``robust``, ``deception-game``
+(the learned ISAACS policies, as the paper), ``mpc`` (the MPC planner unshielded) and
+``mpc+deception-game`` (the MPC shielded by the learned Deception Game value; rollout monitor,
+20 steps, switch: the configuration that protected a nominal controller in the anchor
+measurements). Opponents (``opponent``): ``belief-adversary`` (learned, projected onto the inferred
+bound: modelled), ``belief-adversary-unmodeled`` (the same, unprojected), ``physical-adversary``
+(the learned non-belief adversary of the robust game) and ``noisily-rational``.
+
+Every cell runs the same ``--trials`` starts of the demo distribution (seeded), 10 s time limit.
+The printed table shows failure rate (incompletion rate) and completion time mean +- std; the JSON
+rows are those of ``dgshield compare``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from games import scenario as make_scenario
+
+from ..evaluation import compare
+from ..registry import ego_names
+
+NAME = "table2"
+HELP = "reproduce the paper's Table 2 on crossing-18d with the bundled learned policies"
+DESCRIPTION = __doc__
+
+EGOS = ("map", "contingency", "robust", "deception-game", "mpc", "mpc+deception-game")
+OPPONENTS = ("belief-adversary", "belief-adversary-unmodeled", "physical-adversary",
+             "noisily-rational")
+
+
+def _subset(text: str | None, allowed: tuple[str, ...], what: str) -> list[str]:
+    if text is None:
+        return list(allowed)
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in allowed]
+    if bad or not names:
+        raise ValueError(f"{what}: expected a comma-separated subset of {list(allowed)}, got "
+                         f"{text!r}")
+    return names
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
+    parser.add_argument("--egos", default=None, help="subset of " + ", ".join(EGOS))
+    parser.add_argument("--opponents", default=None, help="subset of " + ", ".join(OPPONENTS))
+    parser.add_argument("--distribution", default="demo",
+                        help="initial-state distribution (default demo, as facts 9.2)")
+    parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
+    parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def format_table2(rows, egos, opponents) -> str:
+    cells = {(r.ego, r.opponent): r for r in rows}
+    width = 22
+    head = f"{'opponent':<28}" + "".join(f"{e:>{width}}" for e in egos)
+    lines = ["failure rate (incompletion rate)", head, "-" * len(head)]
+    for o in opponents:
+        line = f"{o:<28}"
+        for e in egos:
+            r = cells.get((e, o))
+            text = "-" if r is None else (f"{100 * r.failure_rate:.1f}% "
+                                          f"({100 * r.incompletion_rate:.1f}%)")
+            line += f"{text:>{width}}"
+        lines.append(line)
+    lines += ["", "completion time (s), mean +- std over completed trials", head, "-" * len(head)]
+    for o in opponents:
+        line = f"{o:<28}"
+        for e in egos:
+            r = cells.get((e, o))
+            if r is None or math.isnan(r.completion_time_mean):
+                text = "-"
+            elif math.isnan(r.completion_time_std):
+                text = f"{r.completion_time_mean:.2f}"
+            else:
+                text = f"{r.completion_time_mean:.2f} +- {r.completion_time_std:.2f}"
+            line += f"{text:>{width}}"
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from ..core import ShieldConfig
+
+    scenario = make_scenario("crossing-18d")
+    egos = _subset(args.egos, EGOS, "egos")
+    opponents = _subset(args.opponents, OPPONENTS, "opponents")
+    known = set(ego_names())
+    missing = [e for e in egos if e.split("+")[0] not in known]
+    if missing:
+        print(f"skipping {missing}: ego {sorted({e.split('+')[0] for e in missing})} is not "
+              f"registered")
+        egos = [e for e in egos if e not in missing]
+    config = ShieldConfig(mode="switch", monitor="rollout", horizon=20)
+    rows, _ = compare(scenario, egos, opponents, trials=args.trials, seed=args.seed,
+                      distribution=args.distribution, progress=not args.no_progress,
+                      workers=args.workers, shield_config=config)
+    print(format_table2(rows, egos, opponents))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        with open(args.json, "w") as fh:
+            json.dump([r.as_dict() for r in rows], fh, indent=2)
+    return 0

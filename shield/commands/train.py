@@ -1,0 +1,74 @@
+"""``dgshield train``: train a game with the bundled ISAACS trainer (resumable, seeded).
+
+Writes to ``--out``: ``model.safetensors`` (the selected ego, opponent and critic with checked
+metadata), ``log.jsonl`` (every round's losses, entropies and temperatures, every leaderboard
+check's safe rates), ``resume.pt`` (everything needed to continue; rerunning the same command on
+the same directory resumes from it) and ``tensorboard/`` when tensorboard is installed.
+``--bundle`` copies the result to the package data under the name ``learned_values.load`` uses.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from games import scenario as make_scenario
+
+NAME = "train"
+HELP = "train a value function and policies with the ISAACS trainer"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--scenario", required=True, help="crossing-18d or crossing-5d")
+    parser.add_argument("--game", default="deception", choices=("deception", "robust"),
+                        help="deception: belief-space game, opponent projected onto the inferred "
+                             "bound; robust: physical state only, full opponent box")
+    parser.add_argument("--out", required=True, help="output directory (resumed if it exists)")
+    parser.add_argument("--budget", default="full", choices=("full", "smoke"),
+                        help="preset schedule (default full; smoke: a few thousand steps)")
+    parser.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--stop-after-rounds", type=int, default=None,
+                        help="stop (saving the resume state) after this many rounds")
+    parser.add_argument("--bundle", action="store_true",
+                        help="copy the trained checkpoint into learned_values/data/isaacs/")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard scalars")
+
+
+def run(args) -> int:
+    import dataclasses
+
+    from learned_values.isaacs import Trainer, preset
+    from learned_values.isaacs.policies import bundled_path
+
+    scenario = make_scenario(args.scenario)
+    cfg = dataclasses.replace(preset(args.scenario, args.game, args.budget, seed=args.seed),
+                              torch_threads=args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+    trainer = Trainer(scenario, cfg, out, progress=not args.no_progress,
+                      tensorboard=not args.no_tensorboard)
+    result = trainer.run(stop_after_rounds=args.stop_after_rounds)
+    if result is None:
+        print(f"stopped after {args.stop_after_rounds} rounds at {trainer.env_steps} env steps; "
+              f"rerun the same command to resume")
+        return 0
+    summary = {"artifact": str(result.artifact), "env_steps": result.env_steps,
+               "critic_steps": result.critic_steps, "ego_steps": result.ego_steps,
+               "opponent_steps": result.opponent_steps, "wall_time_s": round(result.wall_time_s, 1),
+               "env_steps_per_s": round(result.env_steps / max(result.wall_time_s, 1e-9), 1),
+               "critic_steps_per_s": round(result.critic_steps / max(result.wall_time_s, 1e-9), 1),
+               "ego_worst_safe": result.selection["ego_worst_safe"],
+               "ego_mean_safe": result.selection["ego_mean_safe"],
+               "opponent_mean_safe": result.selection["opponent_mean_safe"]}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps(summary, indent=2))
+    if args.bundle:
+        target = bundled_path(args.scenario, args.game)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(result.artifact, target)
+        print(f"bundled as {target}")
+    return 0

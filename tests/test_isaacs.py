@@ -1,0 +1,415 @@
+"""ISAACS trainer parts: configs, networks (numpy == torch, hand gradient), replay, the lock-step
+environment (each of the authors' bugs fixed on purpose), the Bellman target, the checkpoint
+metadata checks, the baselines' modified beliefs and the loaded policies' protocols."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+import games
+from games.joint import JointDynamics, JointState
+from learned_values.isaacs import checkpoint, config
+from learned_values.isaacs.networks import GaussianActor, Normalizer, TwinCritic, numpy_actor
+from learned_values.isaacs.networks import numpy_critic
+from learned_values.isaacs.policies import (
+    ContingencyEgo,
+    LearnedGame,
+    contingency_belief,
+    map_belief,
+)
+from learned_values.isaacs.replay import Batch, ReplayBuffer
+from learned_values.isaacs.trainer import Learner, Trainer, normalizer_from_starts
+from learned_values.isaacs.vec_env import VecEnv, observe, sample_starts
+
+
+def tiny_config(scenario: str = "crossing-18d", game: str = "deception", **over):
+    cfg = config.preset(scenario, game, "smoke")
+    net = config.NetworkConfig(actor_hidden=(16, 16), critic_hidden=(16, 16))
+    return dataclasses.replace(cfg, network=net, **over)
+
+
+# --- configs -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: config.SACConfig(gamma=1.0), "gamma"),
+    (lambda: config.SACConfig(tau=0.0), "tau"),
+    (lambda: config.SACConfig(batch_size=0), "batch_size"),
+    (lambda: config.SACConfig(critic_lr=0.0), "critic_lr"),
+    (lambda: config.SACConfig(grad_clip=-1.0), "grad_clip"),
+    (lambda: config.NetworkConfig(actor_hidden=()), "actor_hidden"),
+    (lambda: config.NetworkConfig(log_std_bounds=(1.0, -1.0)), "log_std_bounds"),
+    (lambda: config.PhaseConfig(kind="warmup", env_steps=1), "kind"),
+    (lambda: config.PhaseConfig(kind="joint", env_steps=-1), "env_steps"),
+    (lambda: config.PhaseConfig(kind="joint", env_steps=1, actor_period=0), "actor_period"),
+    (lambda: config.GameConfig(scenario="crossing-18d", game="map"), "game"),
+    (lambda: config.GameConfig(scenario="crossing-18d", timeout_steps=0), "timeout_steps"),
+    (lambda: config.GameConfig(scenario="crossing-18d", distributions=(("demo", 0.0),)),
+     "weights"),
+    (lambda: config.LeaderboardConfig(eval_states=0), "eval_states"),
+    (lambda: dataclasses.replace(tiny_config(), phases=()), "phases"),
+    (lambda: dataclasses.replace(tiny_config(), replay_capacity=4), "replay_capacity"),
+    (lambda: config.preset("crossing-99d"), "scenario"),
+    (lambda: config.preset("crossing-18d", budget="huge"), "budget"),
+])
+def test_config_validation(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_config_round_trip_through_json():
+    import json
+
+    cfg = config.preset("crossing-18d", "robust", "full", seed=3)
+    back = config.config_from_dict(json.loads(json.dumps(config.config_to_dict(cfg))))
+    assert back == cfg
+
+
+# --- networks -------------------------------------------------------------------------------------
+
+def _nets(obs_dim=5, seed=0):
+    torch.manual_seed(seed)
+    norm = Normalizer(np.linspace(-1, 1, obs_dim), np.full(obs_dim, 2.0))
+    actor = GaussianActor(obs_dim, [-6.0, -2.5], [4.0, 2.5], (32, 32), norm)
+    critic = TwinCritic(obs_dim, ([-6.0, -2.5], [4.0, 2.5]), ([-0.75, -8.0], [0.75, 2.0]),
+                        (32, 32), norm, generator=torch.Generator().manual_seed(seed))
+    return actor, critic
+
+
+def test_twin_critics_are_initialised_independently_and_stay_apart():
+    _, critic = _nets()
+    for w in critic.weights:
+        assert not torch.equal(w[0], w[1])
+    opt = torch.optim.AdamW(critic.parameters(), lr=1e-2)
+    obs, u_e, u_o = torch.randn(64, 5), torch.zeros(64, 2), torch.zeros(64, 2)
+    for _ in range(5):
+        loss = ((critic(obs, u_e, u_o) - 1.0) ** 2).sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    q = critic(obs, u_e, u_o)
+    assert not torch.allclose(q[0], q[1])
+
+
+def test_actor_samples_lie_in_the_box_and_log_prob_is_finite():
+    actor, _ = _nets()
+    obs = torch.randn(500, 5) * 50
+    a, logp = actor.sample(obs)
+    assert torch.all(a[:, 0] >= -6) and torch.all(a[:, 0] <= 4)
+    assert torch.all(a[:, 1].abs() <= 2.5)
+    assert torch.all(torch.isfinite(logp))
+
+
+def test_tanh_gaussian_log_prob_matches_change_of_variables():
+    """1-D check: density of a = mid + half tanh(x), x ~ N(mu, sigma), by the Jacobian."""
+    actor, _ = _nets()
+    obs = torch.randn(3, 5)
+    torch.manual_seed(1)
+    a, logp = actor.sample(obs)
+    mu, log_std = actor._head(obs)
+    pre = torch.atanh(((a - actor.mid) / actor.half_range).clamp(-1 + 1e-6, 1 - 1e-6))
+    normal = torch.distributions.Normal(mu, log_std.exp())
+    expected = (normal.log_prob(pre) - torch.log(actor.half_range * (1 - torch.tanh(pre) ** 2))
+                ).sum(-1)
+    assert torch.allclose(logp, expected, atol=1e-3)
+
+
+def test_numpy_inference_equals_torch():
+    actor, critic = _nets()
+    obs = np.random.default_rng(0).standard_normal((7, 5))
+    u_e = np.random.default_rng(1).uniform([-6, -2.5], [4, 2.5], (7, 2))
+    u_o = np.random.default_rng(2).uniform([-0.75, -8], [0.75, 2], (7, 2))
+    t = lambda a: torch.from_numpy(a.astype(np.float32))  # noqa: E731
+    with torch.no_grad():
+        ref_a = actor.deterministic(t(obs)).numpy()
+        ref_q = critic(t(obs), t(u_e), t(u_o)).numpy()
+    np.testing.assert_allclose(numpy_actor(actor)(obs), ref_a, atol=1e-5)
+    np.testing.assert_allclose(numpy_critic(critic).twins(obs, u_e, u_o), ref_q, atol=1e-5)
+
+
+def test_hand_gradient_equals_finite_differences():
+    _, critic = _nets()
+    npc = numpy_critic(critic)
+    rng = np.random.default_rng(3)
+    obs = rng.standard_normal((6, 5))
+    u_e = rng.uniform([-6, -2.5], [4, 2.5], (6, 2))
+    u_o = rng.uniform([-0.75, -8], [0.75, 2], (6, 2))
+    q, grad = npc.q_and_input_gradient(obs, u_e, u_o)
+    np.testing.assert_allclose(q, npc.q(obs, u_e, u_o))
+    h = 1e-6
+    for k in range(2):
+        du = np.zeros(2)
+        du[k] = h
+        fd = (npc.q(obs, u_e + du, u_o) - npc.q(obs, u_e - du, u_o)) / (2 * h)
+        np.testing.assert_allclose(grad[:, k], fd, atol=1e-5)
+
+
+# --- replay ---------------------------------------------------------------------------------------
+
+def test_replay_is_fifo_and_samples_stored_rows():
+    buf = ReplayBuffer(5, 1, 1, 1)
+    for i in range(7):
+        buf.add(np.array([[i]]), np.array([[i]]), np.array([[i]]), np.array([i]),
+                np.array([[i]]), np.array([0]))
+    assert len(buf) == 5
+    assert sorted(buf.obs[:, 0].tolist()) == [2, 3, 4, 5, 6]
+    batch = buf.sample(np.random.default_rng(0), 50)
+    assert set(batch.obs[:, 0].tolist()) <= {2, 3, 4, 5, 6}
+    assert torch.equal(batch.obs, batch.margin_next[:, None])
+    with pytest.raises(ValueError, match="at most"):
+        buf.add(*(np.zeros((6, 1)),) * 3, np.zeros(6), np.zeros((6, 1)), np.zeros(6))
+
+
+# --- environment (authors' bugs fixed) -----------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class _CountingUpdater:
+    inner: object
+    calls: list
+
+    @property
+    def space(self):
+        return self.inner.space
+
+    def update(self, belief, state, action):
+        self.calls.append(state.shape[0])
+        return self.inner.update(belief, state, action)
+
+
+def test_belief_updated_once_per_step_even_when_bounds_split_the_step(crossing18d):
+    calls: list = []
+    game = crossing18d.game
+    spy = dataclasses.replace(crossing18d, game=JointDynamics(game.physical, game.space,
+                                                              _CountingUpdater(game.updater,
+                                                                               calls)))
+    env = VecEnv(spy, config.GameConfig(scenario="crossing-18d"), 8, seed=0)
+    u_e = np.tile([4.0, 2.5], (8, 1))  # hits the steering bound within the step: a split step
+    for _ in range(3):
+        env.step(u_e, np.zeros((8, 2)))
+    assert calls == [8, 8, 8]
+
+
+def test_deception_game_projects_and_robust_game_does_not(crossing18d):
+    u_o = np.tile([0.75, -8.0], (16, 1))  # fastest segway move
+    for name, projected in (("deception", True), ("robust", False)):
+        env = VecEnv(crossing18d, config.GameConfig(scenario="crossing-18d", game=name), 16, 1)
+        z = env.z.copy()
+        bound = crossing18d.hypotheses.inferred_bound(z.physical, z.belief)
+        res = env.step(np.zeros((16, 2)), u_o)
+        moved = (res.obs_next[:, 5:7] - z.physical[:, 5:7]) / crossing18d.dt
+        want = bound.project(u_o) if projected else u_o
+        np.testing.assert_allclose(moved, want, atol=1e-9)
+        if projected:
+            assert np.all(bound.contains(moved, tol=1e-7))
+
+
+def test_timeouts_are_truncations_not_terminal(crossing5d):
+    env = VecEnv(crossing5d, config.GameConfig(scenario="crossing-5d", timeout_steps=1), 32, 0)
+    res = env.step(np.zeros((32, 2)), np.zeros((32, 1)))
+    assert np.all(res.terminal == (res.failed | res.completed))
+    assert np.all(res.truncated == ~res.terminal)
+    assert res.truncated.any()
+    assert np.all(env.steps == 0)  # everything was reset
+
+
+def test_starts_are_safe_and_follow_the_mixture(crossing18d):
+    rng = np.random.default_rng(0)
+    z = sample_starts(crossing18d, (("demo", 1.0), ("notebook", 1.0)), rng, 400)
+    assert np.all(crossing18d.margins.failure(z.physical) >= 0)
+    notebook = np.all(z.physical == [24.0, 4.0, 12.0, 0.0, 0.0, 82.5, 19.0], axis=1)
+    assert 120 < notebook.sum() < 280
+
+
+def test_opponent_warmup_samples_the_opponent_box(crossing18d):
+    cfg = tiny_config()
+    learner_cfg = cfg
+    trainer = _trainer(crossing18d, learner_cfg)
+    phase = learner_cfg.phases[1]
+    assert phase.kind == "pretrain-opponent" and phase.warmup_steps > 0
+    samples = np.concatenate([trainer._actions(phase)[1] for _ in range(200)])
+    lo, hi = crossing18d.dynamics.opponent.control_lower, crossing18d.dynamics.opponent.control_upper
+    assert np.all(samples >= lo) and np.all(samples <= hi)
+    assert samples[:, 1].min() < -7.0 and samples[:, 1].max() > 1.0  # beyond the ego's box
+    assert samples[:, 0].min() > -0.76
+
+
+def _trainer(scenario, cfg, tmp=None):
+    import tempfile
+
+    out = tmp if tmp is not None else tempfile.mkdtemp()
+    return Trainer(scenario, cfg, out, progress=False, tensorboard=False)
+
+
+# --- Bellman target ------------------------------------------------------------------------------
+
+def _learner(scenario, cfg):
+    return Learner(scenario, cfg, *normalizer_from_starts(scenario, cfg, 500))
+
+
+def test_bellman_target_terminal_bootstrap_and_cap(crossing5d):
+    cfg = tiny_config("crossing-5d")
+    lrn = _learner(crossing5d, cfg)
+    gamma = cfg.sac.gamma
+    with torch.no_grad():  # make the target critic a constant c (zero weights, last bias c)
+        for w, b in zip(lrn.critic_target.weights, lrn.critic_target.biases, strict=True):
+            w.zero_()
+            b.zero_()
+        lrn.critic_target.biases[-1].fill_(0.5)
+    g = torch.tensor([1.0, 0.2, -0.3, 1.0])
+    terminal = torch.tensor([0.0, 0.0, 1.0, 1.0])
+    obs = torch.zeros(4, 5)
+    batch = Batch(obs, torch.zeros(4, 2), torch.zeros(4, 1), g, obs, terminal)
+    y = lrn.bellman_target(batch)
+    expected = torch.tensor([(1 - gamma) * 1.0 + gamma * 0.5,  # bootstrapped, Q' < g'
+                             (1 - gamma) * 0.2 + gamma * 0.2,  # capped by g' < Q'
+                             -0.3, 1.0])  # terminal: g'
+    assert torch.allclose(y, expected, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_critic_converges_to_a_constant_margin(crossing5d):
+    """Analytic fixed point: with g' = c on every (non-terminal) transition, Q = c."""
+    cfg = dataclasses.replace(tiny_config("crossing-5d"),
+                              sac=config.SACConfig(gamma=0.5, critic_lr=1e-3, tau=0.2,
+                                                   weight_decay=0.0,
+                                                   target_period=1))
+    torch.manual_seed(0)
+    lrn = _learner(crossing5d, cfg)
+    rng = np.random.default_rng(0)
+    n = 512
+    obs = torch.from_numpy(rng.uniform(-1, 1, (n, 5)).astype(np.float32)) * 10 + 50
+    u_e = torch.from_numpy(rng.uniform([-6, -2], [4, 2], (n, 2)).astype(np.float32))
+    u_o = torch.from_numpy(rng.uniform(-8, 2, (n, 1)).astype(np.float32))
+    batch = Batch(obs, u_e, u_o, torch.full((n,), 0.7), obs, torch.zeros(n))
+    for _ in range(1000):
+        lrn.critic_step(batch)
+    q = lrn.critic(obs, batch.u_ego, batch.u_opponent).detach()
+    assert abs(float(q.mean()) - 0.7) < 0.02
+    assert float((q - 0.7).abs().max()) < 0.15
+
+
+# --- checkpoints ----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def tiny_artifact(tmp_path_factory):
+    scenario = games.scenario("crossing-18d")
+    cfg = tiny_config()
+    lrn = _learner(scenario, cfg)
+    path = tmp_path_factory.mktemp("ckpt") / "m.safetensors"
+    checkpoint.save_artifact(path, scenario, cfg, lrn.ego, lrn.opponent, lrn.critic,
+                             steps={"env_steps": 0})
+    return path, lrn
+
+
+def test_checkpoint_round_trip(tiny_artifact, crossing18d):
+    path, lrn = tiny_artifact
+    art = checkpoint.load_artifact(path, crossing18d)
+    z = crossing18d.sample_initial(0, range(5))
+    obs = torch.from_numpy(observe(crossing18d, "deception", z).astype(np.float32))
+    with torch.no_grad():
+        assert torch.equal(art.ego.deterministic(obs), lrn.ego.deterministic(obs))
+        u = art.ego.deterministic(obs)
+        assert torch.equal(art.critic(obs, u, u), lrn.critic(obs, u, u))
+    meta = art.metadata
+    assert meta["scenario"] == "crossing-18d" and meta["game"] == "deception"
+    assert meta["thresholds"] == {"type": 0.2, "goal": 0.05}
+    assert meta["observation_names"] == list(crossing18d.observation_names)
+    assert set(meta["versions"]) >= {"torch", "numpy", "safetensors", "python"}
+    assert art.config == tiny_config()
+
+
+@pytest.mark.parametrize("scenario, game, match", [
+    (lambda: games.scenario("crossing-5d"), None, "scenario"),
+    (lambda: games.scenarios.crossing18d.make(type_threshold=0.3), None, "thresholds"),
+    (lambda: games.scenario("crossing-18d"), "robust", "game"),
+])
+def test_checkpoint_refuses_mismatches(tiny_artifact, scenario, game, match):
+    path, _ = tiny_artifact
+    with pytest.raises(ValueError, match=match):
+        checkpoint.load_artifact(path, scenario(), game=game)
+
+
+def test_checkpoint_refuses_foreign_files(tmp_path, crossing18d):
+    from safetensors.torch import save_file
+
+    path = tmp_path / "x.safetensors"
+    save_file({"a": torch.zeros(1)}, str(path), metadata={"format": "other"})
+    with pytest.raises(ValueError, match="format"):
+        checkpoint.load_artifact(path, crossing18d)
+    with pytest.raises(FileNotFoundError):
+        checkpoint.load_artifact(tmp_path / "missing.safetensors", crossing18d)
+
+
+# --- policies -------------------------------------------------------------------------------------
+
+def test_learned_game_implements_the_shield_protocols(tiny_artifact, crossing18d):
+    from shield.protocols import Adversary, DifferentiableValue, FallbackPolicy, ValueFunction
+
+    path, _ = tiny_artifact
+    lg = LearnedGame(checkpoint.load_artifact(path, crossing18d), crossing18d)
+    for proto in (ValueFunction, DifferentiableValue, FallbackPolicy, Adversary):
+        assert isinstance(lg, proto)
+    z = crossing18d.sample_initial(0, range(4))
+    u = lg.control(z)
+    assert u.shape == (4, 2) and u.dtype == np.float64
+    np.testing.assert_allclose(lg.value(z), lg.q_value(z, u))
+    q, grad = lg.q_value_and_gradient(z, u)
+    np.testing.assert_allclose(q, lg.q_value(z, u))
+    assert grad.shape == (4, 2)
+    a = lg.action(z, u)
+    opp = crossing18d.dynamics.opponent
+    assert np.all(a >= opp.control_lower) and np.all(a <= opp.control_upper)
+    with pytest.raises(ValueError, match="ego_control"):
+        lg.q_value(z, u[:2])
+
+
+def test_map_belief_is_one_hot_at_the_argmax(crossing18d):
+    b = np.concatenate([[0.3, 0.7], np.full(9, 0.05)])
+    b[2 + 4] = 0.6
+    out = map_belief(crossing18d, b[None])[0]
+    assert out.tolist() == [0, 1] + [0, 0, 0, 0, 1, 0, 0, 0, 0]
+
+
+def test_contingency_belief_rules_by_hand(crossing18d):
+    uniform_goals = np.full(9, 1 / 9)
+    # type: b_P = 0.15 <= 0.2 -> one-hot segway; goals untouched (none <= 0.05)
+    b1 = np.concatenate([[0.15, 0.85], uniform_goals])
+    # goals: five at 0.02 (<= 0.05) -> dropped and renormalised; type untouched
+    goals = np.array([0.02] * 5 + [0.3, 0.3, 0.2, 0.1])
+    b2 = np.concatenate([[0.5, 0.5], goals])
+    # four low goals: "more than 4" is not met -> nothing pruned
+    b3 = np.concatenate([[0.5, 0.5], np.array([0.02] * 4 + [0.46, 0.2, 0.1, 0.1, 0.06])])
+    out, pruned = contingency_belief(crossing18d, np.stack([b1, b2, b3]))
+    assert pruned.tolist() == [True, True, False]
+    np.testing.assert_allclose(out[0], np.concatenate([[0.0, 1.0], uniform_goals]))
+    np.testing.assert_allclose(out[1, 2:], [0] * 5 + [0.3 / 0.9, 0.3 / 0.9, 0.2 / 0.9, 0.1 / 0.9])
+    np.testing.assert_allclose(out[2], b3)
+
+
+def test_contingency_ego_switches_between_belief_and_robust(tiny_artifact, crossing18d):
+    path, _ = tiny_artifact
+    belief = LearnedGame(checkpoint.load_artifact(path, crossing18d), crossing18d)
+
+    class Robust:
+        def control(self, z):
+            return np.full((z.physical.shape[0], 2), 0.123)
+
+    z = crossing18d.sample_initial(0, range(2))
+    z.belief[0, :2] = [0.1, 0.9]
+    ego = ContingencyEgo(belief, Robust())
+    u = ego.act(z, 0)
+    np.testing.assert_allclose(u[1], [0.123, 0.123])
+    modified = JointState(z.physical[:1], np.concatenate([[[0.0, 1.0]], z.belief[:1, 2:]], 1))
+    np.testing.assert_allclose(u[0], belief.control(modified)[0])
+
+
+def test_registry_names_on_scenarios_without_a_checkpoint(crossing5d):
+    from shield.registry import make_ego, make_opponent
+
+    with pytest.raises(ValueError, match="bundled ISAACS"):
+        make_opponent("physical-adversary", crossing5d)
+    with pytest.raises(ValueError, match="bundled ISAACS"):
+        make_ego("deception-game", crossing5d)

@@ -1,0 +1,113 @@
+"""A short ISAACS training run end to end (the CI smoke test): all three phases, the leaderboard,
+the checkpoint round trip, determinism for a seed, and resume == uninterrupted."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import games
+from learned_values.isaacs import checkpoint, config
+from learned_values.isaacs.policies import LearnedGame
+from learned_values.isaacs.trainer import Trainer
+
+
+UPDATES = 3
+
+
+def micro_config(game: str = "deception", seed: int = 0) -> config.TrainConfig:
+    phases = (
+        config.PhaseConfig(kind="pretrain-ego", env_steps=192, warmup_steps=48,
+                           steps_per_round=48, updates_per_round=UPDATES, min_replay=64),
+        config.PhaseConfig(kind="pretrain-opponent", env_steps=192, warmup_steps=48,
+                           steps_per_round=48, updates_per_round=UPDATES, min_replay=64),
+        config.PhaseConfig(kind="joint", env_steps=384, steps_per_round=48,
+                           updates_per_round=UPDATES, ego_round_period=2, min_replay=64),
+    )
+    return config.TrainConfig(
+        game=config.GameConfig(scenario="crossing-18d", game=game, timeout_steps=50,
+                               distributions=(("demo", 1.0), ("training", 1.0))),
+        phases=phases, network=config.NetworkConfig(actor_hidden=(16, 16),
+                                                    critic_hidden=(16, 16)),
+        leaderboard=config.LeaderboardConfig(check_every_rounds=2, eval_states=8, eval_steps=8,
+                                             keep_opponents=2, keep_egos=2),
+        num_envs=4, replay_capacity=2000, seed=seed)
+
+
+def _weights(path):
+    from safetensors.torch import load_file
+
+    return load_file(str(path))
+
+
+def _same(a, b) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return games.scenario("crossing-18d")
+
+
+@pytest.fixture(scope="module")
+def full_run(scenario, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    result = Trainer(scenario, micro_config(), out, progress=False, tensorboard=False).run()
+    return out, result
+
+
+def test_training_runs_all_phases_and_writes_a_checked_checkpoint(full_run, scenario):
+    out, result = full_run
+    cfg = micro_config()
+    assert result.env_steps == cfg.total_env_steps
+    rounds = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert {r["phase"] for r in rounds if r["kind"] == "round"} == {0, 1, 2}
+    checks = [r for r in rounds if r["kind"] == "check" and r["phase"] == 2]
+    assert checks and all(0.0 <= r["safe_worst"] <= 1.0 for r in checks)
+    art = checkpoint.load_artifact(result.artifact, scenario)
+    assert art.metadata["steps"] == {"env_steps": result.env_steps,
+                                     "critic_steps": result.critic_steps,
+                                     "ego_steps": result.ego_steps,
+                                     "opponent_steps": result.opponent_steps}
+    assert art.config == cfg and art.metadata["seed"] == 0
+    # critic steps: every round of every phase once the replay holds min_replay transitions
+    assert result.critic_steps == UPDATES * sum(1 for r in rounds if r["kind"] == "round")
+    assert result.opponent_steps > 0 and result.ego_steps > 0
+    selection = art.metadata["extra"]["selection"]
+    matrix = np.array(selection["matrix"])
+    assert matrix.shape[1] == len(selection["opponent_steps"])
+    lg = LearnedGame(art, scenario)
+    z = scenario.sample_initial(0, range(3))
+    assert np.all(np.isfinite(lg.value(z)))
+
+
+def test_training_is_deterministic_for_a_seed_and_resume_matches(full_run, scenario, tmp_path):
+    _, result = full_run
+    resumed = tmp_path / "resumed"
+    first = Trainer(scenario, micro_config(), resumed, progress=False, tensorboard=False)
+    assert first.run(stop_after_rounds=9) is None
+    assert (resumed / "resume.pt").exists()
+    second = Trainer(scenario, micro_config(), resumed, progress=False, tensorboard=False)
+    assert second.env_steps == first.env_steps > 0
+    again = second.run()
+    assert _same(_weights(again.artifact), _weights(result.artifact))
+
+
+def test_resume_refuses_another_config(full_run, scenario):
+    out, _ = full_run
+    other = dataclasses.replace(micro_config(), seed=1)
+    with pytest.raises(ValueError, match="same config"):
+        Trainer(scenario, other, out, progress=False, tensorboard=False)
+
+
+@pytest.mark.slow
+def test_robust_game_trains_on_the_physical_state(scenario, tmp_path):
+    result = Trainer(scenario, micro_config("robust"), tmp_path, progress=False,
+                     tensorboard=False).run()
+    art = checkpoint.load_artifact(result.artifact, scenario, game="robust")
+    assert art.metadata["observation_names"] == list(scenario.dynamics.state_names)
+    assert art.ego_np.centre.shape == (7,)
