@@ -224,15 +224,15 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
         dists = (("training", 0.5), ("demo", 0.5))
         game_cfg = GameConfig(scenario=scenario, game=game, distributions=dists,
                               timeout_steps=200)
-        # the belief-less robust game (7D) is the baseline: a shorter joint phase
-        joint = 3_000_000 if game == "deception" else 1_200_000
-        pre = 600_000 if game == "deception" else 300_000
+        # Sized to this shared 2-core machine (docs/isaacs.md): the authors ran 1 M + 1 M + 5 M
+        # steps on a GPU. The belief-less robust game (7D) is the baseline: a shorter schedule.
+        pre, joint = (300_000, 1_400_000) if game == "deception" else (200_000, 600_000)
         phases = _phases(pre, pre, joint, per_round=2000, updates=200,
                          warmup=50_000, min_replay=50_000)
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=200)
     elif scenario == "crossing-5d":
         game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150)
-        phases = _phases(300_000, 300_000, 1_200_000, per_round=2000, updates=200,
+        phases = _phases(150_000, 150_000, 600_000, per_round=2000, updates=200,
                          warmup=20_000, min_replay=20_000)
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=150)
     else:
