@@ -13,8 +13,13 @@ import torch
 import games
 from games.joint import JointDynamics, JointState
 from learned_values.isaacs import checkpoint, config
-from learned_values.isaacs.networks import GaussianActor, Normalizer, TwinCritic, numpy_actor
-from learned_values.isaacs.networks import numpy_critic
+from learned_values.isaacs.networks import (
+    GaussianActor,
+    Normalizer,
+    TwinCritic,
+    numpy_actor,
+    numpy_critic,
+)
 from learned_values.isaacs.policies import (
     ContingencyEgo,
     LearnedGame,
@@ -230,7 +235,8 @@ def test_opponent_warmup_samples_the_opponent_box(crossing18d):
     phase = learner_cfg.phases[1]
     assert phase.kind == "pretrain-opponent" and phase.warmup_steps > 0
     samples = np.concatenate([trainer._actions(phase)[1] for _ in range(200)])
-    lo, hi = crossing18d.dynamics.opponent.control_lower, crossing18d.dynamics.opponent.control_upper
+    opp = crossing18d.dynamics.opponent
+    lo, hi = opp.control_lower, opp.control_upper
     assert np.all(samples >= lo) and np.all(samples <= hi)
     assert samples[:, 1].min() < -7.0 and samples[:, 1].max() > 1.0  # beyond the ego's box
     assert samples[:, 0].min() > -0.76
@@ -249,15 +255,35 @@ def _learner(scenario, cfg):
     return Learner(scenario, cfg, *normalizer_from_starts(scenario, cfg, 500))
 
 
-def test_bellman_target_terminal_bootstrap_and_cap(crossing5d):
+def _constant_target_learner(scenario, mode, constant=0.5):
     cfg = tiny_config("crossing-5d")
-    lrn = _learner(crossing5d, cfg)
-    gamma = cfg.sac.gamma
-    with torch.no_grad():  # make the target critic a constant c (zero weights, last bias c)
+    cfg = dataclasses.replace(cfg, game=dataclasses.replace(cfg.game, mode=mode))
+    lrn = _learner(scenario, cfg)
+    with torch.no_grad():  # make the target critic a constant (zero weights, last bias)
         for w, b in zip(lrn.critic_target.weights, lrn.critic_target.biases, strict=True):
             w.zero_()
             b.zero_()
-        lrn.critic_target.biases[-1].fill_(0.5)
+        lrn.critic_target.biases[-1].fill_(constant)
+    return lrn, cfg.sac.gamma
+
+
+def test_reach_avoid_target_by_hand(crossing5d):
+    lrn, gamma = _constant_target_learner(crossing5d, "reach-avoid", -0.4)
+    g = torch.tensor([1.0, 1.0, 0.3, -0.2, 1.0])
+    l = torch.tensor([-1.0, 0.5, -5.0, 0.1, 0.2])  # -5 is clipped to -2
+    terminal = torch.tensor([0.0, 0.0, 0.0, 1.0, 1.0])
+    obs = torch.zeros(5, 5)
+    y = lrn.bellman_target(Batch(obs, torch.zeros(5, 2), torch.zeros(5, 1), g, obs, terminal, l))
+    expected = torch.tensor([
+        (1 - gamma) * -1.0 + gamma * min(1.0, max(-1.0, -0.4)),
+        (1 - gamma) * 0.5 + gamma * min(1.0, max(0.5, -0.4)),
+        (1 - gamma) * -2.0 + gamma * min(0.3, max(-2.0, -0.4)),
+        -0.2, 0.2])
+    assert torch.allclose(y, expected, atol=1e-6)
+
+
+def test_bellman_target_terminal_bootstrap_and_cap(crossing5d):
+    lrn, gamma = _constant_target_learner(crossing5d, "avoid")
     g = torch.tensor([1.0, 0.2, -0.3, 1.0])
     terminal = torch.tensor([0.0, 0.0, 1.0, 1.0])
     obs = torch.zeros(4, 5)
@@ -272,7 +298,8 @@ def test_bellman_target_terminal_bootstrap_and_cap(crossing5d):
 @pytest.mark.slow
 def test_critic_converges_to_a_constant_margin(crossing5d):
     """Analytic fixed point: with g' = c on every (non-terminal) transition, Q = c."""
-    cfg = dataclasses.replace(tiny_config("crossing-5d"),
+    cfg = tiny_config("crossing-5d")
+    cfg = dataclasses.replace(cfg, game=dataclasses.replace(cfg.game, mode="avoid"),
                               sac=config.SACConfig(gamma=0.5, critic_lr=1e-3, tau=0.2,
                                                    weight_decay=0.0,
                                                    target_period=1))

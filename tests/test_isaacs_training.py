@@ -15,7 +15,6 @@ from learned_values.isaacs import checkpoint, config
 from learned_values.isaacs.policies import LearnedGame
 from learned_values.isaacs.trainer import Trainer
 
-
 UPDATES = 3
 
 

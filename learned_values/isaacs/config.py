@@ -25,6 +25,7 @@ __all__ = ["NetworkConfig", "SACConfig", "PhaseConfig", "GameConfig", "Leaderboa
            "config_from_dict"]
 
 GAMES = ("deception", "robust")
+MODES = ("avoid", "reach-avoid")
 PHASE_KINDS = ("pretrain-ego", "pretrain-opponent", "joint")
 
 
@@ -131,10 +132,16 @@ class GameConfig:
     distributions: tuple[tuple[str, float], ...] = ()  # training starts: (name, weight); () = the
     # scenario's default distribution
     timeout_steps: int = 200  # episode length; a time-out is a truncation (bootstrapped)
+    mode: str = "avoid"  # "avoid" (the authors' safety game) or "reach-avoid" (target margin l)
+    target_clip: float = 2.0  # reach-avoid: l is clipped to [-target_clip, target_clip]
 
     def __post_init__(self):
         if self.game not in GAMES:
             raise ValueError(f"game: expected one of {GAMES}, got {self.game!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
+        if not self.target_clip > 0:
+            raise ValueError(f"target_clip: expected > 0, got {self.target_clip}")
         if int(self.timeout_steps) < 1:
             raise ValueError(f"timeout_steps: expected >= 1, got {self.timeout_steps}")
         for name, weight in self.distributions:
@@ -231,7 +238,8 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
                          warmup=50_000, min_replay=50_000)
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=200)
     elif scenario == "crossing-5d":
-        game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150)
+        # reach-avoid, like the exact grid solution it is checked against
+        game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150, mode="reach-avoid")
         phases = _phases(150_000, 150_000, 600_000, per_round=2000, updates=200,
                          warmup=20_000, min_replay=20_000)
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=150)

@@ -15,6 +15,13 @@ is::
                                                                 reached its target)
     y = (1 - gamma) g' + gamma min(g', min_i Qbar_i(z', a_e', a_o'))   otherwise (incl. time-outs)
 
+(``GameConfig.mode = "avoid"``, the authors' game). The reach-avoid game (``"reach-avoid"``,
+with the target margin ``l``, clipped to ``[-c, c]``; used for crossing-5d, whose exact grid
+solution is a reach-avoid value ``V = min{g, max{l, max min V'}}``) uses::
+
+    y = min(l', g')                                                   if d
+    y = (1 - gamma) min(l', g') + gamma min(g', max(l', min_i Qbar_i(z', a_e', a_o')))  otherwise
+
 where ``Qbar_i`` are the target twins (Polyak-averaged), ``a_e' ~ pi_e(z')`` and ``a_o' ~ pi_o(z')``
 are sampled from the *current* actors (phase 1: ``a_o'`` uniform in the opponent's box; phase 2:
 the frozen ego's deterministic action). A time-out is a truncation: it is bootstrapped, never
@@ -141,6 +148,13 @@ class Learner:
                 a_o, _ = self.opponent.sample(obs2)
             q_next = self.critic_target(obs2, a_e, a_o).min(dim=0).values
             g = batch.margin_next
+            if self.cfg.game.mode == "reach-avoid":
+                clip = self.cfg.game.target_clip
+                target = batch.target_next.clamp(-clip, clip)
+                anchor = torch.minimum(target, g)
+                bootstrap = (1.0 - gamma) * anchor + gamma * torch.minimum(
+                    g, torch.maximum(target, q_next))
+                return torch.where(batch.terminal > 0.5, anchor, bootstrap)
             bootstrap = (1.0 - gamma) * g + gamma * torch.minimum(g, q_next)
             return torch.where(batch.terminal > 0.5, g, bootstrap)
 
@@ -349,7 +363,8 @@ class Trainer:
         for _ in range(max(1, steps // self.cfg.num_envs)):
             u_e, u_o = self._actions(phase)
             res = self.env.step(u_e, u_o)
-            self.replay.add(self.obs, u_e, u_o, res.margin_next, res.obs_next, res.terminal)
+            self.replay.add(self.obs, u_e, u_o, res.margin_next, res.obs_next, res.terminal,
+                            res.target_next)
             self.obs = res.obs
             self.env_steps += self.cfg.num_envs
             self.phase_steps += self.cfg.num_envs

@@ -87,6 +87,7 @@ class StepResult:
 
     obs_next: np.ndarray
     margin_next: np.ndarray
+    target_next: np.ndarray
     terminal: np.ndarray
     truncated: np.ndarray
     failed: np.ndarray
@@ -118,7 +119,8 @@ class VecEnv:
                                            project=self.game.projected)
         g = sc.margins.failure(z_next.physical)
         failed = g < 0.0
-        completed = ~failed & (sc.margins.target(z_next.physical) >= 0.0)
+        target = sc.margins.target(z_next.physical)
+        completed = ~failed & (target >= 0.0)
         terminal = failed | completed
         self.steps += 1
         truncated = ~terminal & (self.steps >= self.game.timeout_steps)
@@ -134,7 +136,7 @@ class VecEnv:
             self.completions += int(completed.sum())
         self.z = z_next
         obs = obs_next.copy() if not done.size else observe(sc, self.game, z_next)
-        return StepResult(obs_next, g, terminal, truncated, failed, completed, obs)
+        return StepResult(obs_next, g, target, terminal, truncated, failed, completed, obs)
 
     def state_dict(self) -> dict:
         return {"physical": self.z.physical, "belief": self.z.belief, "steps": self.steps,
