@@ -33,6 +33,11 @@ def add_arguments(parser) -> None:
                         help="stop (saving the resume state) after this many rounds")
     parser.add_argument("--bundle", action="store_true",
                         help="copy the trained checkpoint into learned_values/data/isaacs/")
+    parser.add_argument("--check-grid", action="store_true",
+                        help="crossing-5d: compare the trained value and policy with the exact "
+                             "grid solution (dgshield solve-grid) and write grid_check.json")
+    parser.add_argument("--check-only", action="store_true",
+                        help="with --check-grid: check the checkpoint already in --out")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard scalars")
 
@@ -44,9 +49,13 @@ def run(args) -> int:
     from learned_values.isaacs.policies import bundled_path
 
     scenario = make_scenario(args.scenario)
+    out = Path(args.out)
+    if args.check_only:
+        if not args.check_grid:
+            raise ValueError("--check-only: expected --check-grid with it, got none")
+        return _check_grid(scenario, out / "model.safetensors", out)
     cfg = dataclasses.replace(preset(args.scenario, args.game, args.budget, seed=args.seed),
                               torch_threads=args.threads)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
     trainer = Trainer(scenario, cfg, out, progress=not args.no_progress,
@@ -71,4 +80,21 @@ def run(args) -> int:
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(result.artifact, target)
         print(f"bundled as {target}")
+    if args.check_grid:
+        return _check_grid(scenario, result.artifact, out)
+    return 0
+
+
+def _check_grid(scenario, artifact, out: Path) -> int:
+    from learned_values.grid_solve import load_or_solve
+    from learned_values.isaacs.grid_check import compare_with_grid
+    from learned_values.isaacs.policies import load
+
+    if scenario.name != "crossing-5d":
+        raise ValueError(f"--check-grid: expected crossing-5d (the scenario with an exact grid "
+                         f"solution), got {scenario.name!r}")
+    grid = load_or_solve(scenario, solve_if_missing=False)
+    report = compare_with_grid(scenario, load(str(artifact), scenario), grid)
+    (out / "grid_check.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(json.dumps(report, indent=2))
     return 0
