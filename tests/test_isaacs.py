@@ -137,7 +137,7 @@ def test_numpy_inference_equals_torch():
 
 def test_hand_gradient_equals_finite_differences():
     _, critic = _nets()
-    npc = numpy_critic(critic)
+    npc = numpy_critic(critic, dtype=np.float64)
     rng = np.random.default_rng(3)
     obs = rng.standard_normal((6, 5))
     u_e = rng.uniform([-6, -2.5], [4, 2.5], (6, 2))

@@ -14,7 +14,8 @@ Shapes: observations ``obs (B, d)``, actions ``(B, m)``; the critic input is
 * ``Normalizer``: ``(obs - centre) / scale`` with fixed buffers (estimated once from the training
   start distribution, stored with the checkpoint); the authors fed raw metres (up to ~120).
 
-``numpy_actor`` / ``numpy_critic`` export the weights to float64 numpy arrays; ``NumpyActor`` and
+``numpy_actor`` / ``numpy_critic`` export the weights to numpy (float32 by default, float64 on
+request; inputs and outputs are float64); ``NumpyActor`` and
 ``NumpyCritic`` evaluate them without torch (batch 1 is 3-4x faster than torch eager), and
 ``NumpyCritic.q_and_input_gradient`` back-propagates by hand through the ReLUs.
 """
@@ -126,8 +127,8 @@ class TwinCritic(nn.Module):
 
 # --- numpy inference ---------------------------------------------------------------------------
 
-def _np(t: torch.Tensor) -> np.ndarray:
-    return t.detach().cpu().numpy().astype(np.float64)
+def _np(t: torch.Tensor, dtype=np.float64) -> np.ndarray:
+    return t.detach().cpu().numpy().astype(dtype)
 
 
 @dataclass(frozen=True)
@@ -142,14 +143,14 @@ class NumpyActor:
     half_range: np.ndarray
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        h = (obs - self.centre) / self.scale
+        h = ((obs - self.centre) / self.scale).astype(self.weights[0].dtype)
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = h @ w + b
             if i < last:
                 np.maximum(h, 0.0, out=h)
         m = self.mid.size
-        return self.mid + self.half_range * np.tanh(h[..., :m])
+        return self.mid + self.half_range * np.tanh(h[..., :m].astype(np.float64))
 
 
 @dataclass(frozen=True)
@@ -165,7 +166,8 @@ class NumpyCritic:
 
     def _input(self, obs, u_ego, u_opponent):
         actions = (np.concatenate([u_ego, u_opponent], axis=-1) - self.act_mid) / self.act_half
-        return np.concatenate([(obs - self.centre) / self.scale, actions], axis=-1)
+        x = np.concatenate([(obs - self.centre) / self.scale, actions], axis=-1)
+        return x.astype(self.weights[0].dtype)
 
     def twins(self, obs, u_ego, u_opponent) -> np.ndarray:
         """``(2, B)``."""
@@ -175,7 +177,7 @@ class NumpyCritic:
             h = h @ w + b
             if i < last:
                 np.maximum(h, 0.0, out=h)
-        return h[..., 0]
+        return h[..., 0].astype(np.float64)
 
     def q(self, obs, u_ego, u_opponent) -> np.ndarray:
         return self.twins(obs, u_ego, u_opponent).min(axis=0)
@@ -192,7 +194,7 @@ class NumpyCritic:
                 mask = h > 0
                 masks.append(mask)
                 h = h * mask
-        q2 = h[..., 0]  # (2, B)
+        q2 = h[..., 0].astype(np.float64)  # (2, B)
         grad = np.broadcast_to(self.weights[-1][:, :, 0][:, None, :],
                                masks[-1].shape if masks else (2, 1, 1))
         for i in range(last - 1, -1, -1):
@@ -203,20 +205,22 @@ class NumpyCritic:
         d_obs = obs.shape[-1]
         m_e = u_ego.shape[-1]
         g_in = grad[which, rows]  # (B, in)
-        g_u = g_in[:, d_obs:d_obs + m_e] / self.act_half[:m_e]
+        g_u = g_in[:, d_obs:d_obs + m_e].astype(np.float64) / self.act_half[:m_e]
         return q2[which, rows], g_u
 
 
-def numpy_actor(actor: GaussianActor) -> NumpyActor:
+def numpy_actor(actor: GaussianActor, dtype=np.float32) -> NumpyActor:
+    """Weights in ``dtype`` (float32: faster, ~1e-7 relative error); float64 in and out."""
     linears = [m for m in actor.trunk if isinstance(m, nn.Linear)]
     return NumpyActor(centre=_np(actor.norm.centre), scale=_np(actor.norm.scale),
-                      weights=tuple(_np(m.weight).T.copy() for m in linears),
-                      biases=tuple(_np(m.bias) for m in linears),
+                      weights=tuple(_np(m.weight, dtype).T.copy() for m in linears),
+                      biases=tuple(_np(m.bias, dtype) for m in linears),
                       mid=_np(actor.mid), half_range=_np(actor.half_range))
 
 
-def numpy_critic(critic: TwinCritic) -> NumpyCritic:
+def numpy_critic(critic: TwinCritic, dtype=np.float32) -> NumpyCritic:
+    """Weights in ``dtype`` (see ``numpy_actor``)."""
     return NumpyCritic(centre=_np(critic.norm.centre), scale=_np(critic.norm.scale),
                        act_mid=_np(critic.act_mid), act_half=_np(critic.act_half),
-                       weights=tuple(_np(w) for w in critic.weights),
-                       biases=tuple(_np(b) for b in critic.biases))
+                       weights=tuple(_np(w, dtype) for w in critic.weights),
+                       biases=tuple(_np(b, dtype) for b in critic.biases))
