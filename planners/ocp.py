@@ -48,6 +48,7 @@ __all__ = [
     "OptimalControlProblem",
     "LinearDynamics",
     "BicycleRK4",
+    "BicycleStoppingLaw",
     "PointMassStep",
     "CrossingPathConstraints",
     "TrackingWeights",
@@ -87,7 +88,8 @@ class OptimalControlProblem:
     ``dynamics(x, u)`` and ``path_constraints(x, p)`` receive CasADi symbols and return CasADi
     expressions (a vector of ``num_path_constraints`` rows for the constraints). Infinite state
     bounds mean no bound. ``stopping_control`` is what a planner applies when it has no valid plan
-    (default: the box point nearest to zero).
+    (default: the box point nearest to zero); ``stopping_law`` (a state feedback ``x -> u``, its
+    output saturated to the box), when given, replaces it.
     """
 
     state_dim: int
@@ -107,6 +109,7 @@ class OptimalControlProblem:
     default_parameter: np.ndarray | None = None
     stopping_control: np.ndarray | None = None
     dt: float = 0.1
+    stopping_law: Callable | None = None
 
     def __post_init__(self):
         n, m = self.state_dim, self.control_dim
@@ -278,6 +281,29 @@ class CrossingPathConstraints:
         return rows
 
 
+@dataclass(frozen=True)
+class BicycleStoppingLaw:
+    """Full braking while steering the heading back along the road (the bicycle's fallback)::
+
+        a = a_min,  delta_ref = clip(-heading_gain psi, steer bounds),
+        omega = clip((delta_ref - delta) / dt, steering-rate bounds)
+
+    Braking with the wheel held (a constant stopping control) keeps turning a car that was
+    swerving, off the road; this law straightens it first.
+    """
+
+    accel_min: float
+    steer_bounds: tuple[float, float]
+    steer_rate_bounds: tuple[float, float]
+    dt: float
+    heading_gain: float = 1.0
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        delta_ref = np.clip(-self.heading_gain * x[3], *self.steer_bounds)
+        omega = np.clip((delta_ref - x[4]) / self.dt, *self.steer_rate_bounds)
+        return np.array([self.accel_min, omega])
+
+
 @dataclass(frozen=True, kw_only=True)
 class TrackingWeights:
     """Diagonal weights of the lane/speed tracking cost of the crossing problems."""
@@ -339,7 +365,9 @@ def crossing_problem(scenario: Scenario, *, weights: TrackingWeights | None = No
                                   ego.steer_bounds[1]]),
             path_constraints=constraints, num_path_constraints=constraints.num_rows,
             parameter_dim=OPPONENT_PARAMETER_DIM, default_parameter=np.zeros(3),
-            stopping_control=np.array([ego.accel_bounds[0], 0.0]), dt=ego.dt)
+            stopping_control=np.array([ego.accel_bounds[0], 0.0]), dt=ego.dt,
+            stopping_law=BicycleStoppingLaw(ego.accel_bounds[0], ego.steer_bounds,
+                                            ego.steer_rate_bounds, ego.dt))
     if isinstance(ego, PointMass3D) and isinstance(margins, CrossingLineMargins):
         q = np.diag([0.0, w.lateral, w.speed])
         r = np.diag([w.acceleration, w.lateral_speed])

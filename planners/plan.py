@@ -14,8 +14,8 @@ Two things are kept apart:
 * ``status`` (``PlanStatus``) says how the optimiser ended on *this* call;
 * ``source`` (``PlanSource``) says where the returned controls come from: the optimiser's
   solution, the previous plan shifted by one step (when the optimiser failed and that plan is
-  still valid), or the problem's stopping controls (when the optimiser failed and no valid previous
-  plan exists).
+  still valid), or the problem's stopping controls or law (when the optimiser failed and no
+  valid previous plan exists).
 
 A plan is usable as a solution only when ``status is SOLVED and source is OPTIMIZER``
 (``PlanResult.solved``). Whatever the status, ``u0`` and ``U`` are inside the control box and ``X``
@@ -60,8 +60,9 @@ class PlanSource(enum.Enum):
     """The previous plan advanced by one step (last control repeated), re-rolled from the
     current state and still satisfying the current constraints."""
     STOPPING = "stopping"
-    """The problem's stopping controls (full braking, no steering for the crossing egos), used when
-    the optimiser failed and no valid previous plan existed."""
+    """The problem's stopping controls (crossing egos: full braking; the bicycle also steers its
+    heading back along the road), used when the optimiser failed and no valid previous plan
+    existed."""
 
 
 @dataclass(frozen=True)

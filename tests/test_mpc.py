@@ -181,7 +181,23 @@ def test_invalid_previous_plan_gives_stopping_controls(crossing18d):
     result = starved.plan(x1, parameters=blocking, warm_start=first)
     assert result.status is not PlanStatus.SOLVED
     assert result.source is PlanSource.STOPPING
-    np.testing.assert_allclose(result.U, np.tile(problem.stopping_control, (horizon, 1)))
+    # full braking, with the bicycle's stopping law on the steering
+    ego = crossing18d.dynamics.ego
+    np.testing.assert_allclose(result.U[:, 0], ego.accel_bounds[0])
+    np.testing.assert_allclose(result.u0, np.clip(problem.stopping_law(x1), ego.control_lower,
+                                                  ego.control_upper))
+
+
+def test_stopping_law_straightens_a_swerving_car(crossing18d):
+    problem = crossing_problem(crossing18d)
+    x = np.array([60.0, 2.5, 14.0, -0.3, -0.2])  # heading right, wheel turned right
+    u = problem.stopping_law(x)
+    assert u[0] == crossing18d.dynamics.ego.accel_bounds[0]
+    assert u[1] > 0  # steering back to the left
+    ego = crossing18d.dynamics.ego
+    for _ in range(30):
+        x = ego.step(x, np.clip(problem.stopping_law(x), ego.control_lower, ego.control_upper))
+    assert x[2] == 0.0 and abs(x[3]) < 0.3
 
 
 def test_time_budget_is_reported(crossing18d):
