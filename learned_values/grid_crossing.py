@@ -14,8 +14,11 @@ Grid (axis order of ``grid_game.AXES``)
   are the lattice ``lower, lower + opponent_speed_step, ..., upper`` of its box (2 m/s: -8..2,
   spacing 0.2 m), the ego's lateral speeds ``{-w_max, 0, w_max}`` refined ``lateral_refine``
   times (spacing ``w_max dt / lateral_refine``). Every box corner is a lattice point.
-* ``speed`` ``[0, 20]`` and ``ego_x`` ``[x_first, x_last]`` with ``x_last >= 100 + v_max dt``
-  (the target line plus one step) uniform, interpolated.
+* ``speed`` ``[0, 20]`` uniform and ``ego_x`` (``ego_x_nodes``, ending at or beyond the target
+  line plus one step, 100 + v_max dt), interpolated. The default ``ego_x`` nodes are 0.5 m apart
+  around the crossing line (84-96 m) and 5 m apart far from it: at a lateral gap just under the
+  collision radius the collision zone along p_x is only 1-2 m long, and a coarser p_x axis lets
+  the value "jump over" it (a 4 m axis gave the value-optimal policy 12 % failures).
 * Ego accelerations ``accelerations`` (default {-6, -3, 0, 2, 4}: both corners of [-6, 4]).
 
 Variants (``VARIANTS``)
@@ -45,6 +48,9 @@ __all__ = ["VARIANTS", "CrossingGridConfig", "build_game", "belief_axis", "type_
            "log_odds"]
 
 VARIANTS = ("deception-game", "pedestrian", "segway", "robust")
+DEFAULT_EGO_X = tuple(float(x) for x in np.unique(np.concatenate([
+    np.arange(40.0, 80.1, 5.0), [82.0, 84.0], np.arange(84.5, 96.01, 0.5),
+    [97.0, 98.0, 100.0, 102.0, 104.0]])))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,7 +60,7 @@ class CrossingGridConfig:
     opponent_y: range of the human's y covered by the grid (m).
     ego_y: range of the ego's lateral position (m); the road band [0.9, 10.6] must lie inside.
     speed_nodes: nodes on [0, v_max].
-    ego_x: ``(first, last, nodes)`` of the longitudinal axis (m).
+    ego_x_nodes: the nodes of the longitudinal axis (m), increasing.
     accelerations: the ego's longitudinal lattice (m/s^2), must contain both box corners.
     lateral_refine: ego lateral speeds ``k w_max / lateral_refine`` for |k| <= lateral_refine.
     opponent_speed_step: spacing of the opponent's speed lattice (m/s).
@@ -64,7 +70,7 @@ class CrossingGridConfig:
     opponent_y: tuple[float, float] = (-3.0, 17.0)
     ego_y: tuple[float, float] = (0.9, 10.7)
     speed_nodes: int = 11
-    ego_x: tuple[float, float, int] = (40.0, 102.0, 32)
+    ego_x_nodes: tuple[float, ...] = DEFAULT_EGO_X
     accelerations: tuple[float, ...] = (-6.0, -3.0, 0.0, 2.0, 4.0)
     lateral_refine: int = 1
     opponent_speed_step: float = 2.0
@@ -77,8 +83,10 @@ class CrossingGridConfig:
             raise ValueError(f"ego_y: expected lower < upper, got {self.ego_y}")
         if int(self.speed_nodes) < 2:
             raise ValueError(f"speed_nodes: expected >= 2, got {self.speed_nodes}")
-        if len(self.ego_x) != 3 or not self.ego_x[0] < self.ego_x[1] or int(self.ego_x[2]) < 2:
-            raise ValueError(f"ego_x: expected (first < last, nodes >= 2), got {self.ego_x}")
+        x = np.asarray(self.ego_x_nodes, dtype=float)
+        if x.ndim != 1 or x.size < 2 or not np.all(np.diff(x) > 0):
+            raise ValueError(f"ego_x_nodes: expected at least two increasing nodes, got "
+                             f"{self.ego_x_nodes}")
         if int(self.lateral_refine) < 1:
             raise ValueError(f"lateral_refine: expected >= 1, got {self.lateral_refine}")
         if not self.opponent_speed_step > 0:
@@ -227,10 +235,10 @@ def build_game(scenario: Scenario, variant: str = "deception-game",
                          f"{margins.road_upper_y}] inside the range, got {config.ego_y}")
     v_lo, v_hi = ego.speed_bounds
     v = np.linspace(v_lo, v_hi, int(config.speed_nodes))
-    x = np.linspace(config.ego_x[0], config.ego_x[1], int(config.ego_x[2]))
+    x = np.asarray(config.ego_x_nodes, dtype=float)
     if x[-1] < margins.completion_x + v_hi * dt - 1e-9:
-        raise ValueError(f"ego_x: expected the last node at or beyond the target line plus one "
-                         f"step ({margins.completion_x + v_hi * dt}), got {x[-1]}")
+        raise ValueError(f"ego_x_nodes: expected the last node at or beyond the target line plus "
+                         f"one step ({margins.completion_x + v_hi * dt}), got {x[-1]}")
 
     space = scenario.hypotheses
     if thresholds is not None:

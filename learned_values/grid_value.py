@@ -8,7 +8,9 @@
   (the Bayesian update included).
 * ``opponent_mask(z) (N, K)``: the lattice speeds this value's game lets the opponent use (the
   inferred bound of the belief for ``deception-game``, a fixed set for the belief-less variants).
-* ``q_value(z, u_e) (N,)``: the one-step game value ``min_{u_j admissible} V(F(z, u_e, u_j))``.
+* ``q_value(z, u_e) (N,)``: the one-step game value ``min_{u_j admissible} V(F(z, u_e, u_j))``;
+  as in the grid game, speeds that take the opponent off the grid's y_h axis are not
+  admissible (NaN when none is left).
 * ``ego_control(z) (N, 2)``: the value-optimal control, argmax of ``q_value`` over the ego
   lattice (``ego_controls``; ties go to the first, which the lattice orders by descending
   acceleration, then straight before sideways).
@@ -133,7 +135,9 @@ class GridValue:
         """One-step game value ``(N,)``: worst case over ``mask`` (default: this game's)."""
         mask = self.opponent_mask(z) if mask is None else mask
         nv = self.next_values(z, ego_control)
-        return np.min(np.where(mask, nv, np.inf), axis=-1)
+        # NaN: the action takes the opponent off its axis, which the grid game excludes
+        q = np.min(np.where(mask & ~np.isnan(nv), nv, np.inf), axis=-1)
+        return np.where(np.isinf(q), np.nan, q)
 
     def q_values_all(self, z: JointState) -> np.ndarray:
         """``(N, E)`` one-step game values of every ego lattice control."""

@@ -23,7 +23,8 @@ from learned_values.grid_crossing import CrossingGridConfig, build_game
 from learned_values.grid_game import AXES, LineGame, SolverSettings, SolveStatus, solve
 
 TINY_SIGMA = math.sqrt(8.0 / math.log(4.0))
-TINY = CrossingGridConfig(opponent_y=(1.0, 4.0), speed_nodes=3, ego_x=(86.0, 102.0, 4))
+TINY = CrossingGridConfig(opponent_y=(1.0, 4.0), speed_nodes=3,
+                          ego_x_nodes=(86.0, 91.0, 96.0, 102.0))
 SETTINGS = SolverSettings(tolerance=1e-6, max_iterations=400, dtype="float64")
 
 
@@ -232,7 +233,7 @@ def test_settings_validation(kwargs, match):
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"speed_nodes": 1}, "speed_nodes"), ({"ego_x": (50.0, 40.0, 5)}, "ego_x"),
+    ({"speed_nodes": 1}, "speed_nodes"), ({"ego_x_nodes": (50.0, 40.0)}, "ego_x_nodes"),
     ({"lateral_refine": 0}, "lateral_refine"), ({"opponent_y": (3.0, 1.0)}, "opponent_y")])
 def test_config_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -247,6 +248,6 @@ def test_build_game_rejects_bad_layouts(tiny, crossing18d):
     with pytest.raises(ValueError, match="whole number"):
         build_game(tiny, "robust", dataclasses.replace(TINY, opponent_y=(0.0, 4.05)))
     with pytest.raises(ValueError, match="target line"):
-        build_game(tiny, "robust", dataclasses.replace(TINY, ego_x=(86.0, 101.0, 5)))
+        build_game(tiny, "robust", dataclasses.replace(TINY, ego_x_nodes=(86.0, 101.0)))
     with pytest.raises(ValueError, match="corners"):
         build_game(tiny, "robust", dataclasses.replace(TINY, accelerations=(-3.0, 4.0)))

@@ -7,8 +7,8 @@ JSON summary (iterations, residual, status, grid size, wall time per variant) to
 Progress goes to stdout every ``--log-every`` iterations; checkpoints are written every 10
 iterations next to the output and resumed from when the same command runs again.
 
-``--resolution`` scales the interpolated axes (speed, p_x) of the default grid: 1 is the
-default (11 x 32 nodes), 2 doubles their node spacing density (21 x 63), 0.5 halves it.
+``--resolution K`` (a whole number) splits every cell of the interpolated axes (speed, p_x) of
+the default grid into K: 1 is the default (11 x 40 nodes), 2 gives 21 x 79.
 ``--lateral-refine 2`` halves the lateral spacing (and adds lateral speeds +-1 m/s).
 """
 
@@ -19,6 +19,8 @@ import shlex
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from games import scenario as make_scenario
 from learned_values.grid_crossing import VARIANTS, CrossingGridConfig
@@ -34,8 +36,8 @@ DESCRIPTION = __doc__
 def add_arguments(parser) -> None:
     parser.add_argument("--scenario", default="crossing-5d",
                         help="scenario (only crossing-5d has a grid game)")
-    parser.add_argument("--resolution", type=float, default=1.0,
-                        help="density factor of the (speed, p_x) axes (default 1)")
+    parser.add_argument("--resolution", type=int, default=1,
+                        help="split the (speed, p_x) cells into this many (default 1)")
     parser.add_argument("--lateral-refine", type=int, default=1,
                         help="lateral refinement factor (default 1: 0.2 m cells)")
     parser.add_argument("--variants", default=",".join(VARIANTS),
@@ -50,14 +52,17 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress lines")
 
 
-def config_for(resolution: float, lateral_refine: int = 1) -> CrossingGridConfig:
-    """The default config with the (speed, p_x) node counts scaled by ``resolution``."""
-    if not resolution > 0:
-        raise ValueError(f"resolution: expected > 0, got {resolution}")
+def config_for(resolution: int, lateral_refine: int = 1) -> CrossingGridConfig:
+    """The default config with every (speed, p_x) cell split into ``resolution`` cells."""
+    if int(resolution) != resolution or resolution < 1:
+        raise ValueError(f"resolution: expected a whole number >= 1, got {resolution}")
+    r = int(resolution)
     base = CrossingGridConfig()
-    speed = max(2, int(round((base.speed_nodes - 1) * resolution)) + 1)
-    x_nodes = max(2, int(round((base.ego_x[2] - 1) * resolution)) + 1)
-    return CrossingGridConfig(speed_nodes=speed, ego_x=(base.ego_x[0], base.ego_x[1], x_nodes),
+    x = np.asarray(base.ego_x_nodes)
+    fine = np.concatenate([x[:-1, None] + np.diff(x)[:, None] * np.arange(r)[None, :] / r,
+                           ], axis=None)
+    nodes = tuple(float(v) for v in np.append(fine, x[-1]))
+    return CrossingGridConfig(speed_nodes=(base.speed_nodes - 1) * r + 1, ego_x_nodes=nodes,
                               lateral_refine=int(lateral_refine))
 
 
