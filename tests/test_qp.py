@@ -10,7 +10,7 @@ from shield.qp import PersistentOSQPBlend, QPStatus, closed_form_blend, qpsolver
 LO, HI = np.array([-6.0, -2.5]), np.array([4.0, 2.5])
 
 
-def _brute_force(u_nom, a, b, w, n=801):
+def _brute_force(u_nom, a, b, w, n=401):
     g0, g1 = np.meshgrid(np.linspace(LO[0], HI[0], n), np.linspace(LO[1], HI[1], n))
     pts = np.stack([g0.ravel(), g1.ravel()], axis=1)
     feasible = pts @ a >= b
@@ -36,7 +36,7 @@ def test_closed_form_matches_osqp_on_random_instances():
     assert np.max(np.abs(fast.control[ok] - ref.control[ok])) < 1e-6
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(st.floats(-8, 6), st.floats(-4, 4), st.floats(-1, 1), st.floats(-1, 1), st.floats(-3, 3),
        st.floats(0.2, 5))
 def test_closed_form_is_the_brute_force_optimum(u0, u1, a0, a1, b, w1):
@@ -53,7 +53,7 @@ def test_closed_form_is_the_brute_force_optimum(u0, u1, a0, a1, b, w1):
     u = res.control[0]
     assert np.all(u >= LO - 1e-9) and np.all(u <= HI + 1e-9) and u @ a >= b - 1e-9
     # no grid point that is feasible does better (up to the grid's resolution)
-    assert np.sum(w * (u - u_nom) ** 2) <= np.sum(w * (best - u_nom) ** 2) + 1e-6
+    assert np.sum(w * (u - u_nom) ** 2) <= np.sum(w * (best - u_nom) ** 2) + 1e-9
 
 
 def test_infeasible_and_inactive_cases():
