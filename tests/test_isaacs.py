@@ -440,3 +440,20 @@ def test_registry_names_on_scenarios_without_a_checkpoint(crossing5d):
         make_opponent("physical-adversary", crossing5d)
     with pytest.raises(ValueError, match="bundled ISAACS"):
         make_ego("deception-game", crossing5d)
+
+
+def test_table2_subsets_and_layout():
+    from shield.commands import table2
+    from shield.evaluation import ComparisonRow
+
+    assert table2._subset(None, table2.EGOS, "egos") == list(table2.EGOS)
+    assert table2._subset("map, robust", table2.EGOS, "egos") == ["map", "robust"]
+    with pytest.raises(ValueError, match="expected a comma-separated subset"):
+        table2._subset("map,lane-keep", table2.EGOS, "egos")
+    row = ComparisonRow(scenario="crossing-18d", ego="map", opponent="noisily-rational",
+                        trials=10, seed=0, distribution="demo", failure_rate=0.1,
+                        completion_rate=0.8, timeout_rate=0.1, incompletion_rate=0.2,
+                        completion_time_mean=6.5, completion_time_std=0.25,
+                        intervention_rate=0.0, wall_time_s=1.0, ego_time_s=0.5)
+    text = table2.format_table2([row], ["map", "robust"], ["noisily-rational"])
+    assert "10.0% (20.0%)" in text and "6.50 +- 0.25" in text
