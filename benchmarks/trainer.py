@@ -10,6 +10,11 @@ Rows
   Target: ``ratio_to_baseline <= 1.3``.
 * ``env-steps-18d`` (steps/s): lock-step environment steps of the deception game (64
   environments, projection + belief update + resets) with both actors acting.
+* ``learned-decision-batch1`` (us): one value-monitor decision of the bundled crossing-18d
+  Deception Game networks at batch 1 from a ``JointState`` (``q_value(z, u_nom)`` + ``control(z)``:
+  opponent actor, twin critic and ego actor in numpy float32), against ``baseline`` = the anchor's
+  bare numpy float32 critic 18 -> 256 -> 256 -> 1 plus policy 18 -> 256 -> 256 -> 2 (A1), same run.
+  Target (performance_anchors T1): ``p50 <= 15``.
 * ``train-18d-full`` (s): wall time of the bundled crossing-18d Deception Game training, all three
   phases, read from the checkpoint's metadata (it records the ``dgshield train`` run that made it;
   the benchmark does not retrain). Target: ``value < 7200``; the row carries the environment steps
@@ -132,6 +137,37 @@ def _bundled_run() -> dict:
             "source": "metadata of the bundled checkpoint (recorded by dgshield train)"}
 
 
+def _decision_rows(repeat: int) -> list[dict]:
+    import games
+    from learned_values.isaacs.policies import bundled_path, load
+
+    if not bundled_path("crossing-18d", "deception").exists():
+        return []
+    scenario = games.scenario("crossing-18d")
+    dg = load("crossing-18d/deception-game")
+    z = scenario.sample_initial(0, range(1))
+    u = dg.control(z)
+    rng = np.random.default_rng(0)
+    w = [rng.standard_normal(s).astype(np.float32) * 0.1 for s in
+         ((18, 256), (256, 256), (256, 1), (18, 256), (256, 256), (256, 2))]
+    b = [np.zeros(s.shape[1], np.float32) for s in w]
+    x = rng.standard_normal((1, 18)).astype(np.float32)
+
+    def bare():
+        h = np.maximum(np.maximum(x @ w[0] + b[0], 0) @ w[1] + b[1], 0) @ w[2] + b[2]
+        p = np.maximum(np.maximum(x @ w[3] + b[3], 0) @ w[4] + b[4], 0) @ w[5] + b[5]
+        return float(h[0, 0]), np.tanh(p)
+
+    def ours():
+        return dg.q_value(z, u), dg.control(z)
+
+    base = latency(bare, repeat=repeat)
+    mine = latency(ours, repeat=repeat)
+    return [{"name": "learned-decision-batch1", "unit": "us", "p50": mine["p50"],
+             "p99": mine["p99"], "baseline": base["p50"],
+             "ratio_to_baseline": mine["p50"] / base["p50"], "target": "p50 <= 15"}]
+
+
 def run(quick: bool = False) -> list[dict]:
     import games
     from learned_values.isaacs import preset
@@ -169,6 +205,7 @@ def run(quick: bool = False) -> list[dict]:
                 u_o = learner.opponent.sample(obs)[0].numpy().astype(np.float64)
             obs = torch.from_numpy(env.step(u_e, u_o).obs.astype(np.float32))
         env_rate = steps * 64 / (time.perf_counter() - t0)
+        decision = _decision_rows(500 if quick else 5000)
     finally:
         torch.set_num_threads(threads)
     info = environment() | {"torch": torch.__version__, "torch_threads": 1}
@@ -177,5 +214,6 @@ def run(quick: bool = False) -> list[dict]:
          "baseline": base["p50"] / 1e3, "ratio_to_baseline": mine["p50"] / base["p50"],
          "updates_per_s": 1e6 / mine["p50"], "target": "ratio_to_baseline <= 1.3", **info},
         {"name": "env-steps-18d", "unit": "steps/s", "value": env_rate, "num_envs": 64, **info},
+        *[row | info for row in decision],
         _bundled_run() | info,
     ]
