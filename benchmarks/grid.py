@@ -90,6 +90,8 @@ def reference_backup(game, values: np.ndarray) -> np.ndarray:
                 shift_p = int(round(w * game.dt / (p_axis[1] - p_axis[0])))
                 src = np.arange(pts.shape[0]) + shift_y * strides[1] + shift_p * strides[2]
                 val = np.where(beyond, beyond_flat[np.clip(src, 0, flat.size - 1)], val)
+                if game.next_failure is not None:  # the exact failure margin at the next state
+                    val = np.minimum(val, game.next_failure(q[:, 1], q[:, 2], q[:, 3], q[:, 4]))
                 val = np.where(q[:, 2] < p_axis[0] - 1e-9, game.off_grid_y_value[0], val)
                 val = np.where(q[:, 2] > p_axis[-1] + 1e-9, game.off_grid_y_value[1], val)
                 ok = game.opponent_allowed[b_idx, j] & (q[:, 1] >= y_axis[0] - 1e-9) & \

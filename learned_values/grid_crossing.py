@@ -65,6 +65,7 @@ class CrossingGridConfig:
     lateral_refine: ego lateral speeds ``k w_max / lateral_refine`` for |k| <= lateral_refine.
     opponent_speed_step: spacing of the opponent's speed lattice (m/s).
     belief_nodes: nodes of the belief axis when the lattice is not exact (else ignored).
+    clip_next_failure: clip interpolated next values to the exact failure margin there.
     """
 
     opponent_y: tuple[float, float] = (-3.0, 17.0)
@@ -75,6 +76,7 @@ class CrossingGridConfig:
     lateral_refine: int = 1
     opponent_speed_step: float = 2.0
     belief_nodes: int = 21
+    clip_next_failure: bool = True
 
     def __post_init__(self):
         if not self.opponent_y[0] < self.opponent_y[1]:
@@ -273,9 +275,14 @@ def build_game(scenario: Scenario, variant: str = "deception-game",
     above = road(np.array([[x[0], y_e[-1] + h_ego, 0.0, 0.0]]))["road"][0]
     if not (below < 0 and above < 0):
         raise ValueError("ego_y: expected the first cell beyond either end to be off the road")
+    def next_failure(y_o, y_e, speed, x_e):
+        state = np.stack(np.broadcast_arrays(x_e, y_e, speed, y_o), axis=-1)
+        return margins.failure(state)
+
     game = LineGame(grid=grid, dt=dt, accelerations=accel, lateral_speeds=lateral,
                     opponent_speeds=speeds, belief_next=belief_next, opponent_allowed=allowed,
                     failure=failure, target=target, beyond_x_value=beyond,
                     off_grid_y_value=(float(below), float(above)),
-                    speed_bounds=(float(v_lo), float(v_hi)))
+                    speed_bounds=(float(v_lo), float(v_hi)),
+                    next_failure=next_failure if config.clip_next_failure else None)
     return game, info

@@ -161,7 +161,10 @@ def _lattice_steps(speeds: np.ndarray, dt: float, axis: np.ndarray, name: str) -
 class LineGame:
     """The discretised game; see the module docstring. Arrays on nodes use the grid's axis
     order ``AXES``; ``failure`` and ``target`` have shape ``grid.shape[1:]`` (no belief axis:
-    margins depend on the physical state only)."""
+    margins depend on the physical state only). ``next_failure(opponent_y, ego_y, speed, ego_x)``
+    (broadcasting arrays), if given, is the exact failure margin: every interpolated next value
+    is clipped to it, ``min(V_interp(z'), g(z'))`` (valid since V <= g; interpolation
+    overestimates a convex margin such as a distance, reference notes pitfall 2)."""
 
     grid: Grid
     dt: float
@@ -175,6 +178,7 @@ class LineGame:
     beyond_x_value: np.ndarray
     off_grid_y_value: tuple[float, float]
     speed_bounds: tuple[float, float]
+    next_failure: Callable[..., np.ndarray] | None = None
     _derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -257,11 +261,26 @@ class LineGame:
         return m, beyond.ravel()
 
     # --- backups -------------------------------------------------------------------------------
+    def next_failure_nodes(self, a: float) -> np.ndarray | None:
+        """``g`` at the next (v', x') of every (opponent_y, ego_y, speed, ego_x) node under ``a``
+        (lateral coordinates unshifted: the shifts come later in the backup), or None."""
+        if self.next_failure is None:
+            return None
+        v_next, x_next = self.longitudinal_next(a)
+        y_o, y_e = self.grid.axis("opponent_y"), self.grid.axis("ego_y")
+        return np.asarray(self.next_failure(y_o[:, None, None, None], y_e[None, :, None, None],
+                                            v_next[None, None], x_next[None, None]))
+
     def _prepare(self, dtype):
         key = ("prep", np.dtype(dtype).str)
         if key not in self._derived:
-            mats = [self.interpolation_matrix(float(a)) for a in self.accelerations]
-            self._derived[key] = [(m.astype(dtype), np.flatnonzero(b)) for m, b in mats]
+            prep = []
+            for a in self.accelerations:
+                m, beyond = self.interpolation_matrix(float(a))
+                g_next = self.next_failure_nodes(float(a))
+                prep.append((m.astype(dtype), np.flatnonzero(beyond),
+                             None if g_next is None else g_next.astype(dtype)))
+            self._derived[key] = prep
         return self._derived[key]
 
     def separable_backup(self, values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -279,14 +298,20 @@ class LineGame:
         w_buf = np.empty(shape, dtype=dtype)
         o_buf = np.empty(shape, dtype=dtype)
         tmp = np.empty(shape[1:], dtype=dtype)
+        any_frac = bool(np.any(b_frac[allowed] > 0.0))
+        wc_buf = np.empty(shape, dtype=dtype) if any_frac else w_buf
         out = np.empty(shape, dtype=dtype) if out is None else out
         out.fill(-np.inf)
         low, high = (np.asarray(v, dtype=dtype) for v in self.off_grid_y_value)
-        for m, beyond_cols in prep:
+        for m, beyond_cols, g_next in prep:
             np.matmul(values.reshape(-1, plane), m, out=w_buf.reshape(-1, plane))
             if beyond_cols.size:
                 flat = w_buf.reshape(nb, ny, npy, plane)
                 flat[..., beyond_cols] = beyond_vals[None, :, :, None]
+            wc = w_buf
+            if g_next is not None:  # clip at the exact next failure margin (nodes in belief)
+                np.minimum(w_buf, g_next[None], out=wc_buf)
+                wc = wc_buf
             o_buf.fill(np.inf)
             for j, k in enumerate(k_opp):
                 if abs(k) >= ny:
@@ -296,10 +321,12 @@ class LineGame:
                 for b in np.flatnonzero(allowed[:, j]):
                     i0, t = b_index[b, j], b_frac[b, j]
                     if t == 0.0:
-                        row = w_buf[i0]
-                    else:
+                        row = wc[i0]
+                    else:  # interpolate in belief first, then clip (as the 5-D reference)
                         np.multiply(w_buf[i0], dtype.type(1.0 - t), out=tmp)
                         tmp += dtype.type(t) * w_buf[i0 + 1]
+                        if g_next is not None:
+                            np.minimum(tmp, g_next, out=tmp)
                         row = tmp
                     np.minimum(o_buf[b, dst], row[src], out=o_buf[b, dst])
             if np.isinf(o_buf).any():
@@ -338,6 +365,9 @@ class LineGame:
         beyond = pts[..., 4] > x_axis[-1] + tol(x_axis)
         lateral = Grid((y_axis, p_axis), ("opponent_y", "ego_y"))
         out = np.where(beyond, lateral.interpolate(self.beyond_x_value, pts[..., 1:3]), out)
+        if self.next_failure is not None:
+            out = np.minimum(out, self.next_failure(pts[..., 1], pts[..., 2], pts[..., 3],
+                                                    pts[..., 4]))
         out = np.where(pts[..., 2] < p_axis[0] - tol(p_axis), self.off_grid_y_value[0], out)
         out = np.where(pts[..., 2] > p_axis[-1] + tol(p_axis), self.off_grid_y_value[1], out)
         off_y = (pts[..., 1] < y_axis[0] - tol(y_axis)) | (pts[..., 1] > y_axis[-1] + tol(y_axis))
@@ -365,6 +395,9 @@ class LineGame:
                     self.target, self.beyond_x_value, np.array(self.off_grid_y_value),
                     np.array(self.speed_bounds), np.array([self.dt])):
             h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+        for a in self.accelerations:
+            g_next = self.next_failure_nodes(float(a))
+            h.update(b"none" if g_next is None else np.ascontiguousarray(g_next).tobytes())
         return h.hexdigest()[:20]
 
     def initial_values(self, dtype) -> np.ndarray:

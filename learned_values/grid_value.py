@@ -20,9 +20,10 @@
 How a value is read off the grid at an arbitrary z (the grid's edge rules, never extrapolation):
 multilinear interpolation in (log-odds, y_h, p_y, v, p_x), then ``min(g(x), max(l(x), .))`` with
 the exact margins at z (interpolation overestimates the convex collision margin, reference notes
-pitfall 2; the true value satisfies ``min(g, l) <= V <= g``). Beyond the last p_x node (inside
-the target) the value is ``min(g, l)``; with p_y off the ego_y axis it is ``g`` (off the road,
-negative); any other coordinate off the grid gives NaN.
+pitfall 2; the true value satisfies ``min(g, l) <= V <= g``). The grid game's edge rules apply
+before that clip: beyond the last p_x node (inside the target) the value is ``min(g, l)`` with
+p_x at the last node; with p_y off the ego_y axis it is the road margin (negative); any other
+coordinate off the grid gives NaN.
 """
 
 from __future__ import annotations
@@ -100,9 +101,13 @@ class GridValue:
         raw = self.grid.interpolate(self.values, self._coordinates(physical, belief))
         x_axis, y_axis = self.grid.axis("ego_x"), self.grid.axis("ego_y")
         beyond = physical[..., 0] > x_axis[-1]
-        raw = np.where(beyond, np.minimum(g, l_), raw)
+        if np.any(beyond):  # the grid game's rule: min(g, l) with p_x at the last node
+            at_edge = np.array(physical, dtype=np.float64, copy=True)
+            at_edge[..., 0] = x_axis[-1]
+            raw = np.where(beyond, np.minimum(margins.failure(at_edge),
+                                              margins.target(at_edge)), raw)
         off_road = (physical[..., 1] < y_axis[0]) | (physical[..., 1] > y_axis[-1])
-        raw = np.where(off_road, g, raw)
+        raw = np.where(off_road, margins.failure_terms(physical)["road"], raw)
         return np.minimum(g, np.maximum(l_, raw))
 
     def value(self, z: JointState) -> np.ndarray:
