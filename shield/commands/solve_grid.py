@@ -10,6 +10,9 @@ iterations next to the output and resumed from when the same command runs again.
 ``--resolution K`` (a whole number) splits every cell of the interpolated axes (speed, p_x) of
 the default grid into K: 1 is the default (11 x 40 nodes), 2 gives 21 x 79.
 ``--lateral-refine 2`` halves the lateral spacing (and adds lateral speeds +-1 m/s).
+``--coarse`` uses the lighter grid of the sigma sweep (``COARSE``: 6 speed nodes, 22 p_x nodes,
+still 0.5 m apart at the crossing line). ``--sigma`` sets the likelihood's sigma of the scenario
+(recorded in the file, so ``dgshield table1 --solution`` rebuilds the same scenario).
 """
 
 from __future__ import annotations
@@ -40,6 +43,10 @@ def add_arguments(parser) -> None:
                         help="split the (speed, p_x) cells into this many (default 1)")
     parser.add_argument("--lateral-refine", type=int, default=1,
                         help="lateral refinement factor (default 1: 0.2 m cells)")
+    parser.add_argument("--coarse", action="store_true",
+                        help="the lighter grid of the sigma sweep (see --help text above)")
+    parser.add_argument("--sigma", type=float, default=None,
+                        help="likelihood sigma of crossing-5d (default: the scenario's)")
     parser.add_argument("--variants", default=",".join(VARIANTS),
                         help="comma-separated subset of: " + ", ".join(VARIANTS))
     parser.add_argument("--tolerance", type=float, default=DEFAULT_SETTINGS.tolerance)
@@ -50,6 +57,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--log-every", type=int, default=10,
                         help="progress line every N iterations (default 10)")
     parser.add_argument("--no-progress", action="store_true", help="no progress lines")
+
+
+COARSE = CrossingGridConfig(speed_nodes=6, ego_x_nodes=(
+    40.0, 50.0, 60.0, 70.0, 80.0, 84.0, 86.0, 87.0, 88.0, 88.5, 89.0, 89.5, 90.0, 90.5, 91.0,
+    91.5, 92.0, 93.0, 94.0, 97.0, 100.0, 104.0))
 
 
 def config_for(resolution: int, lateral_refine: int = 1) -> CrossingGridConfig:
@@ -73,8 +85,9 @@ def run(args) -> int:
     variants = tuple(v.strip() for v in args.variants.split(",") if v.strip())
     if not variants or any(v not in VARIANTS for v in variants):
         raise ValueError(f"variants: expected a subset of {VARIANTS}, got {args.variants!r}")
-    scenario = make_scenario(args.scenario)
-    config = config_for(args.resolution, args.lateral_refine)
+    options = {} if args.sigma is None else {"sigma": float(args.sigma)}
+    scenario = make_scenario(args.scenario, **options)
+    config = COARSE if args.coarse else config_for(args.resolution, args.lateral_refine)
     settings = SolverSettings(tolerance=args.tolerance, max_iterations=args.max_iterations,
                               dtype=DEFAULT_SETTINGS.dtype, checkpoint_every=10)
     out = Path(args.out) if args.out else default_solution_path(scenario, config)
@@ -90,8 +103,10 @@ def run(args) -> int:
                             checkpoint_dir=out.parent / (out.stem + "-checkpoints"))
     wall = time.perf_counter() - start
     command = "dgshield " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
-    save_values(out, values, settings=settings.as_dict(), command=command)
-    summary = {"scenario": scenario.name, "out": str(out), "wall_time_s": wall,
+    save_values(out, values, settings=settings.as_dict(), command=command,
+                scenario_options=options)
+    summary = {"scenario": scenario.name, "scenario_options": options, "out": str(out),
+               "wall_time_s": wall,
                "config": config.as_dict(), "settings": settings.as_dict(),
                "variants": {name: {"grid_shape": list(v.grid.shape),
                                    "grid_points": v.grid.size, **v.report,

@@ -36,6 +36,7 @@ from games.joint import JointState
 from games.simulate import simulate
 from learned_values.grid_policies import BASELINES, FORMS, GridAdversary, GridEgoPolicy, ValueSet
 from learned_values.grid_solve import load_or_solve
+from learned_values.io import load_values
 from planners import LaneKeeper
 
 from ..evaluation import summarize
@@ -66,6 +67,8 @@ def add_arguments(parser) -> None:
                         help="comma-separated subset of: " + ", ".join(FORMS))
     parser.add_argument("--egos", default=",".join(BASELINES),
                         help="comma-separated subset of: " + ", ".join(BASELINES))
+    parser.add_argument("--max-rejected", type=int, default=None,
+                        help="run at most this many rejected starts (default: --trials)")
     parser.add_argument("--no-rejected", action="store_true",
                         help="skip the runs on the rejected starts")
     parser.add_argument("--no-progress", action="store_true", help="no progress output")
@@ -170,6 +173,8 @@ def run(args) -> int:
     opponents = _subset(args.opponents, OPPONENTS, "opponents")
     scenario = make_scenario("crossing-5d")
     progress = not args.no_progress
+    if args.solution is not None:  # a saved solution carries its scenario options (e.g. sigma)
+        scenario = load_values(args.solution, variants=("robust",))["robust"].scenario
 
     def tick(variant, k, r):
         if progress and k % 10 == 0:
@@ -190,7 +195,7 @@ def run(args) -> int:
     print(format_table1(rows, egos, opponents, forms))
     rej_rows = []
     if not args.no_rejected and len(rej_ids):
-        k = min(len(rej_ids), args.trials)
+        k = min(len(rej_ids), args.trials if args.max_rejected is None else args.max_rejected)
         rej_rows = run_cells(scenario, values, rej_ids[:k], rejected[np.arange(k)], egos=egos,
                              forms=forms[:1], opponents=opponents, seed=args.seed,
                              margin=args.margin, subset="rejected", progress=progress)
