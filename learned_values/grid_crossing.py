@@ -16,9 +16,12 @@ Grid (axis order of ``grid_game.AXES``)
   times (spacing ``w_max dt / lateral_refine``). Every box corner is a lattice point.
 * ``speed`` ``[0, 20]`` uniform and ``ego_x`` (``ego_x_nodes``, ending at or beyond the target
   line plus one step, 100 + v_max dt), interpolated. The default ``ego_x`` nodes are 0.5 m apart
-  around the crossing line (84-96 m) and 5 m apart far from it: at a lateral gap just under the
+  around the crossing line (84-96 m) and 2 m apart before it: at a lateral gap just under the
   collision radius the collision zone along p_x is only 1-2 m long, and a coarser p_x axis lets
-  the value "jump over" it (a 4 m axis gave the value-optimal policy 12 % failures).
+  the value "jump over" it (a 4 m axis gave the value-optimal policy 12 % failures); and p_x
+  interpolation between far nodes makes the value drift down along the value's own optimal
+  play (with 5 m nodes before the line: 5 % of states lost more than 0.05 per step, which the
+  least-restrictive switch turned into 10.7 % failures).
 * Ego accelerations ``accelerations`` (default {-6, -3, 0, 2, 4}: both corners of [-6, 4]).
 
 Variants (``VARIANTS``)
@@ -49,8 +52,7 @@ __all__ = ["VARIANTS", "CrossingGridConfig", "build_game", "belief_axis", "type_
 
 VARIANTS = ("deception-game", "pedestrian", "segway", "robust")
 DEFAULT_EGO_X = tuple(float(x) for x in np.unique(np.concatenate([
-    np.arange(40.0, 80.1, 5.0), [82.0, 84.0], np.arange(84.5, 96.01, 0.5),
-    [97.0, 98.0, 100.0, 102.0, 104.0]])))
+    np.arange(40.0, 84.1, 2.0), np.arange(84.5, 96.01, 0.5), [97.0, 98.0, 100.0, 102.0, 104.0]])))
 
 
 @dataclass(frozen=True, kw_only=True)
