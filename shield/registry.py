@@ -283,3 +283,34 @@ register_ego("mpc", lambda scenario, **kw: _planner_ego("mpc", kw),
              "opponent")
 register_ego("ilqr", lambda scenario, **kw: _planner_ego("ilqr", kw),
              "compiled iLQR (box-DDP + augmented Lagrangian, N = 20), same problem as mpc")
+
+
+# --- crossing-5d value sources for the shield: the exact grid values (shield.grid_sources).
+def _grid_value_source(baseline: str):
+    def factory(scenario, solution=None):
+        from .grid_sources import GridValueSource
+
+        source = GridValueSource(_grid_value_set(scenario, solution), baseline)
+        return ValueSource(value_function=source, fallback=source, adversary=source)
+    return factory
+
+
+def _register_for_scenario(table: dict, register, name: str, scenario_name: str, factory,
+                           description: str) -> None:
+    """Register ``factory`` for one scenario, keeping an earlier factory for the others."""
+    previous = table.get(name)
+
+    def dispatch(scenario, **kw):
+        if scenario.name == scenario_name or previous is None:
+            return factory(scenario, **kw)
+        return previous.factory(scenario, **kw)
+
+    text = description if previous is None else f"{previous.description}; {description}"
+    register(name, dispatch, text, replace=True)
+
+
+for _baseline in ("map", "contingency", "robust", "deception-game"):
+    _register_for_scenario(_VALUES, register_value_source, _baseline, "crossing-5d",
+                           _grid_value_source(_baseline),
+                           f"crossing-5d: the exact grid {_baseline} value, its optimal control "
+                           f"and its minimising adversary")
