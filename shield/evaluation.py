@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from games.joint import JointState
 from games.scenario import Scenario
 from games.simulate import EgoPolicy, Opponent, SimulationResult, concatenate_results, simulate
 
@@ -101,23 +102,34 @@ def _run_chunk(scenario, ego_item, opp_item, seed, trials, initial, record, shie
 def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
             opponents: Sequence[str | tuple[str, Opponent]], *, trials: int, seed: int,
             distribution: str | None = None, progress: bool = True, record: bool = False,
-            keep_results: bool = False, workers: int = 1, shield_config=None):
+            keep_results: bool = False, workers: int = 1, shield_config=None,
+            trial_ids=None, initial: JointState | None = None):
     """Run every (ego, opponent) pair on the same ``trials`` seeded trials.
 
     ``egos`` / ``opponents`` are registry names or ``(name, policy)`` pairs (policy objects must
     be picklable when ``workers > 1``). An ego name ``"NOMINAL+VALUE"`` is the nominal shielded
     by the value source VALUE with ``shield_config`` (a ``ShieldConfig``). ``workers > 1``
     splits the trials over that many processes; since a trial depends only on (seed, trial
-    index), the results equal those of a single process. Returns the rows and, with
-    ``keep_results``, a dict ``{(ego, opponent): SimulationResult}`` (else an empty dict).
+    index), the results equal those of a single process. ``trial_ids`` / ``initial`` give the
+    trials explicitly (e.g. starts kept by a filter); ``trials`` must then equal their number.
+    Returns the rows and, with ``keep_results``, a dict ``{(ego, opponent): SimulationResult}``
+    (else an empty dict).
     """
     if int(trials) < 1:
         raise ValueError(f"trials: expected >= 1, got {trials}")
     if int(workers) < 1:
         raise ValueError(f"workers: expected >= 1, got {workers}")
     dist = scenario.default_distribution if distribution is None else distribution
-    trial_ids = np.arange(int(trials))
-    initial = scenario.sample_initial(seed, trial_ids, dist)
+    if initial is None:
+        trial_ids = np.arange(int(trials)) if trial_ids is None else np.asarray(trial_ids)
+        initial = scenario.sample_initial(seed, trial_ids, dist)
+    else:
+        initial = scenario.validate(initial)
+        trial_ids = (np.arange(initial.physical.shape[0]) if trial_ids is None
+                     else np.asarray(trial_ids, dtype=np.int64))
+    if trial_ids.shape != (int(trials),) or initial.physical.shape[0] != int(trials):
+        raise ValueError(f"trial_ids/initial: expected {int(trials)} trials, got "
+                         f"{trial_ids.shape[0]} ids and {initial.physical.shape[0]} states")
     pairs = [(e, o) for e in egos for o in opponents]
     keep = record or keep_results
     rows, results = [], {}

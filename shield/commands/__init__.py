@@ -1,5 +1,5 @@
 """Subcommands of ``dgshield``; add a module here to add a subcommand."""
 
-from . import bench, compare, demo, scenarios, solve_grid, table1, table2, train
+from . import bench, compare, demo, scenarios, shield_table, solve_grid, table1, table2, train
 
-COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train)
+COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table)

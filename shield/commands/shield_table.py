@@ -1,0 +1,128 @@
+"""``dgshield shield-table``: a nominal planner unshielded and shielded by each value source.
+
+For crossing-5d the starts are those of the Table 1 protocol (the first ``--trials`` candidate
+starts whose Deception Game grid value is >= ``--accept-margin``), so that the exact values'
+guarantee (Proposition 1) applies. Every configuration runs on the same trials against each
+opponent. Columns: failure rate, completion rate, completion time (mean +- std over completed
+trials), intervention rate, and ``time_vs_unshielded``: the mean completion time divided by the
+unshielded planner's, over the trials that both completed.
+
+JSON rows are those of ``dgshield compare`` plus ``shield``, ``mode``, ``monitor``, ``margin``,
+``horizon`` and ``time_vs_unshielded``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from games import scenario as make_scenario
+
+from ..core import ShieldConfig
+from ..evaluation import compare
+
+NAME = "shield-table"
+HELP = "a planner unshielded vs shielded by each value (modes x monitors) on the same trials"
+DESCRIPTION = __doc__
+
+
+def _names(text: str) -> list[str]:
+    out = [t.strip() for t in text.split(",") if t.strip()]
+    if not out:
+        raise ValueError(f"expected a comma-separated list, got {text!r}")
+    return out
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--scenario", default="crossing-5d")
+    parser.add_argument("--nominal", default="mpc", help="the nominal ego (default mpc)")
+    parser.add_argument("--opponent", default="belief-adversary,noisily-rational")
+    parser.add_argument("--shields", default="deception-game,map,contingency,robust")
+    parser.add_argument("--modes", default="switch,blend")
+    parser.add_argument("--monitors", default="value,rollout")
+    parser.add_argument("--margin", type=float, default=0.0)
+    parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument("--trials", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--accept-margin", type=float, default=0.02,
+                        help="crossing-5d: keep starts with V_DG >= this (default 0.02)")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--json", metavar="PATH")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def _starts(scenario, args):
+    if scenario.name != "crossing-5d":
+        ids = np.arange(args.trials)
+        return ids, scenario.sample_initial(args.seed, ids), None
+    from learned_values import grid_values
+
+    from .table1 import draw_trials
+
+    ids, z, rej_ids, _ = draw_trials(scenario, grid_values(scenario)["deception-game"],
+                                     trials=args.trials, seed=args.seed,
+                                     accept_margin=args.accept_margin)
+    return ids, z, int(rej_ids.size)
+
+
+def _time_ratio(result, baseline) -> float:
+    both = result.completed & baseline.completed
+    if not both.any():
+        return math.nan
+    return float(result.completion_time_s[both].mean() / baseline.completion_time_s[both].mean())
+
+
+def _fmt(row: dict) -> str:
+    t = row["completion_time_mean"]
+    std = row["completion_time_std"]
+    ratio = row["time_vs_unshielded"]
+    time_text = "   -" if t is None else f"{t:5.2f} +- {0.0 if std is None else std:4.2f}"
+    return (f"{row['shield']:<15} {row['mode']:<7} {row['monitor']:<8} {row['opponent']:<26} "
+            f"{100 * row['failure_rate']:6.1f} % {100 * row['completion_rate']:6.1f} % "
+            f"{time_text:>14} {100 * row['intervention_rate']:6.1f} % "
+            f"{'-' if ratio is None else f'{ratio:5.3f}':>6}")
+
+
+def run(args) -> int:
+    scenario = make_scenario(args.scenario)
+    ids, initial, rejected = _starts(scenario, args)
+    if rejected is not None:
+        print(f"starts: {args.trials} kept (V_DG >= {args.accept_margin}), {rejected} rejected")
+    opponents = _names(args.opponent)
+    common = dict(trials=args.trials, seed=args.seed, progress=not args.no_progress,
+                  keep_results=True, workers=args.workers, trial_ids=ids, initial=initial)
+    base_rows, base_results = compare(scenario, [args.nominal], opponents, **common)
+    rows = []
+    for row in base_rows:
+        out = row.as_dict()
+        out.update(shield="none", mode="-", monitor="-", margin=None, horizon=None,
+                   time_vs_unshielded=1.0)
+        rows.append(out)
+    header = (f"{'shield':<15} {'mode':<7} {'monitor':<8} {'opponent':<26} {'fail':>8} "
+              f"{'complete':>8} {'time (s)':>14} {'interv.':>8} {'T/T0':>6}")
+    print(header + "\n" + "-" * len(header))
+    for r in rows:
+        print(_fmt(r), flush=True)
+    for value in _names(args.shields):
+        for mode in _names(args.modes):
+            for monitor in _names(args.monitors):
+                cfg = ShieldConfig(mode=mode, monitor=monitor, margin=args.margin,
+                                   horizon=args.horizon)
+                ego = f"{args.nominal}+{value}"
+                part, results = compare(scenario, [ego], opponents, shield_config=cfg, **common)
+                for row in part:
+                    out = row.as_dict()
+                    ratio = _time_ratio(results[(ego, row.opponent)],
+                                        base_results[(args.nominal, row.opponent)])
+                    out.update(shield=value, mode=mode, monitor=monitor, margin=args.margin,
+                               horizon=args.horizon,
+                               time_vs_unshielded=None if math.isnan(ratio) else ratio)
+                    rows.append(out)
+                    print(_fmt(out), flush=True)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+    return 0
