@@ -241,3 +241,30 @@ def test_registry_factories_refuse_scenarios_without_a_grid(crossing18d):
         make_ego("grid-deception-game", crossing18d)
     with pytest.raises(ValueError, match="crossing-5d"):
         make_opponent("targeted-adversary", crossing18d)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["solve-grid", "--scenario", "crossing-18d"], "only scenario with a grid game"),
+    (["solve-grid", "--variants", "optimistic"], "variants"),
+    (["solve-grid", "--resolution", "0"], "resolution"),
+    (["table1", "--egos", "optimistic"], "egos"),
+    (["table1", "--opponents", "random"], "opponents"),
+    (["table1", "--trials", "0"], "trials"),
+])
+def test_cli_rejects_bad_arguments(argv, match, capsys):
+    from shield.cli import main
+
+    assert main(argv) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_refined_config_splits_every_cell():
+    from shield.commands.solve_grid import config_for
+
+    base, fine = config_for(1), config_for(2)
+    assert base == CrossingGridConfig()
+    assert fine.speed_nodes == 2 * base.speed_nodes - 1
+    x, xf = np.asarray(base.ego_x_nodes), np.asarray(fine.ego_x_nodes)
+    assert xf.size == 2 * x.size - 1
+    np.testing.assert_allclose(xf[::2], x)
+    np.testing.assert_allclose(xf[1::2], 0.5 * (x[:-1] + x[1:]))

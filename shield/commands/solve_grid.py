@@ -10,8 +10,8 @@ iterations next to the output and resumed from when the same command runs again.
 ``--resolution K`` (a whole number) splits every cell of the interpolated axes (speed, p_x) of
 the default grid into K: 1 is the default (11 x 40 nodes), 2 gives 21 x 79.
 ``--lateral-refine 2`` halves the lateral spacing (and adds lateral speeds +-1 m/s).
-``--coarse`` uses the lighter grid of the sigma sweep (``COARSE``: 6 speed nodes, 22 p_x nodes,
-still 0.5 m apart at the crossing line). ``--sigma`` sets the likelihood's sigma of the scenario
+``--coarse`` uses the lighter grid of the sigma sweep (``COARSE``: the default grid with 6 speed
+nodes, 4 m/s apart, instead of 11). ``--sigma`` sets the likelihood's sigma of the scenario
 (recorded in the file, so ``dgshield table1 --solution`` rebuilds the same scenario).
 """
 
@@ -59,9 +59,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress lines")
 
 
-COARSE = CrossingGridConfig(speed_nodes=6, ego_x_nodes=(
-    40.0, 50.0, 60.0, 70.0, 80.0, 84.0, 86.0, 87.0, 88.0, 88.5, 89.0, 89.5, 90.0, 90.5, 91.0,
-    91.5, 92.0, 93.0, 94.0, 97.0, 100.0, 104.0))
+COARSE = CrossingGridConfig(speed_nodes=6)
 
 
 def config_for(resolution: int, lateral_refine: int = 1) -> CrossingGridConfig:
