@@ -1,0 +1,14 @@
+"""Shielded vs unshielded CasADi MPC on crossing-5d with the exact grid values, 200 trials each.
+Needs the grid solution (`dgshield solve-grid --scenario crossing-5d`, or the bundled one).
+Run: python examples/shield_the_mpc.py"""
+
+import games
+import shield
+
+if __name__ == "__main__":  # the evaluation may spawn worker processes
+    scenario = games.scenario("crossing-5d")
+    config = shield.ShieldConfig(mode="switch", monitor="rollout", horizon=20)
+    rows, _ = shield.compare(scenario, ["mpc", "mpc+deception-game"],
+                             ["belief-adversary", "noisily-rational"], trials=200, seed=0,
+                             shield_config=config, workers=2)
+    print(shield.format_table(rows))
