@@ -7,6 +7,11 @@ scenario's target speed passed through a value switch at ``--margin``) and ``val
 Opponents (all inside an inferred bound, playing the minimiser of a grid value given the ego's
 control):
 
+The least-restrictive switch certifies the nominal control when its one-step game value is
+>= ``--margin`` (default 0.1): the switch rides the value down to the margin, and interpolation
+in p_x lets the value drift down by up to about 0.005 per step along its own optimal play, so a
+margin of 0 turns that drift into failures (measured: 2.7 % at 0, 0.2 % at 0.05, 0 at 0.1).
+
 * ``belief-adversary``: the Deception Game value's minimiser inside the epsilon = 0.2 bound
   (modelled: the simulator projects onto the bound);
 * ``belief-adversary-unmodeled``: the same adversary using every type with belief >= 0.05
@@ -57,8 +62,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--solution", metavar="PATH", default=None,
                         help="grid solution file (default: the cached default solution, "
                              "solved first if missing)")
-    parser.add_argument("--margin", type=float, default=0.0,
-                        help="value-switch margin of the least-restrictive form (default 0)")
+    parser.add_argument("--margin", type=float, default=0.1,
+                        help="value-switch margin of the least-restrictive form (default 0.1; "
+                             "see docs/grid_dp.md for why not 0)")
     parser.add_argument("--accept-margin", type=float, default=0.02,
                         help="keep starts with V_DG >= this (default 0.02)")
     parser.add_argument("--opponents", default=",".join(OPPONENTS),
