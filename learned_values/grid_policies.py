@@ -87,6 +87,10 @@ class ValueSet:
             out[rows] = part
         return out
 
+    def value(self, baseline: str, z: JointState) -> np.ndarray:
+        """``(N,)`` the value each trial's baseline reads at z."""
+        return self._per_trial(baseline, z, lambda v, zz, rows: v.value(zz))
+
     def q_value(self, baseline: str, z: JointState, ego_control: np.ndarray) -> np.ndarray:
         u = np.asarray(ego_control, float)
         return self._per_trial(baseline, z, lambda v, zz, rows: v.q_value(zz, u[rows]))

@@ -24,7 +24,10 @@ Trials: candidate starts are drawn from the scenario's distribution (trial indic
 kept while the Deception Game value at the start is >= ``--accept-margin`` (Proposition 1 speaks
 of states inside the reach-avoid set); the first ``--trials`` kept starts are the trials of every
 cell. The rejected candidates are reported, and the baselines are also run on (up to
-``--trials`` of) them. JSON rows are those of ``dgshield compare`` plus ``form`` and ``subset``
+``--trials`` of) them. Each row also gives the failure rate on the starts inside the policy's own
+value's safe set (``own_safe_starts``, ``failure_rate_own_safe``): the robust baseline's
+failures come from starts that the Deception Game accepts but the robust value does not. JSON
+rows are those of ``dgshield compare`` plus ``form`` and ``subset``
 (``accepted`` / ``rejected``).
 """
 
@@ -140,13 +143,36 @@ def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponent
                                   record=False)
                 row = summarize(result, scenario=scenario.name, ego=ego_name, opponent=opp_name,
                                 seed=seed, distribution=scenario.default_distribution).as_dict()
-                row.update(form=form, subset=subset, margin=margin)
+                own = values.value(ego_name, initial)
+                inside = own >= 0.0
+                row.update(form=form, subset=subset, margin=margin,
+                           own_safe_starts=int(inside.sum()),
+                           failure_rate_own_safe=float(result.failed[inside].mean())
+                           if inside.any() else None)
                 rows.append(row)
                 if progress:
                     print(f"  [{subset}] {form:<17} {ego_name:<15} vs {opp_name:<29} "
-                          f"fail {100 * row['failure_rate']:5.1f} %  "
+                          f"fail {100 * row['failure_rate']:5.1f} %  (from own V >= 0: "
+                          f"{row['own_safe_starts']} starts, "
+                          f"{_pct(row['failure_rate_own_safe'])})  "
                           f"({time.perf_counter() - tic:.1f} s)", flush=True)
     return rows
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def format_own_safe(rows, egos, opponents, forms) -> str:
+    """Failure rates restricted to starts inside each policy's own value's safe set."""
+    lines = ["failure rate on the starts where the policy's own value is >= 0 (count):"]
+    for form in forms:
+        for opp in opponents:
+            cells = {r["ego"]: r for r in rows if r["form"] == form and r["opponent"] == opp}
+            lines.append(f"  {form:<17} {opp:<29}" + "".join(
+                f"{e}: {_pct(cells[e]['failure_rate_own_safe'])} ({cells[e]['own_safe_starts']})  "
+                for e in egos if e in cells))
+    return "\n".join(lines)
 
 
 def _fmt(row) -> str:
@@ -199,6 +225,8 @@ def run(args) -> int:
                      subset="accepted", progress=progress)
     print()
     print(format_table1(rows, egos, opponents, forms))
+    print(format_own_safe(rows, egos, opponents, forms))
+    print()
     rej_rows = []
     if not args.no_rejected and len(rej_ids):
         k = min(len(rej_ids), args.trials if args.max_rejected is None else args.max_rejected)
