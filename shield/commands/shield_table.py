@@ -45,6 +45,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--monitors", default="value,rollout")
     parser.add_argument("--margin", type=float, default=0.0)
     parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument("--terminal-margin", type=float, default=None,
+                        help="rollout monitor: also require V >= this at the end (default off)")
     parser.add_argument("--trials", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--accept-margin", type=float, default=0.02,
@@ -110,7 +112,9 @@ def run(args) -> int:
         for mode in _names(args.modes):
             for monitor in _names(args.monitors):
                 cfg = ShieldConfig(mode=mode, monitor=monitor, margin=args.margin,
-                                   horizon=args.horizon)
+                                   horizon=args.horizon,
+                                   terminal_margin=args.terminal_margin if monitor == "rollout"
+                                   else None)
                 ego = f"{args.nominal}+{value}"
                 part, results = compare(scenario, [ego], opponents, shield_config=cfg, **common)
                 for row in part:
