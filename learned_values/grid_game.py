@@ -37,6 +37,9 @@ Edges (documented boundary conditions, never extrapolation):
   opponent is confined to the segment the grid covers). Every node must keep at least one
   admissible action (checked).
 
+With ``next_failure`` given, every interpolated next value is clipped to the exact failure
+margin at the next state (``min(V_interp(z'), g(z'))``).
+
 Separable backup
 ----------------
 The ego's longitudinal choice ``a`` acts only on (speed, ego_x), ``w`` only on ego_y, the
