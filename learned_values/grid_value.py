@@ -17,6 +17,10 @@
 * ``opponent_control(z, u_e, mask=None) (N, 1)``: the opponent's minimiser, over ``mask`` (default
   ``opponent_mask(z)``; an adversary outside the model passes its own).
 
+``control(z)`` and ``action(z, u_e)`` are the same as ``ego_control`` and ``opponent_control``
+under the names of the shield's protocols (``shield.protocols``: a ``GridValue`` is a value
+function, a fallback policy and an imagined adversary at once).
+
 How a value is read off the grid at an arbitrary z (the grid's edge rules, never extrapolation):
 multilinear interpolation in (log-odds, y_h, p_y, v, p_x), then ``min(g(x), max(l(x), .))`` with
 the exact margins at z (interpolation overestimates the convex collision margin, reference notes
@@ -176,10 +180,18 @@ class GridValue:
                                f"the grid for {int(bad.sum())} of {bad.size} trials")
         return self._cache["speeds"][np.argmin(nv, axis=-1)][:, None]
 
+    # --- the shield's protocols (shield.protocols): value function, fallback, adversary -------
+    def control(self, z: JointState) -> np.ndarray:
+        """``ego_control``: a ``GridValue`` is also the shield's fallback policy."""
+        return self.ego_control(z)
+
+    def action(self, z: JointState, ego_control: np.ndarray) -> np.ndarray:
+        """``opponent_control`` over this game's bound: the shield's imagined adversary."""
+        return self.opponent_control(z, ego_control)
+
 
 def inferred_mask(space, z: JointState, speeds: np.ndarray) -> np.ndarray:
     """``(N, K)``: which lattice speeds lie in the inferred bound of ``space`` at z."""
     bound = space.inferred_bound(np.asarray(z.physical, float), np.asarray(z.belief, float))
     return np.stack([bound.contains(np.full(z.physical.shape[:-1] + (1,), u)) for u in speeds],
                     axis=-1)
-

@@ -268,3 +268,11 @@ def test_refined_config_splits_every_cell():
     assert xf.size == 2 * x.size - 1
     np.testing.assert_allclose(xf[::2], x)
     np.testing.assert_allclose(xf[1::2], 0.5 * (x[:-1] + x[1:]))
+
+
+def test_grid_value_meets_the_shield_protocols(values, tiny):
+    v = values["deception-game"]
+    z = off_grid_states(np.random.default_rng(6), 5, tiny)
+    u = v.control(z)
+    np.testing.assert_array_equal(u, v.ego_control(z))
+    np.testing.assert_array_equal(v.action(z, u), v.opponent_control(z, u))
