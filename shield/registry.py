@@ -19,7 +19,7 @@ from planners import LaneKeeper, NoisilyRationalHuman, RandomInBound, ScriptedDe
 __all__ = [
     "register_ego", "register_opponent", "make_ego", "make_opponent", "ego_names",
     "opponent_names", "describe", "ValueSource", "register_value_source", "make_value_source",
-    "value_source_names", "make_shielded_ego",
+    "value_source_names", "make_shielded_ego", "register_for_scenarios",
 ]
 
 
@@ -84,6 +84,22 @@ def value_source_names() -> tuple[str, ...]:
     return tuple(_VALUES)
 
 
+def register_for_scenarios(kind: str, name: str, scenarios: tuple[str, ...], factory,
+                           description: str) -> None:
+    """Register ``factory`` under ``name`` for ``scenarios``; an earlier factory of that name
+    keeps serving every other scenario (so several sources can share a name)."""
+    table = {"ego": _EGOS, "opponent": _OPPONENTS, "value source": _VALUES}[kind]
+    previous = table.get(name)
+
+    def dispatch(scenario, **kw):
+        if scenario.name in scenarios or previous is None:
+            return factory(scenario, **kw)
+        return previous.factory(scenario, **kw)
+
+    text = description if previous is None else f"{previous.description}; {description}"
+    _register(table, kind, name, dispatch, text, replace=True)
+
+
 def make_ego(name: str, scenario: Scenario, **options) -> EgoPolicy:
     """An ego by name; ``"NOMINAL+VALUE"`` is NOMINAL shielded by the value source VALUE
     (options: ``shield_config``, a ``ShieldConfig``)."""
@@ -134,183 +150,9 @@ register_opponent("random", lambda scenario, **kw: RandomInBound(**kw),
 register_opponent("deceptive", lambda scenario, **kw: ScriptedDeceptiveHuman(**kw),
                   "heads for the ego, alternating type-typical actions (projected)")
 
-
-# --- crossing-5d exact grid values (learned_values.grid_*); they read the cached solution that
-# `dgshield solve-grid` writes, and fail with a ValueError on scenarios without one.
-_GRID_VALUE_SETS: dict = {}
-
-
-def _grid_value_set(scenario: Scenario, solution=None):
-    import json
-
-    from learned_values.grid_policies import ValueSet
-    from learned_values.grid_solve import load_or_solve
-    from learned_values.io import scenario_fingerprint
-
-    if scenario.name != "crossing-5d":
-        raise ValueError(f"grid policies: expected crossing-5d (the only scenario with a grid "
-                         f"solution), got {scenario.name!r}")
-    key = (json.dumps(scenario_fingerprint(scenario), sort_keys=True), str(solution))
-    if key not in _GRID_VALUE_SETS:
-        _GRID_VALUE_SETS[key] = ValueSet(load_or_solve(scenario, path=solution,
-                                                       solve_if_missing=False))
-    return _GRID_VALUE_SETS[key]
-
-
-def _grid_ego(baseline: str):
-    def factory(scenario, form="least-restrictive", margin=0.0, solution=None):
-        from learned_values.grid_policies import GridEgoPolicy
-
-        nominal = LaneKeeper() if form == "least-restrictive" else None
-        return GridEgoPolicy(_grid_value_set(scenario, solution), baseline, form,
-                             nominal=nominal, margin=margin)
-    return factory
-
-
-def _grid_adversary(targeted: bool, modelled: bool):
-    def factory(scenario, target="map", solution=None):
-        from learned_values.grid_policies import GridAdversary
-
-        values = _grid_value_set(scenario, solution)
-        return GridAdversary(values, target if targeted else "deception-game",
-                             threshold=values.threshold if modelled else 0.05,
-                             projected=modelled)
-    return factory
-
-
-for _baseline, _text in (("map", "MAP type's belief-less value"),
-                         ("contingency", "contingency (plausible types now) value"),
-                         ("robust", "robust (all types) value"),
-                         ("deception-game", "Deception Game belief-space value")):
-    register_ego(f"grid-{_baseline}", _grid_ego(_baseline),
-                 f"crossing-5d: lane keeper through a switch on the {_text} (form= value-optimal "
-                 f"for the argmax policy)")
-register_opponent("belief-adversary", _grid_adversary(False, True),
-                  "crossing-5d: minimiser of the Deception Game value in the 0.2 bound (modelled)")
-register_opponent("belief-adversary-unmodeled", _grid_adversary(False, False),
-                  "crossing-5d: the same using every type with belief >= 0.05 (unmodelled)")
-register_opponent("targeted-adversary", _grid_adversary(True, True),
-                  "crossing-5d: minimiser of a policy's own value (target=, default map) in the "
-                  "0.2 bound")
-register_opponent("targeted-adversary-unmodeled", _grid_adversary(True, False),
-                  "crossing-5d: the targeted adversary using every type with belief >= 0.05")
-
-
-# --- learned ISAACS policies on crossing-18d (learned_values.isaacs; bundled checkpoints). The
-# factories dispatch on the scenario: crossing-18d uses the bundled checkpoints; a name registered
-# before for other scenarios (e.g. the crossing-5d grid adversaries) keeps its factory there, and a
-# new name raises a clear ValueError elsewhere.
-_ISAACS_SCENARIOS = ("crossing-18d",)
-
-
-def _isaacs_game(scenario: Scenario, game: str):
-    from learned_values.isaacs.policies import bundled_path, load
-
-    if scenario.name not in _ISAACS_SCENARIOS or not bundled_path(scenario.name, game).exists():
-        raise ValueError(f"learned {game} policy: expected a scenario with a bundled ISAACS "
-                         f"checkpoint ({', '.join(_ISAACS_SCENARIOS)}), got {scenario.name!r}")
-    return load(f"{scenario.name}/{game}")
-
-
-def _learned_ego(kind: str):
-    def factory(scenario, **kw):
-        from learned_values.isaacs.policies import ContingencyEgo, LearnedEgo
-
-        if kind == "contingency":
-            return ContingencyEgo(_isaacs_game(scenario, "deception"),
-                                  _isaacs_game(scenario, "robust"), **kw)
-        if kind == "robust":
-            return LearnedEgo(_isaacs_game(scenario, "robust"), **kw)
-        return LearnedEgo(_isaacs_game(scenario, "deception"),
-                          belief="map" if kind == "map" else "true", **kw)
-    return factory
-
-
-def _learned_opponent(game: str, projected: bool):
-    def factory(scenario, **kw):
-        from learned_values.isaacs.policies import LearnedOpponent
-
-        return LearnedOpponent(_isaacs_game(scenario, game), projected=projected, **kw)
-    return factory
-
-
-def _learned_value_source(scenario, **kw):
-    dg = _isaacs_game(scenario, "deception")
-    return ValueSource(value_function=dg, fallback=dg, adversary=dg)
-
-
-def _register_dispatching(table: dict, register, name: str, factory, description: str) -> None:
-    previous = table.get(name)
-
-    def dispatch(scenario, **kw):
-        if scenario.name in _ISAACS_SCENARIOS or previous is None:
-            return factory(scenario, **kw)
-        return previous.factory(scenario, **kw)
-
-    text = description if previous is None else f"{previous.description}; {description}"
-    register(name, dispatch, text, replace=True)
-
-
-for _name, _kind, _text in (
-        ("map", "map", "learned belief policy on the one-hot MAP belief"),
-        ("contingency", "contingency", "learned belief policy on the pruned belief, else robust"),
-        ("robust", "robust", "learned belief-less robust policy (full opponent box)"),
-        ("deception-game", "deception-game", "learned Deception Game policy"),
-):
-    _register_dispatching(_EGOS, register_ego, _name, _learned_ego(_kind),
-                          f"crossing-18d: {_text}")
-for _name, _game, _proj, _text in (
-        ("belief-adversary", "deception", True, "learned belief-space adversary, projected"),
-        ("belief-adversary-unmodeled", "deception", False,
-         "learned belief-space adversary, not projected (unmodelled)"),
-        ("physical-adversary", "robust", True,
-         "learned non-belief adversary on the physical state, projected"),
-):
-    _register_dispatching(_OPPONENTS, register_opponent, _name, _learned_opponent(_game, _proj),
-                          f"crossing-18d: {_text}")
-_register_dispatching(_VALUES, register_value_source, "deception-game", _learned_value_source,
-                      "crossing-18d: the learned Deception Game critic, policy and adversary")
-
-
-def _planner_ego(kind: str, options: dict):
-    from planners import PlannerPolicy
-
-    return PlannerPolicy(planner=kind, **options)
-
-
-register_ego("mpc", lambda scenario, **kw: _planner_ego("mpc", kw),
-             "CasADi MPC (fatrop, N = 20) tracking lane and speed, avoiding the MAP-predicted "
-             "opponent")
-register_ego("ilqr", lambda scenario, **kw: _planner_ego("ilqr", kw),
-             "compiled iLQR (box-DDP + augmented Lagrangian, N = 20), same problem as mpc")
-
-
-# --- crossing-5d value sources for the shield: the exact grid values (shield.grid_sources).
-def _grid_value_source(baseline: str):
-    def factory(scenario, solution=None):
-        from .grid_sources import GridValueSource
-
-        source = GridValueSource(_grid_value_set(scenario, solution), baseline)
-        return ValueSource(value_function=source, fallback=source, adversary=source)
-    return factory
-
-
-def _register_for_scenario(table: dict, register, name: str, scenario_name: str, factory,
-                           description: str) -> None:
-    """Register ``factory`` for one scenario, keeping an earlier factory for the others."""
-    previous = table.get(name)
-
-    def dispatch(scenario, **kw):
-        if scenario.name == scenario_name or previous is None:
-            return factory(scenario, **kw)
-        return previous.factory(scenario, **kw)
-
-    text = description if previous is None else f"{previous.description}; {description}"
-    register(name, dispatch, text, replace=True)
-
-
-for _baseline in ("map", "contingency", "robust", "deception-game"):
-    _register_for_scenario(_VALUES, register_value_source, _baseline, "crossing-5d",
-                           _grid_value_source(_baseline),
-                           f"crossing-5d: the exact grid {_baseline} value, its optimal control "
-                           f"and its minimising adversary")
+# Plug-ins of the other packages (planners, exact grid values, learned ISAACS networks); each
+# imports its heavy dependencies only when a factory is called. Order matters where names are
+# shared: a later registration wraps the earlier one for its own scenarios.
+from .plugins import grid as _grid  # noqa: E402,F401
+from .plugins import learned as _learned  # noqa: E402,F401
+from .plugins import planners as _planners  # noqa: E402,F401

@@ -1,0 +1,2 @@
+"""Registrations of the other packages' egos, opponents and value sources (see
+``shield.registry``)."""
