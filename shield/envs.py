@@ -153,6 +153,21 @@ def _opponent_factory(scenario: Scenario, opponent, options, share: bool):
     return factory, first.projected
 
 
+def _check_render_mode(render_mode) -> None:
+    if render_mode is not None:
+        raise ValueError(f"render_mode: expected None (rendering is not implemented), got "
+                         f"{render_mode!r}")
+
+
+def _episode_settings(scenario, time_limit_s, distribution, trial):
+    """The validated (scenario, distribution, first trial) shared by both environments."""
+    resolved = _resolve_scenario(scenario, time_limit_s)
+    if distribution is not None and distribution not in resolved.initial_distributions:
+        raise ValueError(f"distribution: expected one of "
+                         f"{sorted(resolved.initial_distributions)}, got {distribution!r}")
+    return resolved, distribution, _check_index(trial, "trial")
+
+
 def _check_index(value, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
         raise ValueError(f"{name}: expected a non-negative int, got {value!r}")
@@ -344,15 +359,9 @@ class CrossingEnv(gymnasium.Env):
                  time_limit_s: float | None = None, trial: int = 0,
                  distribution: str | None = None, opponent_options: dict | None = None,
                  render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode: expected None (rendering is not implemented), got "
-                             f"{render_mode!r}")
-        self.scenario = _resolve_scenario(scenario, time_limit_s)
-        if distribution is not None and distribution not in self.scenario.initial_distributions:
-            raise ValueError(f"distribution: expected one of "
-                             f"{sorted(self.scenario.initial_distributions)}, got {distribution!r}")
-        self.distribution = distribution
-        self.first_trial = _check_index(trial, "trial")
+        _check_render_mode(render_mode)
+        self.scenario, self.distribution, self.first_trial = _episode_settings(
+            scenario, time_limit_s, distribution, trial)
         factory, projected = _opponent_factory(self.scenario, opponent, opponent_options,
                                                share=True)
         self._core = _Core(self.scenario, factory, projected, 1)
@@ -479,18 +488,12 @@ class CrossingVectorEnv(VectorEnv):
                  time_limit_s: float | None = None, trial: int = 0,
                  distribution: str | None = None, opponent_options: dict | None = None,
                  render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode: expected None (rendering is not implemented), got "
-                             f"{render_mode!r}")
+        _check_render_mode(render_mode)
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise ValueError(f"num_envs: expected a positive int, got {num_envs!r}")
         self.num_envs = int(num_envs)
-        self.scenario = _resolve_scenario(scenario, time_limit_s)
-        if distribution is not None and distribution not in self.scenario.initial_distributions:
-            raise ValueError(f"distribution: expected one of "
-                             f"{sorted(self.scenario.initial_distributions)}, got {distribution!r}")
-        self.distribution = distribution
-        self.first_trial = _check_index(trial, "trial")
+        self.scenario, self.distribution, self.first_trial = _episode_settings(
+            scenario, time_limit_s, distribution, trial)
         factory, projected = _opponent_factory(self.scenario, opponent, opponent_options,
                                                share=False)
         self._core = _Core(self.scenario, factory, projected, self.num_envs)
