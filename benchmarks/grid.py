@@ -10,10 +10,14 @@ Rows
   admissible opponent speeds, max over the ego controls), same problem, same run. Both give the
   same values (checked, ``max_abs_diff``). ``ratio_to_baseline`` = ours / baseline.
 * ``grid-backup-default`` (ns per point per iteration; full run only): the same backup on the
-  default grid (46.7 M points), median of 3.
-* ``grid-solve-default-estimate`` (s; full run only): that backup time times the iteration count
-  recorded by the last default solve in the cache (``dgshield solve-grid``), when there is one;
-  the solve's own measured wall time is reported beside it as ``recorded_solve_time_s``.
+  default grid (60.7 M points), median of 3.
+* ``grid-solve-default-estimate`` (s; full run only): that backup time times the iteration counts
+  of the two belief-space variants (``deception-game``, ``deception-game-avoid``) recorded by the
+  last default solve in the cache (``dgshield solve-grid``), plus the recorded times of the
+  belief-less variants, when there is one; the solve's own measured times are reported beside it
+  as ``recorded_solve_time_s``.
+
+Every backup runs with the solver's default threads (one per core, ``SolverSettings.threads``).
 
 The 2-core machine is shared: ``loadavg_1min`` is recorded; treat figures as +-30 %.
 """
@@ -26,6 +30,7 @@ import numpy as np
 
 from games import scenario as make_scenario
 from learned_values.grid_crossing import CrossingGridConfig, build_game
+from learned_values.grid_game import SolverSettings
 from learned_values.io import default_solution_path, read_metadata
 
 from ._timing import environment
@@ -113,6 +118,8 @@ def _time(fn, repeat: int) -> float:
 
 def run(quick: bool = False) -> list[dict]:
     env = environment()
+    threads = SolverSettings().resolved_threads
+    env = {**env, "threads": threads}
     scenario = make_scenario("crossing-5d")
     game, _ = build_game(scenario, "deception-game", SMALL)
     rng = np.random.default_rng(0)
@@ -120,7 +127,8 @@ def run(quick: bool = False) -> list[dict]:
         np.float32)
     out = np.empty_like(values)
     game.separable_backup(values, out=out)  # warm-up (builds the interpolation matrices)
-    ours = _time(lambda: game.separable_backup(values, out=out), 3 if quick else 5)
+    ours = _time(lambda: game.separable_backup(values, out=out, threads=threads),
+                 3 if quick else 5)
     ref_values = values.astype(np.float64)
     ref_time = _time(lambda: reference_backup(game, ref_values), 1)
     ref = reference_backup(game, ref_values)
@@ -137,7 +145,7 @@ def run(quick: bool = False) -> list[dict]:
     v_full = full.initial_values(np.float32)
     o_full = np.empty_like(v_full)
     full.separable_backup(v_full, out=o_full)
-    t_full = _time(lambda: full.separable_backup(v_full, out=o_full), 3)
+    t_full = _time(lambda: full.separable_backup(v_full, out=o_full, threads=threads), 3)
     rows.append({"name": "grid-backup-default", "unit": "ns/point/iteration",
                  "value": 1e9 * t_full / full.grid.size, "seconds_per_iteration": t_full,
                  "grid_shape": list(full.grid.shape), "grid_points": full.grid.size,
@@ -147,9 +155,12 @@ def run(quick: bool = False) -> list[dict]:
     if path.exists():
         meta = read_metadata(path)
         recorded = {k: v["report"] for k, v in meta["variants"].items()}
-        iters = recorded["deception-game"]["iterations"]
+        belief = [k for k in recorded if k.startswith("deception-game")]
+        iters = {k: recorded[k]["iterations"] for k in belief}
+        rest = sum(r["solve_time_s"] for k, r in recorded.items() if k not in belief)
         total = sum(r["solve_time_s"] for r in recorded.values())
         rows.append({"name": "grid-solve-default-estimate", "unit": "s",
-                     "value": t_full * iters, "iterations": iters,
+                     "value": t_full * sum(iters.values()) + rest, "iterations": iters,
+                     "belief_less_recorded_s": rest, "variants": sorted(recorded),
                      "recorded_solve_time_s": total, "target": "value < 600", **env})
     return rows

@@ -32,6 +32,11 @@ Variants (``VARIANTS``)
   type's box for ever (the MAP baseline uses the value of the most likely type).
 * ``robust``: belief-less, the opponent may use the union of all types' boxes (the optimal CBF of
   the paper). The contingency baseline switches between these three by the current belief.
+* ``deception-game-avoid``, ``pedestrian-avoid``, ``segway-avoid``, ``robust-avoid``
+  (``AVOID_VARIANTS``): the same games with the avoid-only objective (``grid_game``: stay out
+  of the failure set for ever, no target); past the last p_x node the value is the road margin
+  there (the human, on the line x = 90 m, can no longer reach the ego). The policies fall back
+  to these outside their reach-avoid set.
 """
 
 from __future__ import annotations
@@ -47,10 +52,22 @@ from games.scenario import Scenario
 from .grid import Grid
 from .grid_game import AXES, LineGame
 
-__all__ = ["VARIANTS", "CrossingGridConfig", "build_game", "belief_axis", "type_sets",
-           "log_odds"]
+__all__ = ["VARIANTS", "AVOID_VARIANTS", "ALL_VARIANTS", "CrossingGridConfig", "build_game",
+           "belief_axis", "type_sets", "log_odds", "opponent_set_name", "objective_of"]
 
 VARIANTS = ("deception-game", "pedestrian", "segway", "robust")
+AVOID_VARIANTS = ("deception-game-avoid", "pedestrian-avoid", "segway-avoid", "robust-avoid")
+ALL_VARIANTS = VARIANTS + AVOID_VARIANTS
+
+
+def objective_of(variant: str) -> str:
+    """``"avoid"`` for the ``*-avoid`` variants, else ``"reach-avoid"``."""
+    return "avoid" if variant.endswith("-avoid") else "reach-avoid"
+
+
+def opponent_set_name(variant: str) -> str:
+    """The opponent set of a variant: ``deception-game`` or a belief-less set name."""
+    return variant.removesuffix("-avoid")
 DEFAULT_EGO_X = tuple(float(x) for x in np.unique(np.concatenate([
     np.arange(40.0, 84.1, 2.0), np.arange(84.5, 96.01, 0.5), [97.0, 98.0, 100.0, 102.0, 104.0]])))
 
@@ -205,8 +222,10 @@ def build_game(scenario: Scenario, variant: str = "deception-game",
     checks). The dict records the lattices and whether belief transitions are exact.
     """
     _check_scenario(scenario)
-    if variant not in VARIANTS:
-        raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+    if variant not in ALL_VARIANTS:
+        raise ValueError(f"variant: expected one of {ALL_VARIANTS}, got {variant!r}")
+    objective = objective_of(variant)
+    set_name = opponent_set_name(variant)
     config = CrossingGridConfig() if config is None else config
     ego = scenario.dynamics.ego
     dt = scenario.dt
@@ -247,9 +266,10 @@ def build_game(scenario: Scenario, variant: str = "deception-game",
     space = scenario.hypotheses
     if thresholds is not None:
         space = space.with_thresholds([float(thresholds)])
-    info = {"variant": variant, "opponent_speeds": speeds.tolist(), "lateral_speeds":
-            lateral.tolist(), "accelerations": accel.tolist(), "belief_exact": True}
-    if variant == "deception-game":
+    info = {"variant": variant, "objective": objective, "opponent_speeds": speeds.tolist(),
+            "lateral_speeds": lateral.tolist(), "accelerations": accel.tolist(),
+            "belief_exact": True}
+    if set_name == "deception-game":
         s_axis, exact = belief_axis(scenario, speeds, config.belief_nodes)
         belief_next = np.clip(_next_log_odds(scenario, s_axis, speeds), s_axis[0], s_axis[-1])
         b = 1.0 / (1.0 + np.exp(-s_axis))
@@ -264,15 +284,17 @@ def build_game(scenario: Scenario, variant: str = "deception-game",
         s_axis = np.zeros(1)
         belief_next = np.zeros((1, speeds.size))
         sets = type_sets(scenario)
-        boxes = list(sets.values()) if variant == "robust" else [sets[variant]]
+        boxes = list(sets.values()) if set_name == "robust" else [sets[set_name]]
         allowed = np.array([[any(lo - 1e-9 <= u <= hi + 1e-9 for lo, hi in boxes)
                              for u in speeds]])
     grid = Grid((s_axis, y_o, y_e, v, x), AXES)
     failure, target = _margin_nodes(scenario, grid)
     road = margins.failure_terms
     # Value of next states past the last ego_x node: min(g, l) at the last node (a lower bound
-    # of the value of a completed trial, see grid_game).
-    beyond = np.minimum(failure[:, :, 0, -1], target[:, :, 0, -1])
+    # of the value of a completed trial, see grid_game); avoid: g there (the road margin: the
+    # human on the crossing line cannot reach the ego any more).
+    beyond = failure[:, :, 0, -1] if objective == "avoid" else \
+        np.minimum(failure[:, :, 0, -1], target[:, :, 0, -1])
     below = road(np.array([[x[0], y_e[0] - h_ego, 0.0, 0.0]]))["road"][0]
     above = road(np.array([[x[0], y_e[-1] + h_ego, 0.0, 0.0]]))["road"][0]
     if not (below < 0 and above < 0):
@@ -286,5 +308,6 @@ def build_game(scenario: Scenario, variant: str = "deception-game",
                     failure=failure, target=target, beyond_x_value=beyond,
                     off_grid_y_value=(float(below), float(above)),
                     speed_bounds=(float(v_lo), float(v_hi)),
-                    next_failure=next_failure if config.clip_next_failure else None)
+                    next_failure=next_failure if config.clip_next_failure else None,
+                    objective=objective)
     return game, info

@@ -8,6 +8,15 @@ is found by value iteration from ``V_0 = min(g, l)``, with ``V(F(...))`` read of
 multilinear interpolation, until the sup-norm change between two iterates is below a tolerance or
 an iteration cap is reached (``SolveStatus``; both reported in ``ConvergenceReport``).
 
+The same code solves the avoid-only (safety) game, ``objective="avoid"``::
+
+    V(z) = min{ g(z), max_{u_e} min_{u_o in U(z)} V(F(z, u_e, u_o)) }
+
+from ``V_0 = g`` (the iterates then decrease to the largest fixed point): ``V(z) >= 0`` where the
+ego can stay out of the failure set for ever, whether or not it ever reaches the target. Policies
+use it outside their reach-avoid set (``grid_policies``), where the reach-avoid value's argmax
+prefers an approach that fails by a little to a stop that never reaches.
+
 The game structure (``LineGame``)
 ---------------------------------
 State axes, in this order: ``belief`` (log-odds of the first hypothesis, or one node for a
@@ -62,8 +71,10 @@ from __future__ import annotations
 import enum
 import hashlib
 import math
+import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,10 +86,11 @@ from .grid import Grid, cell_weights
 
 __all__ = [
     "AXES", "LineGame", "SolverSettings", "SolveStatus", "ConvergenceReport", "GridSolution",
-    "solve",
+    "solve", "OBJECTIVES",
 ]
 
 AXES = ("belief", "opponent_y", "ego_y", "speed", "ego_x")
+OBJECTIVES = ("reach-avoid", "avoid")
 
 
 class SolveStatus(enum.Enum):
@@ -94,12 +106,15 @@ class SolverSettings:
     max_iterations: iteration cap (status ``MAX_ITERATIONS`` when reached first).
     dtype: ``"float32"`` (default; the solve is memory-bandwidth bound) or ``"float64"``.
     checkpoint_every: save a resumable checkpoint every this many iterations (0: never).
+    threads: threads of the backup's elementwise passes (0: one per CPU core); the values do
+        not depend on it.
     """
 
     tolerance: float = 1e-4
     max_iterations: int = 400
     dtype: str = "float32"
     checkpoint_every: int = 0
+    threads: int = 0
 
     def __post_init__(self):
         if not self.tolerance > 0:
@@ -110,10 +125,17 @@ class SolverSettings:
             raise ValueError(f"dtype: expected 'float32' or 'float64', got {self.dtype!r}")
         if int(self.checkpoint_every) < 0:
             raise ValueError(f"checkpoint_every: expected >= 0, got {self.checkpoint_every}")
+        if int(self.threads) < 0:
+            raise ValueError(f"threads: expected >= 0 (0: one per core), got {self.threads}")
+
+    @property
+    def resolved_threads(self) -> int:
+        return int(self.threads) if self.threads else max(1, os.cpu_count() or 1)
 
     def as_dict(self) -> dict:
         return {"tolerance": self.tolerance, "max_iterations": int(self.max_iterations),
-                "dtype": self.dtype, "checkpoint_every": int(self.checkpoint_every)}
+                "dtype": self.dtype, "checkpoint_every": int(self.checkpoint_every),
+                "threads": int(self.threads)}
 
 
 @dataclass(frozen=True)
@@ -160,6 +182,33 @@ def _lattice_steps(speeds: np.ndarray, dt: float, axis: np.ndarray, name: str) -
     return whole.astype(np.int64)
 
 
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _thread_pool(n: int) -> ThreadPoolExecutor | None:
+    """A shared pool of ``n`` threads (None for one: run inline)."""
+    if n <= 1:
+        return None
+    if n not in _POOLS:
+        _POOLS[n] = ThreadPoolExecutor(max_workers=n, thread_name_prefix="grid-backup")
+    return _POOLS[n]
+
+
+def _interpolate_plane(v_rows: np.ndarray, blocks, w_rows: np.ndarray) -> None:
+    """``w_rows[:, v, :] = v_rows[:, lo:lo + width, :] @ block`` for every speed block."""
+    nx = v_rows.shape[2]
+    for v, (lo, width, block) in enumerate(blocks):
+        np.matmul(v_rows[:, lo:lo + width, :].reshape(-1, width * nx), block,
+                  out=w_rows[:, v, :])
+
+
+def _run(pool: ThreadPoolExecutor | None, fn, parts):
+    """``[fn(part) for part in parts]``, on the pool's threads when there is one."""
+    if pool is None:
+        return [fn(part) for part in parts]
+    return list(pool.map(fn, parts))
+
+
 @dataclass(frozen=True, kw_only=True)
 class LineGame:
     """The discretised game; see the module docstring. Arrays on nodes use the grid's axis
@@ -182,9 +231,12 @@ class LineGame:
     off_grid_y_value: tuple[float, float]
     speed_bounds: tuple[float, float]
     next_failure: Callable[..., np.ndarray] | None = None
+    objective: str = "reach-avoid"
     _derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective: expected one of {OBJECTIVES}, got {self.objective!r}")
         if self.grid.names != AXES:
             raise ValueError(f"grid: expected axes {AXES}, got {self.grid.names}")
         shape = self.grid.shape
@@ -275,20 +327,42 @@ class LineGame:
                                             v_next[None, None], x_next[None, None]))
 
     def _prepare(self, dtype):
+        """Per acceleration: the (speed, ego_x) interpolation as banded blocks, the plane
+        columns beyond the last ego_x node, and the exact next failure margins (or None).
+
+        The next speed depends on the speed alone, so the rows of the interpolation matrix M
+        that feed the plane block of speed node v lie in two consecutive speed rows
+        ``lo(v), lo(v) + 1``: ``W[:, v, :] = V[:, lo:lo + 2, :] @ M[lo, v]`` with a
+        ``(2 nx, nx)`` block, about nv / 2 times fewer operations than the dense ``V @ M``."""
         key = ("prep", np.dtype(dtype).str)
         if key not in self._derived:
+            nv, nx = self.grid.shape[3], self.grid.shape[4]
             prep = []
             for a in self.accelerations:
                 m, beyond = self.interpolation_matrix(float(a))
                 g_next = self.next_failure_nodes(float(a))
-                prep.append((m.astype(dtype), np.flatnonzero(beyond),
+                blocks = []
+                for v in range(nv):
+                    cols = m[:, v * nx:(v + 1) * nx]
+                    rows = np.flatnonzero(np.any(cols != 0.0, axis=1)) // nx
+                    lo = 0 if nv < 2 else int(min(rows.min() if rows.size else 0, nv - 2))
+                    width = min(2, nv)
+                    if rows.size and rows.max() >= lo + width:
+                        raise AssertionError("interpolation: expected next speeds within two "
+                                             "consecutive speed nodes")
+                    blocks.append((lo, width, np.ascontiguousarray(
+                        cols[lo * nx:(lo + width) * nx], dtype=dtype)))
+                prep.append((blocks, np.flatnonzero(beyond),
                              None if g_next is None else g_next.astype(dtype)))
             self._derived[key] = prep
         return self._derived[key]
 
-    def separable_backup(self, values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def separable_backup(self, values: np.ndarray, out: np.ndarray | None = None, *,
+                         threads: int = 1) -> np.ndarray:
         """``max_{a,w} min_{u admissible} V(F(z, a, w, u))`` at every node (the separable form
-        of the module docstring). ``values`` has ``grid.shape``."""
+        of the module docstring). ``values`` has ``grid.shape``. ``threads`` > 1 splits the
+        belief rows of the elementwise passes over that many threads (numpy releases the GIL);
+        the result does not depend on it (min and max are exact)."""
         shape = self.grid.shape
         nb, ny, npy, nv, nx = shape
         dtype = values.dtype
@@ -300,49 +374,68 @@ class LineGame:
         allowed = np.asarray(self.opponent_allowed, dtype=bool)
         w_buf = np.empty(shape, dtype=dtype)
         o_buf = np.empty(shape, dtype=dtype)
-        tmp = np.empty(shape[1:], dtype=dtype)
         any_frac = bool(np.any(b_frac[allowed] > 0.0))
         wc_buf = np.empty(shape, dtype=dtype) if any_frac else w_buf
         out = np.empty(shape, dtype=dtype) if out is None else out
-        out.fill(-np.inf)
         low, high = (np.asarray(v, dtype=dtype) for v in self.off_grid_y_value)
-        for m, beyond_cols, g_next in prep:
-            np.matmul(values.reshape(-1, plane), m, out=w_buf.reshape(-1, plane))
-            if beyond_cols.size:
-                flat = w_buf.reshape(nb, ny, npy, plane)
-                flat[..., beyond_cols] = beyond_vals[None, :, :, None]
-            wc = w_buf
-            if g_next is not None:  # clip at the exact next failure margin (nodes in belief)
-                np.minimum(w_buf, g_next[None], out=wc_buf)
-                wc = wc_buf
-            o_buf.fill(np.inf)
-            for j, k in enumerate(k_opp):
-                if abs(k) >= ny:
-                    continue
-                dst = slice(max(0, -k), ny - max(0, k))
-                src = slice(max(0, k), ny - max(0, -k))
-                for b in np.flatnonzero(allowed[:, j]):
+        v_rows = values.reshape(-1, nv, nx)
+        w_rows = w_buf.reshape(-1, nv, nx)
+        rows_of = [list(part) for part in np.array_split(np.arange(nb), max(1, min(threads, nb)))
+                   if part.size]
+        pool = _thread_pool(len(rows_of))
+        # the admissible (speed j, shift k) pairs of every belief row
+        moves = [[(j, int(k)) for j, k in enumerate(k_opp) if abs(k) < ny and allowed[b, j]]
+                 for b in range(nb)]
+
+        def opponent_and_lateral(bs, g_next, first):
+            """Belief rows ``bs``: the opponent's minimum, then the max over lateral shifts
+            into ``out`` (``g_next`` clips the belief-interpolated rows)."""
+            tmp = np.empty(shape[1:], dtype=dtype) if any_frac else None
+            for b in bs:
+                ob = o_buf[b]
+                ob.fill(np.inf)
+                for j, k in moves[b]:
+                    dst = slice(max(0, -k), ny - max(0, k))
+                    src = slice(max(0, k), ny - max(0, -k))
                     i0, t = b_index[b, j], b_frac[b, j]
                     if t == 0.0:
-                        row = wc[i0]
+                        row = (w_buf if g_next is None else wc_buf)[i0]
                     else:  # interpolate in belief first, then clip (as the 5-D reference)
                         np.multiply(w_buf[i0], dtype.type(1.0 - t), out=tmp)
                         tmp += dtype.type(t) * w_buf[i0 + 1]
                         if g_next is not None:
                             np.minimum(tmp, g_next, out=tmp)
                         row = tmp
-                    np.minimum(o_buf[b, dst], row[src], out=o_buf[b, dst])
-            if np.isinf(o_buf).any():
+                    np.minimum(ob[dst], row[src], out=ob[dst])
+                if np.isinf(ob).any():
+                    return False
+                ob_out = out[b]
+                for n_k, k in enumerate(k_lat):
+                    dst = slice(max(0, -k), npy - max(0, k))
+                    src = slice(max(0, k), npy - max(0, -k))
+                    if first and n_k == 0:
+                        ob_out.fill(-np.inf)
+                    np.maximum(ob_out[:, dst], ob[:, src], out=ob_out[:, dst])
+                    if k > 0:
+                        np.maximum(ob_out[:, npy - k:], high, out=ob_out[:, npy - k:])
+                    elif k < 0:
+                        np.maximum(ob_out[:, :-k], low, out=ob_out[:, :-k])
+            return True
+
+        for n_a, (blocks, beyond_cols, g_next) in enumerate(prep):
+            _interpolate_plane(v_rows, blocks, w_rows)
+            if beyond_cols.size:
+                flat = w_buf.reshape(nb, ny, npy, plane)
+                flat[..., beyond_cols] = beyond_vals[None, :, :, None]
+            if g_next is not None:  # clip at the exact next failure margin, every belief row
+                # first (the opponent's rows are read across belief rows)
+                _run(pool, lambda bs, g=g_next: [np.minimum(w_buf[b], g, out=wc_buf[b])
+                                                 for b in bs], rows_of)
+            ok = _run(pool, lambda bs, g=g_next, f=(n_a == 0): opponent_and_lateral(bs, g, f),
+                      rows_of)
+            if not all(ok):
                 raise ValueError("opponent: expected an admissible action inside the grid at "
                                  "every node, found a node with none")
-            for k in k_lat:
-                dst = slice(max(0, -k), npy - max(0, k))
-                src = slice(max(0, k), npy - max(0, -k))
-                np.maximum(out[:, :, dst], o_buf[:, :, src], out=out[:, :, dst])
-                if k > 0:
-                    np.maximum(out[:, :, npy - k:], high, out=out[:, :, npy - k:])
-                elif k < 0:
-                    np.maximum(out[:, :, :-k], low, out=out[:, :, :-k])
         return out
 
     def next_values(self, values: np.ndarray, a: float, w: float, j: int) -> np.ndarray:
@@ -392,7 +485,7 @@ class LineGame:
     def signature(self) -> str:
         """A digest of everything the backup depends on (checkpoints are resumed only when it
         matches)."""
-        h = hashlib.sha256()
+        h = hashlib.sha256(self.objective.encode())
         for arr in (*self.grid.axes, self.accelerations, self.lateral_speeds,
                     self.opponent_speeds, self.belief_next, self.opponent_allowed, self.failure,
                     self.target, self.beyond_x_value, np.array(self.off_grid_y_value),
@@ -404,14 +497,15 @@ class LineGame:
         return h.hexdigest()[:20]
 
     def initial_values(self, dtype) -> np.ndarray:
-        v0 = np.minimum(self.failure, self.target)
+        """``min(g, l)`` (reach-avoid) or ``g`` (avoid) on every node."""
+        v0 = self.failure if self.objective == "avoid" else np.minimum(self.failure, self.target)
         return np.array(np.broadcast_to(v0, self.grid.shape), dtype=dtype, order="C", copy=True)
 
     def apply_margins(self, backup: np.ndarray) -> np.ndarray:
-        """``min(g, max(l, backup))`` in place."""
+        """``min(g, max(l, backup))`` (reach-avoid) or ``min(g, backup)`` (avoid), in place."""
         g = np.asarray(self.failure, dtype=backup.dtype)
-        lt = np.asarray(self.target, dtype=backup.dtype)
-        np.maximum(backup, lt, out=backup)
+        if self.objective != "avoid":
+            np.maximum(backup, np.asarray(self.target, dtype=backup.dtype), out=backup)
         np.minimum(backup, g, out=backup)
         return backup
 
@@ -448,7 +542,7 @@ def solve(game: LineGame, settings: SolverSettings | None = None, *,
     residual = math.inf if not residuals else residuals[-1]
     while iteration < settings.max_iterations:
         if backup == "separable":
-            new = game.separable_backup(values, out=buffer)
+            new = game.separable_backup(values, out=buffer, threads=settings.resolved_threads)
         else:
             new = game.brute_force_backup(values.astype(np.float64)).astype(dtype)
         game.apply_margins(new)

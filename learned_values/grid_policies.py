@@ -13,6 +13,20 @@ Two forms of each (``GridEgoPolicy``): ``value-optimal`` plays the argmax of the
 value of its value; ``least-restrictive`` plays a nominal controller's control when its one-step
 game value is >= ``margin``, else the value-optimal control (a value switch).
 
+Outside its own reach-avoid set (its value < 0) a policy has no strategy that both reaches and
+stays safe, and the argmax of a reach-avoid value there prefers an approach that fails by a
+little to a stop that never reaches (the value scores both by their worst margin, and
+l = p_x - 100 is very negative far from the line). ``outside="avoid"`` (default) therefore
+switches, there, to the same rule on an avoid-only value (stay safe for ever, no target): the
+nominal control when its avoid one-step value is >= ``avoid_margin``, else the avoid argmax
+(value-optimal form: the avoid argmax). Each baseline uses the avoid value of its own model: MAP
+and contingency that of the type set they currently use (``pedestrian-avoid``, ``segway-avoid``,
+``robust-avoid``), robust ``robust-avoid``, the Deception Game ``deception-game-avoid`` (belief
+space, inferred bound). Where the avoid value is negative too, nothing certifies either, and the
+policy keeps its reach-avoid rule (a trial whose reach-avoid value dips just below 0 through
+interpolation drift must not be handed to a value that has given up). ``outside="argmax"`` keeps
+the reach-avoid rule everywhere (the form of the earlier tables).
+
 Opponents (``GridAdversary``): inside an inferred bound (epsilon 0.2: modelled, projected; the
 unmodelled 0.05: not projected), the minimiser of a target value's next value given the ego's
 control. ``belief-adversary`` targets the Deception Game value whatever the ego plays;
@@ -32,16 +46,20 @@ from games.simulate import ControlDecision, EgoPolicy
 
 from .grid_value import GridValue, inferred_mask
 
-__all__ = ["BASELINES", "FORMS", "ValueSet", "GridEgoPolicy", "GridAdversary"]
+__all__ = ["BASELINES", "FORMS", "OUTSIDE_RULES", "ValueSet", "GridEgoPolicy", "GridAdversary"]
 
 BASELINES = ("map", "contingency", "robust", "deception-game")
 FORMS = ("least-restrictive", "value-optimal")
+OUTSIDE_RULES = ("avoid", "argmax")
 _VARIANT_ORDER = ("pedestrian", "segway", "robust", "deception-game")
+# the avoid-only value that stands in for each entry of _VARIANT_ORDER outside its set
+_AVOID_ORDER = ("pedestrian-avoid", "segway-avoid", "robust-avoid", "deception-game-avoid")
 
 
 @dataclass(frozen=True, eq=False)
 class ValueSet:
-    """The four solved variants of one scenario and the baselines' selection rules."""
+    """The solved variants of one scenario and the baselines' selection rules: the four
+    reach-avoid variants always, the avoid-only ones (``has_avoid``) for ``outside="avoid"``."""
 
     values: dict[str, GridValue]
 
@@ -50,6 +68,10 @@ class ValueSet:
         if missing:
             raise ValueError(f"values: expected the variants {_VARIANT_ORDER}, missing "
                              f"{missing}")
+
+    @property
+    def has_avoid(self) -> bool:
+        return all(v in self.values for v in _AVOID_ORDER)
 
     @property
     def scenario(self) -> Scenario:
@@ -76,27 +98,32 @@ class ValueSet:
             return np.full(n, 3)
         raise ValueError(f"baseline: expected one of {BASELINES}, got {baseline!r}")
 
-    def _per_trial(self, baseline: str, z: JointState, fn):
+    def _per_trial(self, baseline: str, z: JointState, fn, avoid: bool = False):
         sel = self.selection(baseline, z)
+        order = _AVOID_ORDER if avoid else _VARIANT_ORDER
+        if avoid and not self.has_avoid:
+            raise ValueError(f"values: expected the avoid-only variants {_AVOID_ORDER} "
+                             f"(dgshield solve-grid solves them), got {sorted(self.values)}")
         out = None
         for k in np.unique(sel):
             rows = np.flatnonzero(sel == k)
-            part = fn(self.values[_VARIANT_ORDER[k]], z[rows], rows)
+            part = fn(self.values[order[k]], z[rows], rows)
             if out is None:
                 out = np.empty((sel.size,) + part.shape[1:], dtype=part.dtype)
             out[rows] = part
         return out
 
-    def value(self, baseline: str, z: JointState) -> np.ndarray:
-        """``(N,)`` the value each trial's baseline reads at z."""
-        return self._per_trial(baseline, z, lambda v, zz, rows: v.value(zz))
+    def value(self, baseline: str, z: JointState, *, avoid: bool = False) -> np.ndarray:
+        """``(N,)`` the value each trial's baseline reads at z (``avoid``: its avoid value)."""
+        return self._per_trial(baseline, z, lambda v, zz, rows: v.value(zz), avoid)
 
-    def q_value(self, baseline: str, z: JointState, ego_control: np.ndarray) -> np.ndarray:
+    def q_value(self, baseline: str, z: JointState, ego_control: np.ndarray, *,
+                avoid: bool = False) -> np.ndarray:
         u = np.asarray(ego_control, float)
-        return self._per_trial(baseline, z, lambda v, zz, rows: v.q_value(zz, u[rows]))
+        return self._per_trial(baseline, z, lambda v, zz, rows: v.q_value(zz, u[rows]), avoid)
 
-    def ego_control(self, baseline: str, z: JointState) -> np.ndarray:
-        return self._per_trial(baseline, z, lambda v, zz, rows: v.ego_control(zz))
+    def ego_control(self, baseline: str, z: JointState, *, avoid: bool = False) -> np.ndarray:
+        return self._per_trial(baseline, z, lambda v, zz, rows: v.ego_control(zz), avoid)
 
     def opponent_control(self, baseline: str, z: JointState, ego_control: np.ndarray,
                          mask: np.ndarray) -> np.ndarray:
@@ -109,10 +136,13 @@ class GridEgoPolicy:
     """A Table 1 ego policy (``games.simulate.EgoPolicy``); see the module docstring.
 
     ``nominal`` (least-restrictive form only) is any ego policy, e.g. a lane keeper.
+    ``outside``: the rule outside the policy's own reach-avoid set (``OUTSIDE_RULES``).
+    ``ControlDecision.intervened`` marks the trials that did not get the nominal control.
     """
 
     def __init__(self, values: ValueSet, baseline: str, form: str = "least-restrictive", *,
-                 nominal: EgoPolicy | None = None, margin: float = 0.0):
+                 nominal: EgoPolicy | None = None, margin: float = 0.0,
+                 outside: str = "avoid", avoid_margin: float | None = None):
         if baseline not in BASELINES:
             raise ValueError(f"baseline: expected one of {BASELINES}, got {baseline!r}")
         if form not in FORMS:
@@ -122,8 +152,16 @@ class GridEgoPolicy:
                              "form, got None")
         if not np.isfinite(margin):
             raise ValueError(f"margin: expected a finite number, got {margin}")
+        if outside not in OUTSIDE_RULES:
+            raise ValueError(f"outside: expected one of {OUTSIDE_RULES}, got {outside!r}")
+        if outside == "avoid" and not values.has_avoid:
+            raise ValueError(f"outside='avoid': expected the avoid-only variants in the values "
+                             f"(dgshield solve-grid solves them), got {sorted(values.values)}")
         self.values, self.baseline, self.form = values, baseline, form
-        self.nominal, self.margin = nominal, float(margin)
+        self.nominal, self.margin, self.outside = nominal, float(margin), outside
+        self.avoid_margin = self.margin if avoid_margin is None else float(avoid_margin)
+        if not np.isfinite(self.avoid_margin):
+            raise ValueError(f"avoid_margin: expected a finite number, got {avoid_margin}")
 
     def reset(self, scenario: Scenario, initial: JointState, trials, seed: int) -> None:
         if scenario.name != self.values.scenario.name:
@@ -132,20 +170,41 @@ class GridEgoPolicy:
         if self.nominal is not None:
             self.nominal.reset(scenario, initial, trials, seed)
 
-    def act(self, z: JointState, step: int):
-        if self.form == "value-optimal":
-            return self.values.ego_control(self.baseline, z)
-        u_nom = self.nominal.act(z, step)
-        if isinstance(u_nom, ControlDecision):
-            u_nom = u_nom.control
-        u_nom = np.asarray(u_nom, float)
-        q = self.values.q_value(self.baseline, z, u_nom)
-        switch = ~(q >= self.margin)  # NaN (off the grid) switches too
-        u = u_nom.copy()
+    def _rule(self, z: JointState, u_nom: np.ndarray | None, avoid: bool):
+        """The form's rule on the reach-avoid (or, ``avoid``, the avoid-only) values."""
+        if u_nom is None:  # value-optimal
+            u = self.values.ego_control(self.baseline, z, avoid=avoid)
+            return u, np.ones(u.shape[0], dtype=bool)
+        u = np.array(u_nom, dtype=float)
+        q = self.values.q_value(self.baseline, z, u, avoid=avoid)
+        switch = ~(q >= (self.avoid_margin if avoid else self.margin))  # NaN switches too
         if np.any(switch):
             rows = np.flatnonzero(switch)
-            u[rows] = self.values.ego_control(self.baseline, z[rows])
-        return ControlDecision(u, switch)
+            u[rows] = self.values.ego_control(self.baseline, z[rows], avoid=avoid)
+        return u, switch
+
+    def act(self, z: JointState, step: int):
+        n = z.physical.shape[0]
+        u_nom = None
+        if self.form == "least-restrictive":
+            u_nom = self.nominal.act(z, step)
+            if isinstance(u_nom, ControlDecision):
+                u_nom = u_nom.control
+            u_nom = np.asarray(u_nom, float)
+        out = np.empty((n, 2))
+        intervened = np.empty(n, dtype=bool)
+        inside = np.ones(n, dtype=bool)
+        if self.outside == "avoid":  # avoid rule where V < 0 but the avoid value is >= 0
+            inside = (self.values.value(self.baseline, z) >= 0.0) | \
+                ~(self.values.value(self.baseline, z, avoid=True) >= 0.0)
+        for mask, avoid in ((inside, False), (~inside, True)):
+            rows = np.flatnonzero(mask)
+            if rows.size:
+                out[rows], intervened[rows] = self._rule(
+                    z[rows], None if u_nom is None else u_nom[rows], avoid)
+        if self.form == "value-optimal":
+            return out
+        return ControlDecision(out, intervened)
 
 
 class GridAdversary:

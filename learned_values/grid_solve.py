@@ -3,7 +3,7 @@
 ``solve_variants`` builds each variant's ``LineGame`` (``grid_crossing.build_game``), runs value
 iteration (``grid_game.solve``) with resumable checkpoints next to the output file, and returns
 ``{variant: GridValue}``. ``load_or_solve`` returns the cached default solution, solving it first
-when the cache has none.
+when the cache has none, and solving (then adding to the file) the variants a cached file lacks.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from pathlib import Path
 
 from games.scenario import Scenario
 
-from .grid_crossing import VARIANTS, CrossingGridConfig, build_game
+from .grid_crossing import ALL_VARIANTS, CrossingGridConfig, build_game
 from .grid_game import SolverSettings, solve
 from .grid_value import GridValue
-from .io import default_solution_path, load_values, save_values
+from .io import default_solution_path, load_values, read_metadata, save_values
 
 __all__ = ["solve_variants", "load_or_solve", "DEFAULT_SETTINGS"]
 
@@ -26,7 +26,7 @@ DEFAULT_SETTINGS = SolverSettings(tolerance=1e-4, max_iterations=400, dtype="flo
 
 def solve_variants(scenario: Scenario, config: CrossingGridConfig | None = None,
                    settings: SolverSettings | None = None,
-                   variants: tuple[str, ...] = VARIANTS, *,
+                   variants: tuple[str, ...] = ALL_VARIANTS, *,
                    on_iteration: Callable[[str, int, float], None] | None = None,
                    checkpoint_dir: str | Path | None = None) -> dict[str, GridValue]:
     """Solve each variant; ``on_iteration(variant, k, residual)`` reports progress."""
@@ -55,16 +55,27 @@ def solve_variants(scenario: Scenario, config: CrossingGridConfig | None = None,
 
 def load_or_solve(scenario: Scenario, config: CrossingGridConfig | None = None, *,
                   path: str | Path | None = None, solve_if_missing: bool = True,
-                  on_iteration=None) -> dict[str, GridValue]:
-    """The cached solution of ``scenario`` (default: ``default_solution_path``), solved and
-    saved first if missing and ``solve_if_missing``; ValueError otherwise."""
+                  on_iteration=None,
+                  variants: tuple[str, ...] = ALL_VARIANTS) -> dict[str, GridValue]:
+    """The cached solution of ``scenario`` (default: ``default_solution_path``) with at least
+    ``variants``. Variants the file lacks (or the whole file) are solved and saved into it first
+    when ``solve_if_missing``; ValueError otherwise."""
     path = default_solution_path(scenario, config) if path is None else Path(path)
+    present: dict[str, GridValue] = {}
     if path.exists():
-        return load_values(path, scenario)
+        stored = tuple(read_metadata(path)["variants"])
+        present = load_values(path, scenario, variants=stored)
+    missing = tuple(v for v in variants if v not in present)
+    if not missing:
+        return present
     if not solve_if_missing:
-        raise ValueError(f"grid solution: expected a file at {path}, got none (run "
-                         f"`dgshield solve-grid --scenario {scenario.name}`)")
-    values = solve_variants(scenario, config, on_iteration=on_iteration,
+        have = f"a file at {path} without {missing}" if present else "none"
+        raise ValueError(f"grid solution: expected the variants {variants} at {path}, got "
+                         f"{have} (run `dgshield solve-grid --scenario {scenario.name}`)")
+    if present:
+        config = next(iter(present.values())).config
+    solved = solve_variants(scenario, config, variants=missing, on_iteration=on_iteration,
                             checkpoint_dir=path.parent / (path.stem + "-checkpoints"))
+    values = {**present, **solved}
     save_values(path, values, settings=DEFAULT_SETTINGS.as_dict())
     return values

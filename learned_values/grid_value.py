@@ -28,6 +28,9 @@ pitfall 2; the true value satisfies ``min(g, l) <= V <= g``). The grid game's ed
 before that clip: beyond the last p_x node (inside the target) the value is ``min(g, l)`` with
 p_x at the last node; with p_y off the ego_y axis it is the road margin (negative); any other
 coordinate off the grid gives NaN.
+
+An avoid-only variant (``*-avoid``, ``objective == "avoid"``) reads ``min(g(x), .)`` instead (no
+target), and beyond the last p_x node the failure margin with p_x at the last node.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from games.joint import JointState
 from games.scenario import Scenario
 
 from .grid import Grid
-from .grid_crossing import CrossingGridConfig, log_odds, type_sets
+from .grid_crossing import CrossingGridConfig, log_odds, objective_of, opponent_set_name, type_sets
 
 __all__ = ["GridValue"]
 
@@ -70,14 +73,25 @@ class GridValue:
         ego = np.array([[a, w] for a in accel for w in lateral], dtype=np.float64)
         self._cache["speeds"] = speeds
         self._cache["ego"] = ego
-        if self.variant == "deception-game":
+        objective = self.info.get("objective", objective_of(self.variant))
+        if objective != objective_of(self.variant):
+            raise ValueError(f"info: expected objective {objective_of(self.variant)!r} for the "
+                             f"{self.variant!r} variant, got {objective!r}")
+        set_name = opponent_set_name(self.variant)
+        self._cache["belief_space"] = set_name == "deception-game"
+        if set_name == "deception-game":
             eps = self.info["threshold"] if self.threshold is None else self.threshold
             self._cache["space"] = self.scenario.hypotheses.with_thresholds([float(eps)])
         else:
             sets = type_sets(self.scenario)
-            boxes = list(sets.values()) if self.variant == "robust" else [sets[self.variant]]
+            boxes = list(sets.values()) if set_name == "robust" else [sets[set_name]]
             self._cache["fixed"] = np.array(
                 [any(lo - 1e-9 <= u <= hi + 1e-9 for lo, hi in boxes) for u in speeds])
+
+    @property
+    def objective(self) -> str:
+        """``"reach-avoid"`` or ``"avoid"`` (the ``*-avoid`` variants)."""
+        return objective_of(self.variant)
 
     # --- lattices ------------------------------------------------------------------------------
     @property
@@ -91,7 +105,7 @@ class GridValue:
     # --- values ---------------------------------------------------------------------------------
     def _coordinates(self, physical: np.ndarray, belief: np.ndarray) -> np.ndarray:
         px, py, v, yh = (physical[..., i] for i in range(4))
-        if self.variant == "deception-game":
+        if self._cache["belief_space"]:
             s = log_odds(belief[..., 0])
         else:
             s = np.zeros(px.shape)
@@ -108,10 +122,14 @@ class GridValue:
         if np.any(beyond):  # the grid game's rule: min(g, l) with p_x at the last node
             at_edge = np.array(physical, dtype=np.float64, copy=True)
             at_edge[..., 0] = x_axis[-1]
-            raw = np.where(beyond, np.minimum(margins.failure(at_edge),
-                                              margins.target(at_edge)), raw)
+            edge = margins.failure(at_edge)
+            if self.objective != "avoid":
+                edge = np.minimum(edge, margins.target(at_edge))
+            raw = np.where(beyond, edge, raw)
         off_road = (physical[..., 1] < y_axis[0]) | (physical[..., 1] > y_axis[-1])
         raw = np.where(off_road, margins.failure_terms(physical)["road"], raw)
+        if self.objective == "avoid":
+            return np.minimum(g, raw)
         return np.minimum(g, np.maximum(l_, raw))
 
     def value(self, z: JointState) -> np.ndarray:
@@ -135,7 +153,7 @@ class GridValue:
         """``(N, K)``: lattice speeds admissible in this value's game at z."""
         speeds = self._cache["speeds"]
         n = z.physical.shape[0]
-        if self.variant != "deception-game":
+        if not self._cache["belief_space"]:
             return np.broadcast_to(self._cache["fixed"], (n, speeds.size)).copy()
         return inferred_mask(self._cache["space"], z, speeds)
 

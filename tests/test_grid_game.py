@@ -50,7 +50,8 @@ def tiny_solutions(tiny):
 
 # --- closed form: stop before a wall ----------------------------------------------------------
 
-def braking_game(wall=50.0, stop_speed=1.0, dv=1.0, dx=1.0, accelerations=(-6.0, 0.0, 4.0)):
+def braking_game(wall=50.0, stop_speed=1.0, dv=1.0, dx=1.0, accelerations=(-6.0, 0.0, 4.0),
+                 objective="reach-avoid"):
     """Double integrator x' = v, v' = a (exact point-mass step): reach v <= stop_speed (target,
     l = stop_speed - v) before crossing the wall (failure, g = wall - x). Degenerate axes of
     one node carry no opponent and no lateral motion."""
@@ -64,7 +65,8 @@ def braking_game(wall=50.0, stop_speed=1.0, dv=1.0, dx=1.0, accelerations=(-6.0,
                     lateral_speeds=np.zeros(1), opponent_speeds=np.zeros(1),
                     belief_next=np.zeros((1, 1)), opponent_allowed=np.ones((1, 1), bool),
                     failure=failure, target=target, beyond_x_value=np.full((1, 1), wall - 60.0),
-                    off_grid_y_value=(-1.0, -1.0), speed_bounds=(0.0, 20.0))
+                    off_grid_y_value=(-1.0, -1.0), speed_bounds=(0.0, 20.0),
+                    objective=objective)
 
 
 def braking_margin(game, wall, brake, stop_speed=1.0):
@@ -104,26 +106,53 @@ def test_braking_on_an_unaligned_grid_errs_on_the_safe_side():
     assert np.any((margin > 1.1) & (v < 0.0))  # the conservatism is real (documented)
 
 
+def test_avoid_objective_keeps_exactly_the_states_that_can_stop_before_the_wall():
+    """Avoid only (no target): safe for ever iff the ego can come to rest (v = 0, then x stays)
+    before the wall, x + v^2 / (2 a_max) <= wall. Aligned grid as above; the avoid value also
+    starts from g and never exceeds it, and a stopped ego keeps exactly its margin g."""
+    wall, tol = 50.0, 1.1
+    game = braking_game(wall=wall, dv=0.5, accelerations=(-5.0, 0.0, 4.0), objective="avoid")
+    sol = solve(game, SolverSettings(tolerance=1e-7, max_iterations=500, dtype="float64"))
+    assert sol.report.status is SolveStatus.CONVERGED
+    v = sol.values[0, 0, 0]
+    margin = braking_margin(game, wall, 5.0, stop_speed=0.0)
+    assert np.all(v[margin > tol] >= 0.0)
+    assert np.all(v[margin < -tol] < 0.0)
+    assert np.any(v < 0.0) and np.any(v >= 0.0)
+    g = game.failure[0, 0]
+    assert np.all(v <= g + 1e-12)
+    np.testing.assert_allclose(v[0], g[0], atol=1e-12)  # v = 0: stays put, keeps its margin
+    with pytest.raises(ValueError, match="objective"):
+        braking_game(objective="reach")
+
+
 # --- separable backup == brute-force max-min --------------------------------------------------
 
-@pytest.mark.parametrize("variant", ["deception-game", "pedestrian", "segway", "robust"])
+@pytest.mark.parametrize("variant", ["deception-game", "pedestrian", "segway", "robust",
+                                     "deception-game-avoid", "robust-avoid"])
 def test_separable_backup_equals_brute_force(tiny, variant):
     game, _ = build_game(tiny, variant, dataclasses.replace(TINY, opponent_y=(1.0, 2.0)))
     values = np.random.default_rng(1).normal(size=game.grid.shape)
-    np.testing.assert_allclose(game.separable_backup(values), game.brute_force_backup(values),
-                               rtol=0, atol=1e-12)
+    one = game.separable_backup(values)
+    np.testing.assert_allclose(one, game.brute_force_backup(values), rtol=0, atol=1e-12)
+    # the belief rows split over threads: the very same numbers (min and max are exact)
+    np.testing.assert_array_equal(game.separable_backup(values, threads=3), one)
 
 
-def test_separable_equals_brute_force_with_interpolated_beliefs():
-    """sigma = 10 with the mixing floor: transitions land between belief nodes."""
+@pytest.mark.parametrize("clip", [True, False])
+def test_separable_equals_brute_force_with_interpolated_beliefs(clip):
+    """sigma = 10 with the mixing floor: transitions land between belief nodes (with and
+    without the clip at the exact next failure margin)."""
     sc = games.scenario("crossing-5d", sigma=10.0, belief_model="floored", belief_floor=0.02)
-    cfg = dataclasses.replace(TINY, opponent_y=(1.0, 2.0), belief_nodes=7)
+    cfg = dataclasses.replace(TINY, opponent_y=(1.0, 2.0), belief_nodes=7,
+                              clip_next_failure=clip)
     game, info = build_game(sc, "deception-game", cfg)
     assert not info["belief_exact"]
     assert np.any(game._derived["b_frac"] > 0)
     values = np.random.default_rng(2).normal(size=game.grid.shape)
-    np.testing.assert_allclose(game.separable_backup(values), game.brute_force_backup(values),
-                               rtol=0, atol=1e-12)
+    one = game.separable_backup(values)
+    np.testing.assert_allclose(one, game.brute_force_backup(values), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(game.separable_backup(values, threads=2), one)
 
 
 def test_default_belief_axis_is_the_exact_lattice():
@@ -178,6 +207,22 @@ def test_robust_below_deception_game_below_nothing_gained_without_learning(tiny_
     assert np.any(rob < dg - 1e-3)  # the belief matters somewhere (the test can fail)
 
 
+def test_avoid_variants_are_ordered_like_their_opponent_sets(tiny):
+    """Avoid iterates start from g and shrink; a smaller opponent set can only keep more:
+    robust-avoid <= deception-game-avoid, robust-avoid <= each type's avoid value, and every
+    avoid value <= g (equal k, as above)."""
+    sols = {}
+    for variant in ("deception-game-avoid", "pedestrian-avoid", "segway-avoid", "robust-avoid"):
+        game, info = build_game(tiny, variant, TINY)
+        assert info["objective"] == "avoid" and game.objective == "avoid"
+        sols[variant] = solve(game, FIXED_K).values
+        assert np.all(sols[variant] <= game.failure[None] + 1e-12)
+    rob = sols["robust-avoid"]
+    for name in ("deception-game-avoid", "pedestrian-avoid", "segway-avoid"):
+        assert np.all(rob <= sols[name] + 1e-12)
+    assert np.any(rob < sols["deception-game-avoid"] - 1e-3)
+
+
 def test_larger_epsilon_never_gives_a_smaller_value(tiny):
     """epsilon in {0, 0.2, 0.5}: all on the lattice (log-odds 0 and -+ln 4); a tighter bound
     restricts the minimiser, so the value can only grow. epsilon = 0 is the robust value."""
@@ -226,7 +271,8 @@ def test_checkpoint_resumes_the_same_iterate(tiny, tmp_path):
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"tolerance": 0.0}, "tolerance"), ({"max_iterations": 0}, "max_iterations"),
-    ({"dtype": "float16"}, "dtype"), ({"checkpoint_every": -1}, "checkpoint_every")])
+    ({"dtype": "float16"}, "dtype"), ({"checkpoint_every": -1}, "checkpoint_every"),
+    ({"threads": -1}, "threads")])
 def test_settings_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
         SolverSettings(**kwargs)

@@ -13,7 +13,7 @@ import pytest
 
 import games
 from games.joint import JointState
-from learned_values.grid_crossing import VARIANTS, CrossingGridConfig, build_game
+from learned_values.grid_crossing import ALL_VARIANTS, VARIANTS, CrossingGridConfig, build_game
 from learned_values.grid_game import SolverSettings, solve
 from learned_values.grid_policies import GridAdversary, GridEgoPolicy, ValueSet
 from learned_values.grid_value import GridValue
@@ -35,7 +35,7 @@ def tiny():
 @pytest.fixture(scope="module")
 def values(tiny):
     out = {}
-    for variant in VARIANTS:
+    for variant in ALL_VARIANTS:
         game, info = build_game(tiny, variant, CONFIG)
         sol = solve(game, SETTINGS)
         out[variant] = GridValue(scenario=tiny, variant=variant, grid=game.grid,
@@ -209,6 +209,59 @@ def test_least_restrictive_switch(values, tiny):
     np.testing.assert_array_equal(d.intervened, ~(q >= 0.0))
 
 
+def test_outside_its_reach_avoid_set_a_policy_follows_its_avoid_value(values, tiny):
+    """outside='avoid': where the policy's own reach-avoid value is < 0 and its avoid value is
+    >= 0, the switch runs on the avoid value (here: MAP, whose avoid value is that of the type
+    it believes); elsewhere it is the reach-avoid switch; outside='argmax' never changes."""
+    vs = ValueSet(values)
+    rng = np.random.default_rng(5)
+    z = off_grid_states(rng, 30, tiny)
+    slow = off_grid_states(rng, 30, tiny)  # slow, before the line: can stop, may not pass
+    slow.physical[:, 0] = rng.uniform(84.0, 86.0, 30)
+    slow.physical[:, 2] = rng.uniform(0.0, 3.0, 30)
+    z = JointState(np.concatenate([z.physical, slow.physical]),
+                   np.concatenate([z.belief, slow.belief]))
+    nominal = Constant([4.0, 0.0])
+    ra = vs.value("map", z)
+    av = vs.value("map", z, avoid=True)
+    use_avoid = (ra < 0) & (av >= 0)
+    assert use_avoid.any() and (~use_avoid).any()  # both rules are exercised
+    for am in (-1e9, 1e9, 0.05):
+        pol = GridEgoPolicy(vs, "map", nominal=nominal, margin=0.1, avoid_margin=am)
+        d = pol.act(z, 0)
+        u_nom = nominal.act(z, 0)
+        q_ra = vs.q_value("map", z, u_nom)
+        q_av = vs.q_value("map", z, u_nom, avoid=True)
+        want_switch = np.where(use_avoid, ~(q_av >= am), ~(q_ra >= 0.1))
+        np.testing.assert_array_equal(d.intervened, want_switch)
+        fallback = np.where(use_avoid[:, None], vs.ego_control("map", z, avoid=True),
+                            vs.ego_control("map", z))
+        np.testing.assert_array_equal(d.control, np.where(want_switch[:, None], fallback, u_nom))
+    old = GridEgoPolicy(vs, "map", nominal=nominal, margin=0.1, outside="argmax").act(z, 0)
+    np.testing.assert_array_equal(old.intervened, ~(vs.q_value("map", z, nominal.act(z, 0))
+                                                    >= 0.1))
+    opt = GridEgoPolicy(vs, "map", "value-optimal").act(z, 0)
+    np.testing.assert_array_equal(opt, np.where(use_avoid[:, None],
+                                                vs.ego_control("map", z, avoid=True),
+                                                vs.ego_control("map", z)))
+
+
+def test_avoid_values_read_without_the_target(values, tiny):
+    """An avoid value never exceeds g and ignores l: past the completion line it is the failure
+    margin, where the reach-avoid value is min(g, l)... >= l."""
+    rng = np.random.default_rng(6)
+    z = off_grid_states(rng, 50, tiny)
+    g = tiny.margins.failure(z.physical)
+    for name in ("robust-avoid", "deception-game-avoid"):
+        v = values[name].value(z)
+        assert values[name].objective == "avoid"
+        assert np.all(v[np.isfinite(v)] <= g[np.isfinite(v)] + 1e-12)
+    past = JointState(np.array([[101.0, 3.1, 10.0, 3.0]]), np.array([[0.5, 0.5]]))  # p_y node
+    gp = tiny.margins.failure(past.physical)
+    np.testing.assert_allclose(values["robust-avoid"].value(past), gp)
+    assert values["robust"].value(past)[0] >= min(gp[0], 1.0) - 1e-12
+
+
 def test_adversaries_stay_in_their_bounds(values, tiny):
     vs = ValueSet(values)
     rng = np.random.default_rng(4)
@@ -232,6 +285,12 @@ def test_policy_validation(values):
         GridEgoPolicy(vs, "map", "blend")
     with pytest.raises(ValueError, match="variants"):
         ValueSet({"robust": values["robust"]})
+    without_avoid = ValueSet({k: values[k] for k in VARIANTS})
+    with pytest.raises(ValueError, match="avoid-only"):
+        GridEgoPolicy(without_avoid, "map", "value-optimal")
+    GridEgoPolicy(without_avoid, "map", "value-optimal", outside="argmax")
+    with pytest.raises(ValueError, match="outside"):
+        GridEgoPolicy(vs, "map", "value-optimal", outside="stop")
 
 
 def test_registry_factories_refuse_scenarios_without_a_grid(crossing18d):

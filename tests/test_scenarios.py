@@ -234,3 +234,20 @@ def test_positions(crossing18d, crossing5d):
 def test_validate_uses_the_joint_checks(crossing5d):
     with pytest.raises(ValueError, match="expected equal batch shapes"):
         crossing5d.validate(JointState(np.zeros((2, 4)), np.full((3, 2), 0.5)))
+
+
+def test_crossing5d_geometry_options():
+    """The design options of crossing-5d (used by the design sweep of docs/grid_dp.md): the
+    ego's lateral speed bound, the collision radius and the road's upper edge."""
+    import games
+
+    sc = games.scenario("crossing-5d", ego_lateral_speed=4.0, collision_radius=2.0,
+                        road_upper_y=14.1)
+    np.testing.assert_array_equal(sc.dynamics.ego.control_upper, [4.0, 4.0])
+    np.testing.assert_array_equal(sc.dynamics.ego.control_lower, [-6.0, -4.0])
+    # ego at y = 12 is on this wider road; 2.5 m from the human is outside the 2 m radius
+    assert sc.margins.failure(np.array([90.0, 12.0, 5.0, 14.5])) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="ego_lateral_speed"):
+        games.scenario("crossing-5d", ego_lateral_speed=0.0)
+    with pytest.raises(ValueError, match="collision_radius"):
+        games.scenario("crossing-5d", collision_radius=-1.0)

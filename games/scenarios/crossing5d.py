@@ -48,6 +48,10 @@ pedestrian, -4 for the segway), written in log-odds ``s = log(b_pedestrian / b_s
   uninformative actions), and it bounds the belief range the grid has to cover: 21 log-odds
   nodes. The floor 1/33 ~ 0.03 stays below the 0.05 of the paper's unmodelled opponent.
 
+Geometry options (``make(ego_lateral_speed=2, collision_radius=3, road_upper_y=10.6)``): the
+defaults are the values above; docs/grid_dp.md records a sweep over them (why the robust
+reach-avoid set stays small whatever the lateral speed, radius or road width).
+
 ``belief_model="floored"`` restores ``games.belief.BayesianUpdater`` (mixing floor) for the same
 scenario, e.g. ``make(sigma=10, belief_model="floored", belief_floor=1e-6)`` is the provisional
 crossing-5d of the foundation issue.
@@ -167,7 +171,9 @@ def _opponent_position(x: np.ndarray) -> np.ndarray:
 
 
 def make(*, threshold: float = 0.2, sigma: float = DEFAULT_SIGMA, time_limit_s: float = 10.0,
-         belief_floor: float = DEFAULT_BELIEF_FLOOR, belief_model: str = "clamped") -> Scenario:
+         belief_floor: float = DEFAULT_BELIEF_FLOOR, belief_model: str = "clamped",
+         ego_lateral_speed: float = 2.0, collision_radius: float = 3.0,
+         road_upper_y: float = 10.6) -> Scenario:
     """crossing-5d; see the module docstring for every parameter and why it has its value."""
     if belief_model not in ("clamped", "floored"):
         raise ValueError(f"belief_model: expected 'clamped' or 'floored', got {belief_model!r}")
@@ -177,7 +183,12 @@ def make(*, threshold: float = 0.2, sigma: float = DEFAULT_SIGMA, time_limit_s: 
          Hypothesis("segway", BoxSet((-8.0,), (0.0,)))),
         threshold=threshold, sigma=sigma, observed_axes=(0,))
     space = HypothesisSpace((types,), (-8.0,), (2.0,))
-    physical = CrossingDynamics(PointMass3D(), CrossingHuman1D(line_x=LINE_X))
+    if not ego_lateral_speed > 0:
+        raise ValueError(f"ego_lateral_speed: expected > 0, got {ego_lateral_speed}")
+    if not collision_radius > 0:
+        raise ValueError(f"collision_radius: expected > 0, got {collision_radius}")
+    ego = PointMass3D(lateral_speed_bounds=(-float(ego_lateral_speed), float(ego_lateral_speed)))
+    physical = CrossingDynamics(ego, CrossingHuman1D(line_x=LINE_X))
     if belief_model == "clamped":
         updater = ClampedLogOddsUpdater(space, floor=belief_floor)
     else:
@@ -192,7 +203,8 @@ def make(*, threshold: float = 0.2, sigma: float = DEFAULT_SIGMA, time_limit_s: 
         description="Paper's low-dimensional case: point-mass ego vs a human on the line "
                     "x = 90 m of unknown type (pedestrian/segway); 5D belief state, exact DP.",
         game=JointDynamics(physical, space, updater),
-        margins=CrossingLineMargins(),
+        margins=CrossingLineMargins(collision_radius=float(collision_radius),
+                                    road_upper_y=float(road_upper_y)),
         initial_distributions=dists,
         default_distribution="default",
         time_limit_s=time_limit_s,

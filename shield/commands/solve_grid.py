@@ -1,14 +1,17 @@
 """``dgshield solve-grid``: solve the exact grid values of crossing-5d and save them.
 
-Solves the four variants (``deception-game``, ``pedestrian``, ``segway``, ``robust``; see
+Solves the seven variants (the reach-avoid ``deception-game``, ``pedestrian``, ``segway``,
+``robust`` and the avoid-only ``pedestrian-avoid``, ``segway-avoid``, ``robust-avoid``; see
 ``learned_values.grid_crossing``) by value iteration, writes them to ``--out`` (default: the
 cache file that ``dgshield table1`` reads, ``learned_values.io.default_solution_path``) and a
 JSON summary (iterations, residual, status, grid size, wall time per variant) to ``--json``.
-Progress goes to stdout every ``--log-every`` iterations; checkpoints are written every 10
-iterations next to the output and resumed from when the same command runs again.
+A progress bar per variant (tqdm, on stderr; iterations against the cap, with the residual and the
+tolerance) shows where the solve is; a log line goes to stdout every ``--log-every`` iterations
+(0: none), for log files. Checkpoints are written every 10 iterations next to the output and
+resumed from when the same command runs again.
 
 ``--resolution K`` (a whole number) splits every cell of the interpolated axes (speed, p_x) of
-the default grid into K: 1 is the default (11 x 40 nodes), 2 gives 21 x 79.
+the default grid into K: 1 is the default (11 x 52 nodes), 2 gives 21 x 103.
 ``--lateral-refine 2`` halves the lateral spacing (and adds lateral speeds +-1 m/s).
 ``--coarse`` uses the lighter grid of the sigma sweep (``COARSE``: the default grid with 6 speed
 nodes, 4 m/s apart, instead of 11). ``--sigma`` sets the likelihood's sigma of the scenario
@@ -26,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from games import scenario as make_scenario
-from learned_values.grid_crossing import VARIANTS, CrossingGridConfig
+from learned_values.grid_crossing import ALL_VARIANTS, CrossingGridConfig
 from learned_values.grid_game import SolverSettings
 from learned_values.grid_solve import DEFAULT_SETTINGS, solve_variants
 from learned_values.io import default_solution_path, save_values
@@ -47,16 +50,17 @@ def add_arguments(parser) -> None:
                         help="the lighter grid of the sigma sweep (see --help text above)")
     parser.add_argument("--sigma", type=float, default=None,
                         help="likelihood sigma of crossing-5d (default: the scenario's)")
-    parser.add_argument("--variants", default=",".join(VARIANTS),
-                        help="comma-separated subset of: " + ", ".join(VARIANTS))
+    parser.add_argument("--variants", default=",".join(ALL_VARIANTS),
+                        help="comma-separated subset of: " + ", ".join(ALL_VARIANTS))
     parser.add_argument("--tolerance", type=float, default=DEFAULT_SETTINGS.tolerance)
     parser.add_argument("--max-iterations", type=int, default=DEFAULT_SETTINGS.max_iterations)
     parser.add_argument("--out", metavar="PATH", default=None,
                         help="output .npz (default: the cache file table1 reads)")
     parser.add_argument("--json", metavar="PATH", help="write the solve summary as JSON")
     parser.add_argument("--log-every", type=int, default=10,
-                        help="progress line every N iterations (default 10)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress lines")
+                        help="log line on stdout every N iterations (default 10; 0: none)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar and no log lines")
 
 
 COARSE = CrossingGridConfig(speed_nodes=6)
@@ -81,8 +85,8 @@ def run(args) -> int:
         raise ValueError(f"scenario: expected crossing-5d (the only scenario with a grid game), "
                          f"got {args.scenario!r}")
     variants = tuple(v.strip() for v in args.variants.split(",") if v.strip())
-    if not variants or any(v not in VARIANTS for v in variants):
-        raise ValueError(f"variants: expected a subset of {VARIANTS}, got {args.variants!r}")
+    if not variants or any(v not in ALL_VARIANTS for v in variants):
+        raise ValueError(f"variants: expected a subset of {ALL_VARIANTS}, got {args.variants!r}")
     options = {} if args.sigma is None else {"sigma": float(args.sigma)}
     scenario = make_scenario(args.scenario, **options)
     config = COARSE if args.coarse else config_for(args.resolution, args.lateral_refine)
@@ -90,15 +94,34 @@ def run(args) -> int:
                               dtype=DEFAULT_SETTINGS.dtype, checkpoint_every=10)
     out = Path(args.out) if args.out else default_solution_path(scenario, config)
     start = time.perf_counter()
-    every = max(1, int(args.log_every))
+    every = int(args.log_every)
+    bars: dict[str, object] = {}
 
     def progress(variant, k, residual):
-        if not args.no_progress and (k % every == 0 or k == 1):
-            print(f"{variant:<15} iteration {k:4d}  residual {residual:.3e}  "
-                  f"{time.perf_counter() - start:7.1f} s", flush=True)
+        if args.no_progress:
+            return
+        bar = bars.get(variant)
+        if bar is None:
+            from tqdm import tqdm
 
-    values = solve_variants(scenario, config, settings, variants, on_iteration=progress,
-                            checkpoint_dir=out.parent / (out.stem + "-checkpoints"))
+            for other in bars.values():
+                other.close()
+            bar = bars[variant] = tqdm(total=settings.max_iterations, initial=k - 1,
+                                       desc=f"{variant:<15}", unit="it", dynamic_ncols=True,
+                                       mininterval=1.0)
+        bar.update(k - bar.n)
+        bar.set_postfix_str(f"residual {residual:.2e} (tol {settings.tolerance:.0e})",
+                            refresh=False)
+        if every > 0 and (k % every == 0 or k == 1):
+            bar.write(f"{variant:<15} iteration {k:4d}  residual {residual:.3e}  "
+                      f"{time.perf_counter() - start:7.1f} s", file=sys.stdout)
+
+    try:
+        values = solve_variants(scenario, config, settings, variants, on_iteration=progress,
+                                checkpoint_dir=out.parent / (out.stem + "-checkpoints"))
+    finally:
+        for bar in bars.values():
+            bar.close()
     wall = time.perf_counter() - start
     command = "dgshield " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
     save_values(out, values, settings=settings.as_dict(), command=command,

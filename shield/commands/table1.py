@@ -20,6 +20,12 @@ margin of 0 turns that drift into failures (measured: 2.7 % at 0, 0.2 % at 0.05,
   the evaluated policy's own value (MAP: the believed type's value), which is what exploits
   what each baseline ignores.
 
+Outside its own reach-avoid set each policy follows ``--outside`` (default ``avoid``: the same
+rule on an avoid-only value, i.e. stay safe and wait; ``argmax``: keep the reach-avoid argmax,
+which there prefers a near-miss approach that fails to a stop; see
+``learned_values.grid_policies``). Time-outs (no completion within the scenario's 10 s) are
+reported beside the failures.
+
 Trials: candidate starts are drawn from the scenario's distribution (trial indices 0, 1, ...) and
 kept while the Deception Game value at the start is >= ``--accept-margin`` (Proposition 1 speaks
 of states inside the reach-avoid set); the first ``--trials`` kept starts are the trials of every
@@ -42,7 +48,15 @@ import numpy as np
 from games import scenario as make_scenario
 from games.joint import JointState
 from games.simulate import simulate
-from learned_values.grid_policies import BASELINES, FORMS, GridAdversary, GridEgoPolicy, ValueSet
+from learned_values.grid_crossing import AVOID_VARIANTS, VARIANTS
+from learned_values.grid_policies import (
+    BASELINES,
+    FORMS,
+    OUTSIDE_RULES,
+    GridAdversary,
+    GridEgoPolicy,
+    ValueSet,
+)
 from learned_values.grid_solve import load_or_solve
 from learned_values.io import load_values
 from planners import LaneKeeper
@@ -76,6 +90,8 @@ def add_arguments(parser) -> None:
                         help="comma-separated subset of: " + ", ".join(FORMS))
     parser.add_argument("--egos", default=",".join(BASELINES),
                         help="comma-separated subset of: " + ", ".join(BASELINES))
+    parser.add_argument("--outside", choices=OUTSIDE_RULES, default="avoid",
+                        help="rule outside a policy's own reach-avoid set (default avoid)")
     parser.add_argument("--max-rejected", type=int, default=None,
                         help="run at most this many rejected starts (default: --trials)")
     parser.add_argument("--no-rejected", action="store_true",
@@ -129,12 +145,12 @@ def make_opponent(values: ValueSet, name: str, ego_baseline: str) -> GridAdversa
 
 
 def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponents, seed,
-              margin, subset, progress=True):
+              margin, subset, outside="avoid", progress=True):
     rows = []
     for form in forms:
         for ego_name in egos:
             for opp_name in opponents:
-                ego = GridEgoPolicy(values, ego_name, form, margin=margin,
+                ego = GridEgoPolicy(values, ego_name, form, margin=margin, outside=outside,
                                     nominal=LaneKeeper() if form == "least-restrictive"
                                     else None)
                 opp = make_opponent(values, opp_name, ego_name)
@@ -145,14 +161,15 @@ def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponent
                                 seed=seed, distribution=scenario.default_distribution).as_dict()
                 own = values.value(ego_name, initial)
                 inside = own >= 0.0
-                row.update(form=form, subset=subset, margin=margin,
+                row.update(form=form, subset=subset, margin=margin, outside=outside,
                            own_safe_starts=int(inside.sum()),
                            failure_rate_own_safe=float(result.failed[inside].mean())
                            if inside.any() else None)
                 rows.append(row)
                 if progress:
                     print(f"  [{subset}] {form:<17} {ego_name:<15} vs {opp_name:<29} "
-                          f"fail {100 * row['failure_rate']:5.1f} %  (from own V >= 0: "
+                          f"fail {100 * row['failure_rate']:5.1f} %  time-out "
+                          f"{100 * row['timeout_rate']:5.1f} %  (from own V >= 0: "
                           f"{row['own_safe_starts']} starts, "
                           f"{_pct(row['failure_rate_own_safe'])})  "
                           f"({time.perf_counter() - tic:.1f} s)", flush=True)
@@ -176,23 +193,25 @@ def format_own_safe(rows, egos, opponents, forms) -> str:
 
 
 def _fmt(row) -> str:
+    head = f"{100 * row['failure_rate']:5.1f} % ({100 * row['timeout_rate']:4.1f})"
     if row["completion_time_mean"] is None:
-        return f"{100 * row['failure_rate']:5.1f} %   -"
+        return f"{head}   -"
     std = row["completion_time_std"] if row["completion_time_std"] is not None else float("nan")
-    return f"{100 * row['failure_rate']:5.1f} %  {row['completion_time_mean']:5.2f} +- {std:4.2f}"
+    return f"{head}  {row['completion_time_mean']:5.2f} +- {std:4.2f}"
 
 
 def format_table1(rows, egos, opponents, forms) -> str:
     """Paper-style: one block per (form, opponent), one column per ego."""
     lines = []
-    head = f"{'':<40}" + "".join(f"{e:>24}" for e in egos)
+    head = f"{'':<40}" + "".join(f"{e:>31}" for e in egos)
     for form in forms:
-        lines.append(f"== {form} (failure rate, completion time mean +- std in s) ==")
+        lines.append(f"== {form} (failure rate (time-out rate), completion time mean +- std "
+                     f"in s) ==")
         lines.append(head)
         for opp in opponents:
             cells = {r["ego"]: r for r in rows if r["form"] == form and r["opponent"] == opp}
-            lines.append(f"{opp:<40}" + "".join(f"{_fmt(cells[e]):>24}" if e in cells
-                                                  else f"{'':>24}" for e in egos))
+            lines.append(f"{opp:<40}" + "".join(f"{_fmt(cells[e]):>31}" if e in cells
+                                                  else f"{'':>31}" for e in egos))
         lines.append("")
     return "\n".join(lines)
 
@@ -212,7 +231,10 @@ def run(args) -> int:
         if progress and k % 10 == 0:
             print(f"  solving {variant}: iteration {k}, residual {r:.2e}", flush=True)
 
-    values = ValueSet(load_or_solve(scenario, path=args.solution, on_iteration=tick))
+    needed = VARIANTS + (AVOID_VARIANTS
+                         if args.outside == "avoid" else ())
+    values = ValueSet(load_or_solve(scenario, path=args.solution, on_iteration=tick,
+                                    variants=needed))
     dg = values.values["deception-game"]
     ids, initial, rej_ids, rejected = draw_trials(scenario, dg, trials=args.trials,
                                                  seed=args.seed,
@@ -222,7 +244,7 @@ def run(args) -> int:
           f"of the first {n_cand} candidates ({100 * len(rej_ids) / n_cand:.1f} % rejected)")
     rows = run_cells(scenario, values, ids, initial, egos=egos, forms=forms,
                      opponents=opponents, seed=args.seed, margin=args.margin,
-                     subset="accepted", progress=progress)
+                     subset="accepted", outside=args.outside, progress=progress)
     print()
     print(format_table1(rows, egos, opponents, forms))
     print(format_own_safe(rows, egos, opponents, forms))
@@ -232,7 +254,8 @@ def run(args) -> int:
         k = min(len(rej_ids), args.trials if args.max_rejected is None else args.max_rejected)
         rej_rows = run_cells(scenario, values, rej_ids[:k], rejected[np.arange(k)], egos=egos,
                              forms=forms[:1], opponents=opponents, seed=args.seed,
-                             margin=args.margin, subset="rejected", progress=progress)
+                             margin=args.margin, subset="rejected", outside=args.outside,
+                             progress=progress)
         print(f"on {k} rejected starts (outside the Deception Game reach-avoid set):")
         print(format_table1(rej_rows, egos, opponents, forms[:1]))
     if args.json:
