@@ -46,11 +46,16 @@ from games.simulate import ControlDecision, EgoPolicy
 
 from .grid_value import GridValue, inferred_mask
 
-__all__ = ["BASELINES", "FORMS", "OUTSIDE_RULES", "ValueSet", "GridEgoPolicy", "GridAdversary"]
+__all__ = ["BASELINES", "FORMS", "OUTSIDE_RULES", "DEFAULT_AVOID_MARGIN", "ValueSet",
+           "GridEgoPolicy", "GridAdversary"]
 
 BASELINES = ("map", "contingency", "robust", "deception-game")
 FORMS = ("least-restrictive", "value-optimal")
 OUTSIDE_RULES = ("avoid", "argmax")
+# the switch margin on the avoid value: it must cover the avoid value's interpolation drift along
+# a braking manoeuvre (docs/grid_dp.md: the robust policy failed 57 / 33 / 0 / 0 % of 200 trials
+# at 0.25 / 0.5 / 0.75 / 1.0)
+DEFAULT_AVOID_MARGIN = 1.0
 _VARIANT_ORDER = ("pedestrian", "segway", "robust", "deception-game")
 # the avoid-only value that stands in for each entry of _VARIANT_ORDER outside its set
 _AVOID_ORDER = ("pedestrian-avoid", "segway-avoid", "robust-avoid", "deception-game-avoid")
@@ -142,7 +147,7 @@ class GridEgoPolicy:
 
     def __init__(self, values: ValueSet, baseline: str, form: str = "least-restrictive", *,
                  nominal: EgoPolicy | None = None, margin: float = 0.0,
-                 outside: str = "avoid", avoid_margin: float | None = None):
+                 outside: str = "avoid", avoid_margin: float = DEFAULT_AVOID_MARGIN):
         if baseline not in BASELINES:
             raise ValueError(f"baseline: expected one of {BASELINES}, got {baseline!r}")
         if form not in FORMS:
@@ -159,7 +164,7 @@ class GridEgoPolicy:
                              f"(dgshield solve-grid solves them), got {sorted(values.values)}")
         self.values, self.baseline, self.form = values, baseline, form
         self.nominal, self.margin, self.outside = nominal, float(margin), outside
-        self.avoid_margin = self.margin if avoid_margin is None else float(avoid_margin)
+        self.avoid_margin = float(avoid_margin)
         if not np.isfinite(self.avoid_margin):
             raise ValueError(f"avoid_margin: expected a finite number, got {avoid_margin}")
 

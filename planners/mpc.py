@@ -75,6 +75,11 @@ class MPCConfig:
     """wall-clock budget of one call (None: no budget)"""
     warm_start_duals: bool = True
     """also shift and pass the multipliers of the previous solution"""
+    solver_options: dict | None = None
+    """extra options of the inner solver (fatrop's or IPOPT's dict, sqpmethod's top level),
+    applied over the defaults of both the cold and the warm solver"""
+    warm_mu_init: float = 1e-2
+    """fatrop: the barrier parameter a warm-started solve begins with (cold: 0.1)"""
     compiled: bool = False
     """compile the NLP functions to C (cached on disk, see ``planners.codegen``); about 15 s the
     first time on a machine, then a load; falls back to the interpreted functions without a C
@@ -91,6 +96,11 @@ class MPCConfig:
         for name in ("tolerance", "constraint_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+        if self.solver_options is not None and not isinstance(self.solver_options, dict):
+            raise ValueError(f"solver_options: expected a dict or None, got "
+                             f"{type(self.solver_options).__name__}")
+        if not self.warm_mu_init > 0:
+            raise ValueError(f"warm_mu_init: expected > 0, got {self.warm_mu_init}")
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise ValueError(f"time_budget_s: expected > 0 or None, got {self.time_budget_s}")
 
@@ -217,23 +227,24 @@ class MPCPlanner:
                         tol_pr=cfg.tolerance, tol_du=cfg.tolerance, print_header=False,
                         print_iteration=False, print_status=False,
                         qpsol_options={"print_iter": False, "print_header": False,
-                                       "print_info": False, "error_on_fail": False})
+                                       "print_info": False, "error_on_fail": False},
+                        **(cfg.solver_options or {}))
             solver = self._nlpsol("sqpmethod", nlp, opts)
             return {"cold": solver, "warm": solver}
         if cfg.solver == "fatrop":
             def fatrop(mu_init):
                 inner = {"print_level": 0, "max_iter": cfg.max_iterations, "tol": cfg.tolerance,
-                         "mu_init": mu_init}
+                         "mu_init": mu_init, **(cfg.solver_options or {})}
                 return self._nlpsol("fatrop", nlp, dict(
                     common, structure_detection="auto", equality=self.layout.equality.tolist(),
                     expand=True, fatrop=inner))
             # measured (docs/planners.md): a smaller barrier start helps warm starts; fatrop's
             # warm_start_init_point made one of 300 closed-loop solves fail, so it is off
-            return {"cold": fatrop(1e-1), "warm": fatrop(1e-2)}
+            return {"cold": fatrop(1e-1), "warm": fatrop(cfg.warm_mu_init)}
 
         def ipopt(warm):
             inner = {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iterations,
-                     "tol": cfg.tolerance}
+                     "tol": cfg.tolerance, **(cfg.solver_options or {})}
             if cfg.time_budget_s is not None:
                 inner["max_wall_time"] = cfg.time_budget_s
             if warm:

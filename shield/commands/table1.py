@@ -21,10 +21,12 @@ margin of 0 turns that drift into failures (measured: 2.7 % at 0, 0.2 % at 0.05,
   what each baseline ignores.
 
 Outside its own reach-avoid set each policy follows ``--outside`` (default ``avoid``: the same
-rule on an avoid-only value, i.e. stay safe and wait; ``argmax``: keep the reach-avoid argmax,
-which there prefers a near-miss approach that fails to a stop; see
-``learned_values.grid_policies``). Time-outs (no completion within the scenario's 10 s) are
-reported beside the failures.
+rule on an avoid-only value with the switch margin ``--avoid-margin``, i.e. stay safe and wait;
+``argmax``: keep the reach-avoid argmax, which there prefers a near-miss approach that fails to a
+stop; see ``learned_values.grid_policies``). The avoid margin (default 1.0) covers the avoid
+value's interpolation drift along a braking manoeuvre (measured in docs/grid_dp.md: the robust
+policy fails 57 % / 33 % / 0 % / 0 % of 200 trials at 0.25 / 0.5 / 0.75 / 1.0). Time-outs (no
+completion within the scenario's 10 s) are reported beside the failures.
 
 Trials: candidate starts are drawn from the scenario's distribution (trial indices 0, 1, ...) and
 kept while the Deception Game value at the start is >= ``--accept-margin`` (Proposition 1 speaks
@@ -51,6 +53,7 @@ from games.simulate import simulate
 from learned_values.grid_crossing import AVOID_VARIANTS, VARIANTS
 from learned_values.grid_policies import (
     BASELINES,
+    DEFAULT_AVOID_MARGIN,
     FORMS,
     OUTSIDE_RULES,
     GridAdversary,
@@ -92,6 +95,9 @@ def add_arguments(parser) -> None:
                         help="comma-separated subset of: " + ", ".join(BASELINES))
     parser.add_argument("--outside", choices=OUTSIDE_RULES, default="avoid",
                         help="rule outside a policy's own reach-avoid set (default avoid)")
+    parser.add_argument("--avoid-margin", type=float, default=DEFAULT_AVOID_MARGIN,
+                        help="switch margin on the avoid value outside the reach-avoid set "
+                             "(default 1.0; see docs/grid_dp.md)")
     parser.add_argument("--max-rejected", type=int, default=None,
                         help="run at most this many rejected starts (default: --trials)")
     parser.add_argument("--no-rejected", action="store_true",
@@ -145,12 +151,14 @@ def make_opponent(values: ValueSet, name: str, ego_baseline: str) -> GridAdversa
 
 
 def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponents, seed,
-              margin, subset, outside="avoid", progress=True):
+              margin, subset, outside="avoid", avoid_margin=DEFAULT_AVOID_MARGIN,
+              progress=True):
     rows = []
     for form in forms:
         for ego_name in egos:
             for opp_name in opponents:
                 ego = GridEgoPolicy(values, ego_name, form, margin=margin, outside=outside,
+                                    avoid_margin=avoid_margin,
                                     nominal=LaneKeeper() if form == "least-restrictive"
                                     else None)
                 opp = make_opponent(values, opp_name, ego_name)
@@ -162,6 +170,7 @@ def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponent
                 own = values.value(ego_name, initial)
                 inside = own >= 0.0
                 row.update(form=form, subset=subset, margin=margin, outside=outside,
+                           avoid_margin=ego.avoid_margin,
                            own_safe_starts=int(inside.sum()),
                            failure_rate_own_safe=float(result.failed[inside].mean())
                            if inside.any() else None)
@@ -193,9 +202,10 @@ def format_own_safe(rows, egos, opponents, forms) -> str:
 
 
 def _fmt(row) -> str:
-    head = f"{100 * row['failure_rate']:5.1f} % ({100 * row['timeout_rate']:4.1f})"
-    if row["completion_time_mean"] is None:
-        return f"{head}   -"
+    head = f"{100 * row['failure_rate']:5.1f} % ({100 * row['timeout_rate']:5.1f})"
+    mean = row["completion_time_mean"]
+    if mean is None or not np.isfinite(mean):
+        return f"{head}  {'-':>13}"
     std = row["completion_time_std"] if row["completion_time_std"] is not None else float("nan")
     return f"{head}  {row['completion_time_mean']:5.2f} +- {std:4.2f}"
 
@@ -244,7 +254,8 @@ def run(args) -> int:
           f"of the first {n_cand} candidates ({100 * len(rej_ids) / n_cand:.1f} % rejected)")
     rows = run_cells(scenario, values, ids, initial, egos=egos, forms=forms,
                      opponents=opponents, seed=args.seed, margin=args.margin,
-                     subset="accepted", outside=args.outside, progress=progress)
+                     subset="accepted", outside=args.outside,
+                     avoid_margin=args.avoid_margin, progress=progress)
     print()
     print(format_table1(rows, egos, opponents, forms))
     print(format_own_safe(rows, egos, opponents, forms))
@@ -255,7 +266,7 @@ def run(args) -> int:
         rej_rows = run_cells(scenario, values, rej_ids[:k], rejected[np.arange(k)], egos=egos,
                              forms=forms[:1], opponents=opponents, seed=args.seed,
                              margin=args.margin, subset="rejected", outside=args.outside,
-                             progress=progress)
+                             avoid_margin=args.avoid_margin, progress=progress)
         print(f"on {k} rejected starts (outside the Deception Game reach-avoid set):")
         print(format_table1(rej_rows, egos, opponents, forms[:1]))
     if args.json:

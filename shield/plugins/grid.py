@@ -30,12 +30,15 @@ def _grid_value_set(scenario: Scenario, solution=None):
 
 
 def _grid_ego(baseline: str):
-    def factory(scenario, form="least-restrictive", margin=0.0, solution=None):
-        from learned_values.grid_policies import GridEgoPolicy
+    def factory(scenario, form="least-restrictive", margin=0.1, solution=None,
+                outside="avoid", avoid_margin=None):
+        from learned_values.grid_policies import DEFAULT_AVOID_MARGIN, GridEgoPolicy
 
         nominal = LaneKeeper() if form == "least-restrictive" else None
         return GridEgoPolicy(_grid_value_set(scenario, solution), baseline, form,
-                             nominal=nominal, margin=margin)
+                             nominal=nominal, margin=margin, outside=outside,
+                             avoid_margin=DEFAULT_AVOID_MARGIN if avoid_margin is None
+                             else avoid_margin)
     return factory
 
 
