@@ -9,8 +9,10 @@ same problems, and the ego is stepped with the simulator's exact bicycle.
 Rows (times in ms, from ``PlanResult.solve_time_s``, i.e. the whole ``plan`` call):
 
 * ``mpc-ipopt-n20``: our MPC with IPOPT (primal-dual warm start), the same-run baseline;
-* ``mpc-n20``, ``mpc-n40``: the default MPC (fatrop, interpreted CasADi functions);
-* ``mpc-n20-compiled``: fatrop with the NLP functions compiled to C (``MPCConfig.compiled``);
+* ``mpc-n20``, ``mpc-n40``: the MPC as the closed loop gets it (``PlannerPolicy``,
+  ``dgshield compare --ego mpc``): fatrop with the NLP functions compiled to C
+  (``MPCConfig(compiled=True)``);
+* ``mpc-n20-interpreted``: the same with CasADi's interpreted functions (``MPCConfig()``);
 * ``mpc-n20-sqp``: sqpmethod + qrqp, Gauss-Newton Hessian;
 * ``do-mpc-n20``: the same problem in do-mpc (``make_step``, its IPOPT); an ``error`` row when
   do-mpc is not installed (it is in the ``bench`` extra);
@@ -204,12 +206,11 @@ def run(quick: bool = False) -> list[dict]:
         rows.append(row)
         return row
 
-    add("mpc-n20", MPCPlanner(problem, MPCConfig(horizon=20)),
-        "p50 <= 1 ms, p99 <= 5 ms, 0 failures")
-    add("mpc-n40", MPCPlanner(problem, MPCConfig(horizon=40)), "p50 <= 2 ms")
-    compiled = MPCPlanner(problem, MPCConfig(horizon=20, compiled=True))
-    add("mpc-n20-compiled", compiled, "p50 <= 1 ms, p99 <= 5 ms, 0 failures",
-        compiled=compiled.compiled)
+    n20 = MPCPlanner(problem, MPCConfig(horizon=20, compiled=True))
+    add("mpc-n20", n20, "p50 <= 1 ms, p99 <= 5 ms, 0 failures", compiled=n20.compiled)
+    n40 = MPCPlanner(problem, MPCConfig(horizon=40, compiled=True))
+    add("mpc-n40", n40, "p50 <= 2 ms", compiled=n40.compiled)
+    add("mpc-n20-interpreted", MPCPlanner(problem, MPCConfig(horizon=20)), compiled=False)
     add("mpc-n20-sqp", MPCPlanner(problem, MPCConfig(horizon=20, solver="sqp")))
     try:
         result = _do_mpc(scenario, problem, 20, steps)

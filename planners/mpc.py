@@ -78,8 +78,9 @@ class MPCConfig:
     solver_options: dict | None = None
     """extra options of the inner solver (fatrop's or IPOPT's dict, sqpmethod's top level),
     applied over the defaults of both the cold and the warm solver"""
-    warm_mu_init: float = 1e-2
-    """fatrop: the barrier parameter a warm-started solve begins with (cold: 0.1)"""
+    warm_mu_init: float = 1e-3
+    """fatrop: the barrier parameter a warm-started solve begins with (cold: 0.1); 1e-3
+    measured best (docs/planners.md: 4 instead of 5 iterations at p50, same closed-loop cost)"""
     compiled: bool = False
     """compile the NLP functions to C (cached on disk, see ``planners.codegen``); about 15 s the
     first time on a machine, then a load; falls back to the interpreted functions without a C

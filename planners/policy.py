@@ -48,7 +48,9 @@ class PlannerPolicy:
     planner: str = "mpc"
     """``"mpc"`` (``MPCPlanner``) or ``"ilqr"`` (``ILQRPlanner``)"""
     config: MPCConfig | ILQRConfig | None = None
-    """the planner's settings (default: its defaults)"""
+    """the planner's settings (default: the planner's defaults, with the MPC's NLP functions
+    compiled to C, ``MPCConfig(compiled=True)``, as the iLQR is by default: the closed loop is
+    where the speed matters; without a C compiler it falls back to the interpreted functions)"""
     prediction: str = "map-constant-velocity"
     """one of ``planners.prediction.PREDICTIONS``"""
     weights: TrackingWeights | None = None
@@ -65,7 +67,7 @@ class PlannerPolicy:
             raise ValueError(f"planner: expected one of {PLANNERS}, got {self.planner!r}")
         kind = MPCConfig if self.planner == "mpc" else ILQRConfig
         if self.config is None:
-            self.config = kind()
+            self.config = MPCConfig(compiled=True) if self.planner == "mpc" else ILQRConfig()
         if not isinstance(self.config, kind):
             raise TypeError(f"config: expected a {kind.__name__} for planner {self.planner!r}, "
                             f"got {type(self.config).__name__}")

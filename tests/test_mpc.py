@@ -103,6 +103,8 @@ def test_wrong_shapes_raise():
     (dict(tolerance=0.0), "tolerance: expected > 0"),
     (dict(constraint_tolerance=-1.0), "constraint_tolerance: expected > 0"),
     (dict(time_budget_s=0.0), "time_budget_s: expected > 0 or None"),
+    (dict(warm_mu_init=0.0), "warm_mu_init: expected > 0"),
+    (dict(solver_options=[("tol", 1e-3)]), "solver_options: expected a dict"),
 ])
 def test_config_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -219,6 +221,18 @@ def test_warm_start_reduces_iterations(crossing18d):
     assert warm.solved and again_cold.solved
     assert warm.iterations <= again_cold.iterations
     np.testing.assert_allclose(warm.u0, again_cold.u0, atol=1e-4)
+
+
+def test_solver_options_reach_the_solver(crossing18d):
+    """An option passed through ``solver_options`` is really applied: an iteration limit of one
+    makes fatrop stop early, which the plan reports (not as solved)."""
+    problem = crossing_problem(crossing18d)
+    x0 = np.array([30.0, 3.0, 12.0, 0.0, 0.0])
+    full = MPCPlanner(problem, MPCConfig(horizon=10)).plan(x0)
+    capped = MPCPlanner(problem, MPCConfig(horizon=10, solver_options={"max_iter": 1})).plan(x0)
+    assert full.solved and full.iterations > 2
+    assert capped.iterations < full.iterations and not capped.solved
+    assert np.all(np.isfinite(capped.u0))
 
 
 def test_point_mass_problem_respects_road_bounds(crossing5d):
