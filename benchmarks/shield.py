@@ -6,10 +6,11 @@ crossing-5d one): two 3x256 actors and a twin 3x128 critic, numpy inference.
 Rows
 ----
 * ``value-decision`` (us): ``Shield.filter_single`` at batch 1, value monitor + switch (value,
-  threshold, fallback action when rejected), on states where the nominal is rejected half of the
-  time; ``baseline`` = a bare numpy forward pass of the same three networks (critic on
-  (o, u_nom, pi_o(o)), ego actor, opponent actor) written below, same run; target p50 <= 15 us,
-  p99 <= 30 us, ratio <= 1.5.
+  threshold, fallback action when rejected; ``LearnedGame.q_value_single`` / ``control_single``),
+  on states where the nominal is rejected half of the time; ``baseline`` = a bare numpy forward
+  pass of the same three networks (opponent actor, critic on (o, u_nom, pi_o(o)), ego actor)
+  through their batch-1 path, written below, same run; target p50 <= 15 us, p99 <= 30 us,
+  ratio <= 1.5.
 * ``blend-step`` (us): ``Shield.filter`` at batch 1 in blend mode with the closed-form QP (value
   gradient by back-propagation + QP + re-check), on states where the nominal is rejected;
   target p99 <= 50 us.
@@ -43,10 +44,12 @@ def _bundled():
 
 
 def _bare_forward(game, obs, u_nom):
-    """The three numpy networks called directly, without the shield (the baseline): the critic
-    on (o, u_nom, pi_o(o)) and the ego actor (the fallback action)."""
-    u_o = game._opp(obs)
-    return game._critic.q(obs, u_nom, u_o), game._ego(obs)
+    """The three numpy networks called directly on one observation ``(n,)``, without the shield
+    (the baseline): the opponent actor, the critic on (o, u_nom, pi_o(o)) and the ego actor (the
+    fallback action), through the networks' fastest batch-1 path (``single``: normalisation
+    folded into the first layer, float32)."""
+    u_o = game._opp.single(obs)
+    return game._critic.q_single(obs, u_nom, u_o), game._ego.single(obs)
 
 
 def run(quick: bool = False) -> list[dict]:
@@ -81,7 +84,7 @@ def run(quick: bool = False) -> list[dict]:
     def bare():
         k = j[0] % 200
         j[0] += 1
-        _bare_forward(game, obs[k:k + 1], u_nom[k:k + 1])
+        _bare_forward(game, obs[k], u_nom[k])
 
     base = latency(bare, repeat=repeat)
     ours = latency(decide, repeat=repeat)

@@ -131,10 +131,15 @@ class ValueSet:
         return self._per_trial(baseline, z, lambda v, zz, rows: v.ego_control(zz), avoid)
 
     def opponent_control(self, baseline: str, z: JointState, ego_control: np.ndarray,
-                         mask: np.ndarray) -> np.ndarray:
+                         mask: np.ndarray, *, avoid: bool = False) -> np.ndarray:
         u = np.asarray(ego_control, float)
         return self._per_trial(baseline, z, lambda v, zz, rows: v.opponent_control(
-            zz, u[rows], mask[rows]))
+            zz, u[rows], mask[rows]), avoid)
+
+    def outside(self, baseline: str, z: JointState) -> np.ndarray:
+        """``(N,)``: where the avoid rule applies, i.e. the baseline's reach-avoid value is < 0
+        and its avoid value is >= 0 (see the module docstring)."""
+        return (self.value(baseline, z) < 0.0) & (self.value(baseline, z, avoid=True) >= 0.0)
 
 
 class GridEgoPolicy:
@@ -200,8 +205,7 @@ class GridEgoPolicy:
         intervened = np.empty(n, dtype=bool)
         inside = np.ones(n, dtype=bool)
         if self.outside == "avoid":  # avoid rule where V < 0 but the avoid value is >= 0
-            inside = (self.values.value(self.baseline, z) >= 0.0) | \
-                ~(self.values.value(self.baseline, z, avoid=True) >= 0.0)
+            inside = ~self.values.outside(self.baseline, z)
         for mask, avoid in ((inside, False), (~inside, True)):
             rows = np.flatnonzero(mask)
             if rows.size:

@@ -491,3 +491,51 @@ def write_pair_figures(scenario: Scenario, result: SimulationResult, *, director
         fig.savefig(path, dpi=dpi, facecolor="white")
         fig.clear()
     return paths
+
+
+def value_slice_figure(value, physical0: np.ndarray, belief0: np.ndarray,
+                       trajectories: dict[str, np.ndarray], *, title: str | None = None,
+                       resolution: tuple[int, int] = (240, 120)) -> Figure:
+    """A crossing-5d value over the ego's (p_x, p_y) at the start's speed, human position and
+    belief, with the ego paths ``trajectories`` (``{label: (T, 2) positions}``) drawn on it.
+
+    ``value`` is anything with ``value_of(physical (..., 4), belief (..., 2))`` (a
+    ``learned_values.GridValue``). The slice is the value at t = 0 (the speed, the human and the
+    belief move later): green where the start's situation is recoverable (V >= 0), red where not,
+    the zero level set in black.
+    """
+    x0 = np.asarray(physical0, float)
+    b0 = np.asarray(belief0, float)
+    if x0.shape != (4,) or b0.shape != (2,):
+        raise ValueError(f"expected a crossing-5d state (4,) and belief (2,), got {x0.shape}, "
+                         f"{b0.shape}")
+    margins = value.scenario.margins
+    px = np.linspace(max(40.0, float(value.grid.axis("ego_x")[0])),
+                     min(102.0, float(value.grid.axis("ego_x")[-1])), resolution[0])
+    py = np.linspace(margins.road_lower_y, margins.road_upper_y, resolution[1])
+    gx, gy = np.meshgrid(px, py)
+    phys = np.stack([gx, gy, np.full_like(gx, x0[2]), np.full_like(gx, x0[3])], axis=-1)
+    v = value.value_of(phys, np.broadcast_to(b0, phys.shape[:-1] + (2,)))
+    fig = Figure(figsize=(9.0, 3.6))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    lim = float(np.nanmax(np.abs(np.clip(v, -3.0, 3.0)))) or 1.0
+    mesh = ax.pcolormesh(px, py, np.clip(v, -lim, lim), cmap="RdYlGn", vmin=-lim, vmax=lim,
+                         shading="auto")
+    ax.contour(px, py, v, levels=[0.0], colors="black", linewidths=1.2)
+    fig.colorbar(mesh, ax=ax, label="value (m of margin)")
+    ax.axvline(margins.line_x, color="grey", ls=":", lw=1)
+    ax.plot([margins.line_x], [x0[3]], "o", color="black", ms=6, label="human at t = 0")
+    colours = ("#1f4e9c", "#e07b00", "#7a3d9c", "#2a7f62")
+    for k, (label, path) in enumerate(trajectories.items()):
+        path = np.asarray(path, float)
+        ax.plot(path[:, 0], path[:, 1], color=colours[k % len(colours)], lw=2, label=label)
+    ax.set_xlim(px[0], px[-1])
+    ax.set_ylim(min(margins.road_lower_y, x0[3]) - 0.5, max(margins.road_upper_y, x0[3]) + 0.5)
+    ax.set_xlabel("p_x (m)")
+    ax.set_ylabel("p_y (m)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(title or f"{value.variant} value at v = {x0[2]:.1f} m/s, y_h = {x0[3]:.1f} m, "
+                 f"b_pedestrian = {b0[0]:.2f} (t = 0)", fontsize=10)
+    fig.tight_layout()
+    return fig

@@ -246,6 +246,46 @@ def test_outside_its_reach_avoid_set_a_policy_follows_its_avoid_value(values, ti
                                                 vs.ego_control("map", z)))
 
 
+def _mixed_states(rng, tiny):
+    """States on both sides of the reach-avoid boundary (see the test above)."""
+    z = off_grid_states(rng, 30, tiny)
+    slow = off_grid_states(rng, 30, tiny)
+    slow.physical[:, 0] = rng.uniform(84.0, 86.0, 30)
+    slow.physical[:, 2] = rng.uniform(0.0, 3.0, 30)
+    return JointState(np.concatenate([z.physical, slow.physical]),
+                      np.concatenate([z.belief, slow.belief]))
+
+
+@pytest.mark.parametrize("baseline", ["map", "deception-game"])
+def test_grid_value_source_reads_the_avoid_value_outside_the_set(values, tiny, baseline):
+    """The shield's value source applies the policies' outside rule: where the reach-avoid value
+    is < 0 and the avoid value >= 0 it reports the avoid value minus the offset, falls back to
+    the avoid argmax and imagines the avoid value's minimiser; elsewhere the reach-avoid ones."""
+    from shield.grid_sources import GridValueSource
+
+    vs = ValueSet(values)
+    z = _mixed_states(np.random.default_rng(7), tiny)
+    out = vs.outside(baseline, z)
+    assert out.any() and (~out).any()
+    src = GridValueSource(vs, baseline, avoid_offset=0.9)
+    u = np.tile([0.0, 0.0], (z.physical.shape[0], 1))
+    want_v = np.where(out, vs.value(baseline, z, avoid=True) - 0.9, vs.value(baseline, z))
+    np.testing.assert_allclose(src.value(z), want_v)
+    want_q = np.where(out, vs.q_value(baseline, z, u, avoid=True) - 0.9,
+                      vs.q_value(baseline, z, u))
+    np.testing.assert_allclose(src.q_value(z, u), want_q)
+    want_u = np.where(out[:, None], vs.ego_control(baseline, z, avoid=True),
+                      vs.ego_control(baseline, z))
+    np.testing.assert_array_equal(src.control(z), want_u)
+    assert src.action(z, u).shape == (z.physical.shape[0], 1)
+    plain = GridValueSource(vs, baseline, outside="argmax")
+    np.testing.assert_allclose(plain.value(z), vs.value(baseline, z))
+    with pytest.raises(ValueError, match="outside"):
+        GridValueSource(vs, baseline, outside="stop")
+    with pytest.raises(ValueError, match="avoid-only"):
+        GridValueSource(ValueSet({k: values[k] for k in VARIANTS}), baseline)
+
+
 def test_avoid_values_read_without_the_target(values, tiny):
     """An avoid value never exceeds g and ignores l: past the completion line it is the failure
     margin, where the reach-avoid value is min(g, l)... >= l."""
@@ -335,3 +375,20 @@ def test_grid_value_meets_the_shield_protocols(values, tiny):
     u = v.control(z)
     np.testing.assert_array_equal(u, v.ego_control(z))
     np.testing.assert_array_equal(v.action(z, u), v.opponent_control(z, u))
+
+
+def test_value_slice_figure(values, tiny, tmp_path):
+    """The demo's value slice: a figure with the zero level set and one line per path; bad
+    shapes are refused."""
+    from shield.plots import value_slice_figure
+
+    x0, b0 = np.array([86.0, 3.0, 8.0, 3.0]), np.array([0.5, 0.5])
+    paths = {"a": np.array([[86.0, 3.0], [88.0, 3.2], [90.0, 3.4]]),
+             "b": np.array([[86.0, 3.0], [87.0, 2.8]])}
+    fig = value_slice_figure(values["deception-game"], x0, b0, paths)
+    ax = fig.axes[0]
+    assert [line.get_label() for line in ax.get_lines()][-2:] == ["a", "b"]
+    fig.savefig(tmp_path / "slice.png")
+    assert (tmp_path / "slice.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="crossing-5d state"):
+        value_slice_figure(values["deception-game"], x0[:3], b0, paths)

@@ -133,6 +133,11 @@ def test_numpy_inference_equals_torch():
         ref_q = critic(t(obs), t(u_e), t(u_o)).numpy()
     np.testing.assert_allclose(numpy_actor(actor)(obs), ref_a, atol=1e-5)
     np.testing.assert_allclose(numpy_critic(critic).twins(obs, u_e, u_o), ref_q, atol=1e-5)
+    # the batch-1 paths (normalisation folded into the first layer) give the same numbers
+    npa, npc = numpy_actor(actor), numpy_critic(critic)
+    for k in range(7):
+        np.testing.assert_allclose(npa.single(obs[k]), ref_a[k], atol=1e-5)
+        assert npc.q_single(obs[k], u_e[k], u_o[k]) == pytest.approx(ref_q[:, k].min(), abs=1e-5)
 
 
 def test_hand_gradient_equals_finite_differences():
@@ -391,6 +396,13 @@ def test_learned_game_implements_the_shield_protocols(tiny_artifact, crossing18d
     assert np.all(a >= opp.control_lower) and np.all(a <= opp.control_upper)
     with pytest.raises(ValueError, match="ego_control"):
         lg.q_value(z, u[:2])
+    # the batch-1 fast paths used by Shield.filter_single agree with the batched ones
+    q_nom = lg.q_value(z, u)
+    for k in range(4):
+        np.testing.assert_allclose(lg.control_single(z.physical[k], z.belief[k]), u[k],
+                                   atol=1e-5)
+        assert lg.q_value_single(z.physical[k], z.belief[k], u[k]) == pytest.approx(
+            q_nom[k], abs=1e-5)
 
 
 def test_map_belief_is_one_hot_at_the_argmax(crossing18d):

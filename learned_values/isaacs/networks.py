@@ -142,6 +142,16 @@ class NumpyActor:
     mid: np.ndarray
     half_range: np.ndarray
 
+    def __post_init__(self):
+        # batch-1 path: the input normalisation folded into the first layer, float32 throughout
+        w0 = self.weights[0].astype(np.float64)
+        first_w = (w0 / self.scale[:, None]).astype(np.float32)
+        first_b = (self.biases[0] - (self.centre / self.scale) @ w0).astype(np.float32)
+        folded = ((first_w, first_b),) + tuple(
+            (w.astype(np.float32), b.astype(np.float32))
+            for w, b in zip(self.weights[1:], self.biases[1:], strict=True))
+        object.__setattr__(self, "_folded", folded)
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         h = ((obs - self.centre) / self.scale).astype(self.weights[0].dtype)
         last = len(self.weights) - 1
@@ -151,6 +161,20 @@ class NumpyActor:
                 np.maximum(h, 0.0, out=h)
         m = self.mid.size
         return self.mid + self.half_range * np.tanh(h[..., :m].astype(np.float64))
+
+    def single(self, obs: np.ndarray) -> np.ndarray:
+        """``self(obs[None])[0]`` for one observation ``(n,)``, without the batch overhead
+        (normalisation folded into the first layer; equal to float32 rounding)."""
+        layers = self._folded
+        h = np.asarray(obs, dtype=np.float32)
+        last = len(layers) - 1
+        for i, (w, b) in enumerate(layers):
+            h = h @ w
+            h += b
+            if i < last:
+                np.maximum(h, 0.0, out=h)
+        m = self.mid.size
+        return self.mid + self.half_range * np.tanh(h[:m].astype(np.float64))
 
 
 @dataclass(frozen=True)
@@ -179,8 +203,37 @@ class NumpyCritic:
                 np.maximum(h, 0.0, out=h)
         return h[..., 0].astype(np.float64)
 
+    def __post_init__(self):
+        # batch-1 path: both normalisations folded into the first layer, float32 throughout
+        w0 = self.weights[0].astype(np.float64)  # (2, d + m, out)
+        d = self.centre.size
+        scale_in = np.concatenate([self.scale, self.act_half])
+        shift_in = np.concatenate([self.centre / self.scale, self.act_mid / self.act_half])
+        first_w = (w0 / scale_in[None, :, None]).astype(np.float32)
+        first_b = (self.biases[0][:, 0, :] - np.einsum("i,kio->ko", shift_in, w0)).astype(
+            np.float32)
+        folded = ((first_w, first_b[:, None, :]),) + tuple(
+            (w.astype(np.float32), b.astype(np.float32))
+            for w, b in zip(self.weights[1:], self.biases[1:], strict=True))
+        object.__setattr__(self, "_folded", folded)
+        object.__setattr__(self, "_obs_dim", d)
+
     def q(self, obs, u_ego, u_opponent) -> np.ndarray:
         return self.twins(obs, u_ego, u_opponent).min(axis=0)
+
+    def q_single(self, obs: np.ndarray, u_ego: np.ndarray, u_opponent: np.ndarray) -> float:
+        """``q(obs[None], u_ego[None], u_opponent[None])[0]`` for one input, without the batch
+        overhead (equal to float32 rounding)."""
+        x = np.concatenate([obs, u_ego, u_opponent]).astype(np.float32)
+        layers = self._folded
+        h = x[None, None, :]  # (1, 1, in) against (2, in, out): both twins in one call
+        last = len(layers) - 1
+        for i, (w, b) in enumerate(layers):
+            h = h @ w
+            h += b
+            if i < last:
+                np.maximum(h, 0.0, out=h)
+        return float(min(h[0, 0, 0], h[1, 0, 0]))
 
     def q_and_input_gradient(self, obs, u_ego, u_opponent):
         """``min(Q_1, Q_2)`` ``(B,)`` and its gradient with respect to ``u_ego`` ``(B, m_e)``

@@ -74,6 +74,7 @@ class LearnedGame:
         ego, opp = scenario.dynamics.ego, scenario.dynamics.opponent
         self._ego_box = (ego.control_lower, ego.control_upper)
         self._opp_box = (opp.control_lower, opp.control_upper)
+        self._belief_index = np.array(scenario.observation_belief_index, dtype=np.int64)
 
     @property
     def metadata(self) -> dict:
@@ -114,6 +115,24 @@ class LearnedGame:
         obs = self._obs(z)
         u_e = self._controls(ego_control, obs.shape[0])
         return self._critic.q(obs, u_e, np.clip(self._opp(obs), *self._opp_box))
+
+    # --- batch-1 fast paths (``Shield.filter_single``) ---------------------------------------
+    def _obs_single(self, physical: np.ndarray, belief: np.ndarray) -> np.ndarray:
+        if self.game == "deception":
+            return np.concatenate([physical, belief[self._belief_index]])
+        return physical
+
+    def q_value_single(self, physical: np.ndarray, belief: np.ndarray,
+                       ego_control: np.ndarray) -> float:
+        """``q_value`` for one state ``(n,)``, belief ``(nb,)`` and control ``(m,)``."""
+        obs = self._obs_single(physical, belief)
+        u_o = np.minimum(np.maximum(self._opp.single(obs), self._opp_box[0]), self._opp_box[1])
+        return self._critic.q_single(obs, ego_control, u_o)
+
+    def control_single(self, physical: np.ndarray, belief: np.ndarray) -> np.ndarray:
+        """``control`` for one state."""
+        u = self._ego.single(self._obs_single(physical, belief))
+        return np.minimum(np.maximum(u, self._ego_box[0]), self._ego_box[1])
 
     def q_value_and_gradient(self, z: JointState, ego_control: np.ndarray):
         obs = self._obs(z)

@@ -1,8 +1,17 @@
 """``dgshield demo``: the end-to-end run that best shows the library today.
 
-Now: the lane keeper against the three built-in opponents on both scenarios, 1000 seeded trials
-each; prints the table and writes figures (snapshot and belief over time of trial 0 of each pair)
-to the output folder.
+1. The shield: on crossing-5d, the MPC unshielded and shielded by the exact Deception Game value
+   (value monitor, switch, margin 0.1), against the modelled belief adversary and the noisily
+   rational human, on the kept starts of the Table 1 protocol (``--shield-trials``, default 200);
+   prints the table and writes, for trial 0 of each pair, the snapshot and belief figures and a
+   value slice with both ego paths (``crossing-5d_value_slice_<opponent>.png``). It needs the
+   exact grid values in the cache (``dgshield solve-grid``, about 9 minutes once on 2 cores):
+   without them this part is skipped with a message (``--solve-grid`` solves them first).
+2. The lane keeper against the three built-in opponents on both scenarios (``--trials``, default
+   1000 seeded trials each): table and figures (snapshot and belief over time of trial 0 of
+   each pair).
+
+Everything goes to the output folder, with ``results.json`` (all rows).
 """
 
 from __future__ import annotations
@@ -25,6 +34,10 @@ def add_arguments(parser) -> None:
                         "and results.json (default dgshield-out/demo)")
     parser.add_argument("--trials", type=int, default=1000, help="trials per pair (default 1000)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--shield-trials", type=int, default=200,
+                        help="kept crossing-5d starts for the shield part (default 200)")
+    parser.add_argument("--solve-grid", action="store_true",
+                        help="solve the exact crossing-5d values first when not cached")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -33,6 +46,9 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     all_rows, figures = [], []
+    shield_rows, shield_figures = _shield_part(out, args)
+    all_rows += shield_rows
+    figures += shield_figures
     for name in ("crossing-5d", "crossing-18d"):
         print(f"\n== {name} ==")
         rows, written = run_comparison(
@@ -41,7 +57,54 @@ def run(args) -> int:
         all_rows += rows
         figures += written
     with open(out / "results.json", "w") as fh:
-        json.dump([r.as_dict() for r in all_rows], fh, indent=2)
+        json.dump([r if isinstance(r, dict) else r.as_dict() for r in all_rows], fh, indent=2)
     print(f"\n{len(figures)} figures and results.json written to {out}/ "
           f"({time.perf_counter() - start:.1f} s)")
     return 0
+
+
+def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
+    """Section 1 of the module docstring; ``([], [])`` when the exact values are missing."""
+    from learned_values.grid_solve import load_or_solve
+
+    from ..core import ShieldConfig
+    from ..evaluation import compare, format_table
+    from ..plots import value_slice_figure, write_pair_figures
+    from .table1 import draw_trials
+
+    scenario = make_scenario("crossing-5d")
+    print("\n== crossing-5d: the MPC unshielded and shielded by the exact Deception Game value ==")
+    try:
+        values = load_or_solve(scenario, solve_if_missing=bool(args.solve_grid))
+    except ValueError as exc:
+        print(f"skipped: {exc}\n(`dgshield solve-grid` solves them once, about 9 minutes on 2 "
+              f"cores; or run `dgshield demo --solve-grid`)")
+        return [], []
+    dg = values["deception-game"]
+    ids, initial, rej_ids, _ = draw_trials(scenario, dg, trials=args.shield_trials,
+                                           seed=args.seed, accept_margin=0.02)
+    print(f"starts: the first {len(ids)} with V_DG >= 0.02 ({len(rej_ids)} candidates rejected)")
+    egos = ["mpc", "mpc+deception-game"]
+    opponents = ["belief-adversary", "noisily-rational"]
+    rows, results = compare(scenario, egos, opponents, trials=len(ids), seed=args.seed,
+                            progress=not args.no_progress, record=True, keep_results=True,
+                            shield_config=ShieldConfig(margin=0.1), trial_ids=ids,
+                            initial=initial)
+    print(format_table(rows))
+    written = []
+    for (ego, opp), result in results.items():
+        written += write_pair_figures(scenario, result, directory=out,
+                                      stem=f"crossing-5d_{ego}_vs_{opp}", title=f"{ego} vs {opp}")
+    for opp in opponents:
+        paths = {}
+        for ego in egos:
+            r = results[(ego, opp)]
+            end = int(r.end_step[0])
+            paths[ego] = r.physical[0, :end + 1, :2]
+        fig = value_slice_figure(dg, initial.physical[0], initial.belief[0], paths,
+                                 title=f"Deception Game value at trial 0's start, paths vs {opp}")
+        path = out / f"crossing-5d_value_slice_{opp}.png"
+        fig.savefig(path, dpi=150, facecolor="white")
+        written.append(path)
+    out_rows = [dict(r.as_dict(), part="shield", shield_margin=0.1) for r in rows]
+    return out_rows, written
