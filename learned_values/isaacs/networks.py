@@ -127,6 +127,24 @@ class TwinCritic(nn.Module):
 
 # --- numpy inference ---------------------------------------------------------------------------
 
+def _relu_layers(h: np.ndarray, layers) -> np.ndarray:
+    """``h @ w + b`` through ``layers`` with ReLU between them (not after the last)."""
+    last = len(layers) - 1
+    for i, (w, b) in enumerate(layers):
+        h = h @ w
+        h += b
+        if i < last:
+            np.maximum(h, 0.0, out=h)
+    return h
+
+
+def _folded_layers(first_w, first_b, weights, biases) -> tuple:
+    """The float32 layers of a batch-1 path: a folded first layer, then the others cast."""
+    return ((first_w.astype(np.float32), first_b.astype(np.float32)),) + tuple(
+        (w.astype(np.float32), b.astype(np.float32))
+        for w, b in zip(weights[1:], biases[1:], strict=True))
+
+
 def _np(t: torch.Tensor, dtype=np.float64) -> np.ndarray:
     return t.detach().cpu().numpy().astype(dtype)
 
@@ -145,12 +163,9 @@ class NumpyActor:
     def __post_init__(self):
         # batch-1 path: the input normalisation folded into the first layer, float32 throughout
         w0 = self.weights[0].astype(np.float64)
-        first_w = (w0 / self.scale[:, None]).astype(np.float32)
-        first_b = (self.biases[0] - (self.centre / self.scale) @ w0).astype(np.float32)
-        folded = ((first_w, first_b),) + tuple(
-            (w.astype(np.float32), b.astype(np.float32))
-            for w, b in zip(self.weights[1:], self.biases[1:], strict=True))
-        object.__setattr__(self, "_folded", folded)
+        object.__setattr__(self, "_folded", _folded_layers(
+            w0 / self.scale[:, None], self.biases[0] - (self.centre / self.scale) @ w0,
+            self.weights, self.biases))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         h = ((obs - self.centre) / self.scale).astype(self.weights[0].dtype)
@@ -165,14 +180,7 @@ class NumpyActor:
     def single(self, obs: np.ndarray) -> np.ndarray:
         """``self(obs[None])[0]`` for one observation ``(n,)``, without the batch overhead
         (normalisation folded into the first layer; equal to float32 rounding)."""
-        layers = self._folded
-        h = np.asarray(obs, dtype=np.float32)
-        last = len(layers) - 1
-        for i, (w, b) in enumerate(layers):
-            h = h @ w
-            h += b
-            if i < last:
-                np.maximum(h, 0.0, out=h)
+        h = _relu_layers(np.asarray(obs, dtype=np.float32), self._folded)
         m = self.mid.size
         return self.mid + self.half_range * np.tanh(h[:m].astype(np.float64))
 
@@ -209,13 +217,9 @@ class NumpyCritic:
         d = self.centre.size
         scale_in = np.concatenate([self.scale, self.act_half])
         shift_in = np.concatenate([self.centre / self.scale, self.act_mid / self.act_half])
-        first_w = (w0 / scale_in[None, :, None]).astype(np.float32)
-        first_b = (self.biases[0][:, 0, :] - np.einsum("i,kio->ko", shift_in, w0)).astype(
-            np.float32)
-        folded = ((first_w, first_b[:, None, :]),) + tuple(
-            (w.astype(np.float32), b.astype(np.float32))
-            for w, b in zip(self.weights[1:], self.biases[1:], strict=True))
-        object.__setattr__(self, "_folded", folded)
+        first_b = self.biases[0][:, 0, :] - np.einsum("i,kio->ko", shift_in, w0)
+        object.__setattr__(self, "_folded", _folded_layers(
+            w0 / scale_in[None, :, None], first_b[:, None, :], self.weights, self.biases))
         object.__setattr__(self, "_obs_dim", d)
 
     def q(self, obs, u_ego, u_opponent) -> np.ndarray:
@@ -225,14 +229,8 @@ class NumpyCritic:
         """``q(obs[None], u_ego[None], u_opponent[None])[0]`` for one input, without the batch
         overhead (equal to float32 rounding)."""
         x = np.concatenate([obs, u_ego, u_opponent]).astype(np.float32)
-        layers = self._folded
-        h = x[None, None, :]  # (1, 1, in) against (2, in, out): both twins in one call
-        last = len(layers) - 1
-        for i, (w, b) in enumerate(layers):
-            h = h @ w
-            h += b
-            if i < last:
-                np.maximum(h, 0.0, out=h)
+        # (1, 1, in) against (2, in, out): both twins in one call per layer
+        h = _relu_layers(x[None, None, :], self._folded)
         return float(min(h[0, 0, 0], h[1, 0, 0]))
 
     def q_and_input_gradient(self, obs, u_ego, u_opponent):
