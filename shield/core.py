@@ -282,7 +282,9 @@ class Shield:
         ok = self._valid_rows(z)
         rows = np.flatnonzero(ok)
         fallback_control = control.copy()
-        if rows.size:
+        if rows.size and self.config.mode == "switch" and not self.config.latch:
+            self._switch_rows(z[rows], u_nom[rows], rows, control, reason, nominal_value)
+        elif rows.size:
             zs = z[rows]
             u_fb, fb_ok = self._fallback_rows(zs)
             fallback_control[rows] = u_fb
@@ -304,6 +306,39 @@ class Shield:
         control = np.clip(control, self._lo, self._hi)  # only rounding: rows were checked above
         intervened = reason != int(Reason.CERTIFIED)
         return ShieldDecision(control, intervened, reason, nominal_value, 0.0)
+
+    def _switch_rows(self, zs, nom, rows, control, reason, nominal_value) -> None:
+        """Switch mode without latching: the monitor first, the fallback only for the rows it
+        does not certify (the same decisions and reasons as the general path, which computes
+        the fallback of every row because blending and latching need it)."""
+        n = nom.shape[0]
+        nom_ok = np.all(np.isfinite(nom), axis=1) & np.all(
+            (nom >= self._lo - 1e-9) & (nom <= self._hi + 1e-9), axis=1)
+        certified = np.zeros(n, dtype=bool)
+        monitor_error = np.zeros(n, dtype=bool)
+        nonfinite = np.zeros(n, dtype=bool)
+        check = np.flatnonzero(nom_ok)
+        if check.size:
+            result, ran = self._check(zs[check], nom[check])
+            if ran:
+                nominal_value[rows[check]] = result.value
+                certified[check] = result.certified
+                nonfinite[check] = ~result.certified & ~result.finite
+            else:
+                monitor_error[check] = True
+        passed = np.flatnonzero(certified)
+        control[rows[passed]] = nom[passed]
+        reason[rows[passed]] = int(Reason.CERTIFIED)
+        need = np.flatnonzero(~certified)
+        if not need.size:
+            return
+        u_fb, fb_ok = self._fallback_rows(zs[need])
+        control[rows[need]] = u_fb
+        why = np.full(need.size, int(Reason.SWITCHED))
+        why[~nom_ok[need]] = int(Reason.BAD_NOMINAL)
+        why[monitor_error[need]] = int(Reason.MONITOR_ERROR)
+        why[nonfinite[need]] = int(Reason.NONFINITE_VALUE)
+        reason[rows[need]] = np.where(fb_ok, why, int(Reason.FALLBACK_ERROR))
 
     def _valid_rows(self, z: JointState) -> np.ndarray:
         space = self.scenario.hypotheses

@@ -128,6 +128,37 @@ def test_never_a_silent_pass(value, fallback_fails, nominal, reason, control):
     assert np.array_equal(d.control, np.tile(control, (3, 1))) and d.intervened.all()
 
 
+@pytest.mark.parametrize("value, fallback_fails", [
+    (LinearQ(), False), (LinearQ(nan=True), False), (LinearQ(fail=True), False),
+    (LinearQ(c=-1.0), True), (LinearQ(c=-0.05), False)])
+def test_switch_path_equals_the_general_path(value, fallback_fails):
+    """Switch mode without latching asks for the fallback only where the monitor does not
+    certify; its decisions and reasons equal those of the general path (taken with latching on,
+    whose first call latches nothing yet), on a batch mixing every case."""
+    z = _states(6)
+    x = z.physical.copy()
+    x[5, 0] = np.nan  # a bad state
+    z = JointState(x, z.belief)
+    nominal = np.array([[1.0, 0.0], [-1.0, 0.0], [0.2, 0.5], [np.nan, 0.0], [9.0, 0.0],
+                        [1.0, 0.0]])
+    calls = []
+
+    class Counting(Constant):
+        def control(self, zz):
+            calls.append(zz.physical.shape[0])
+            return super().control(zz)
+
+    lazy = Shield(SC, fallback=Counting([-6.0, 0.0], fail=fallback_fails), value_function=value)
+    general = Shield(SC, fallback=Constant([-6.0, 0.0], fail=fallback_fails),
+                     value_function=value, latch=True)
+    a, b = lazy.filter(z, nominal), general.filter(z, nominal)
+    assert a.reasons() == b.reasons()
+    np.testing.assert_array_equal(a.control, b.control)
+    np.testing.assert_array_equal(a.nominal_value, b.nominal_value)
+    uncertified = sum(r not in ("CERTIFIED", "BAD_STATE") for r in a.reasons())
+    assert sum(calls) == uncertified  # the fallback ran on exactly those rows
+
+
 def test_bad_state_rows_get_the_default_control_and_others_are_unaffected():
     z = _states(3)
     x, b = z.physical.copy(), z.belief.copy()
