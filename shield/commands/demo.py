@@ -1,7 +1,7 @@
 """``dgshield demo``: the end-to-end run that best shows the library today.
 
 1. The shield: on crossing-5d, the MPC unshielded and shielded by the exact Deception Game value
-   (value monitor, switch, margin 0.1), against the modelled belief adversary and the noisily
+   (value monitor, switch, margin 0.2: 0 failures in docs/shield.md), against the modelled belief adversary and the noisily
    rational human, on the kept starts of the Table 1 protocol (``--shield-trials``, default 200);
    prints the table and writes, for trial 0 of each pair, the snapshot and belief figures and a
    value slice with both ego paths (``crossing-5d_value_slice_<opponent>.png``). It needs the
@@ -74,8 +74,14 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
 
     scenario = make_scenario("crossing-5d")
     print("\n== crossing-5d: the MPC unshielded and shielded by the exact Deception Game value ==")
+    def tick(variant, k, residual):
+        if not args.no_progress and (k == 1 or k % 10 == 0):
+            print(f"  solving the exact values: {variant}, iteration {k}, residual "
+                  f"{residual:.2e}", flush=True)
+
     try:
-        values = load_or_solve(scenario, solve_if_missing=bool(args.solve_grid))
+        values = load_or_solve(scenario, solve_if_missing=bool(args.solve_grid),
+                               on_iteration=tick)
     except ValueError as exc:
         print(f"skipped: {exc}\n(`dgshield solve-grid` solves them once, about 9 minutes on 2 "
               f"cores; or run `dgshield demo --solve-grid`)")
@@ -88,7 +94,7 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
     opponents = ["belief-adversary", "noisily-rational"]
     rows, results = compare(scenario, egos, opponents, trials=len(ids), seed=args.seed,
                             progress=not args.no_progress, record=True, keep_results=True,
-                            shield_config=ShieldConfig(margin=0.1), trial_ids=ids,
+                            shield_config=ShieldConfig(margin=0.2), trial_ids=ids,
                             initial=initial)
     print(format_table(rows))
     written = []
@@ -106,5 +112,5 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
         path = out / f"crossing-5d_value_slice_{opp}.png"
         fig.savefig(path, dpi=150, facecolor="white")
         written.append(path)
-    out_rows = [dict(r.as_dict(), part="shield", shield_margin=0.1) for r in rows]
+    out_rows = [dict(r.as_dict(), part="shield", shield_margin=0.2) for r in rows]
     return out_rows, written
