@@ -1,12 +1,13 @@
 """``dgshield demo``: the end-to-end run that best shows the library today.
 
 1. The shield: on crossing-5d, the MPC unshielded and shielded by the exact Deception Game value
-   (value monitor, switch, margin 0.2: 0 failures in docs/shield.md), against the modelled belief adversary and the noisily
-   rational human, on the kept starts of the Table 1 protocol (``--shield-trials``, default 200);
-   prints the table and writes, for trial 0 of each pair, the snapshot and belief figures and a
-   value slice with both ego paths (``crossing-5d_value_slice_<opponent>.png``). It needs the
-   exact grid values in the cache (``dgshield solve-grid``, about 9 minutes once on 2 cores):
-   without them this part is skipped with a message (``--solve-grid`` solves them first).
+   (value monitor, switch, margin 0.2: 0 failures in docs/shield.md), against the modelled
+   belief adversary and the noisily rational human, on the kept starts of the Table 1 protocol
+   (``--shield-trials``, default 200); prints the table and writes, for trial 0 of each pair,
+   the snapshot and belief figures and a value slice with both ego paths
+   (``crossing-5d_value_slice_<opponent>.png``). It needs the exact grid values in the cache
+   (``dgshield solve-grid``, about 9 minutes once on 2 cores): without them this part is
+   skipped with a message (``--solve-grid`` solves them first).
 2. The lane keeper against the three built-in opponents on both scenarios (``--trials``, default
    1000 seeded trials each): table and figures (snapshot and belief over time of trial 0 of
    each pair).
