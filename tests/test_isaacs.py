@@ -454,6 +454,17 @@ def test_registry_names_on_scenarios_without_a_checkpoint(crossing5d):
         make_ego("deception-game", crossing5d)
 
 
+def test_table2_shield_configuration():
+    from shield.cli import build_parser
+    from shield.commands import table2
+
+    args = build_parser().parse_args(["table2"])
+    cfg = table2.shield_config(args.terminal_margin)
+    assert (cfg.monitor, cfg.mode, cfg.horizon, cfg.terminal_margin) == ("rollout", "switch",
+                                                                        20, 0.2)
+    assert table2.shield_config(-1.0).terminal_margin is None
+
+
 def test_table2_subsets_and_layout():
     from shield.commands import table2
     from shield.evaluation import ComparisonRow

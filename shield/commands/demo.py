@@ -8,7 +8,11 @@
    (``crossing-5d_value_slice_<opponent>.png``). It needs the exact grid values in the cache
    (``dgshield solve-grid``, about 9 minutes once on 2 cores): without them this part is
    skipped with a message (``--solve-grid`` solves them first).
-2. The lane keeper against the three built-in opponents on both scenarios (``--trials``, default
+2. The same on crossing-18d with the bundled learned values: the MPC unshielded and shielded by
+   the learned Deception Game value (rollout monitor, 20 steps, terminal value >= 0.2, the
+   configuration of ``dgshield table2``) against the learned belief adversary, on
+   ``--learned-trials`` (default 100) demo starts; table and snapshot/belief figures.
+3. The lane keeper against the three built-in opponents on both scenarios (``--trials``, default
    1000 seeded trials each): table and figures (snapshot and belief over time of trial 0 of
    each pair).
 
@@ -37,6 +41,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--shield-trials", type=int, default=200,
                         help="kept crossing-5d starts for the shield part (default 200)")
+    parser.add_argument("--learned-trials", type=int, default=100,
+                        help="crossing-18d demo starts for the learned shield part (default 100)")
     parser.add_argument("--solve-grid", action="store_true",
                         help="solve the exact crossing-5d values first when not cached")
     parser.add_argument("--no-progress", action="store_true")
@@ -47,9 +53,10 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     all_rows, figures = [], []
-    shield_rows, shield_figures = _shield_part(out, args)
-    all_rows += shield_rows
-    figures += shield_figures
+    for part in (_shield_part, _learned_part):
+        part_rows, part_figures = part(out, args)
+        all_rows += part_rows
+        figures += part_figures
     for name in ("crossing-5d", "crossing-18d"):
         print(f"\n== {name} ==")
         rows, written = run_comparison(
@@ -115,3 +122,24 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
         written.append(path)
     out_rows = [dict(r.as_dict(), part="shield", shield_margin=0.2) for r in rows]
     return out_rows, written
+
+
+def _learned_part(out: Path, args) -> tuple[list[dict], list[Path]]:
+    """Section 2 of the module docstring."""
+    from ..evaluation import compare, format_table
+    from ..plots import write_pair_figures
+    from .table2 import shield_config
+
+    scenario = make_scenario("crossing-18d")
+    print("\n== crossing-18d: the MPC unshielded and shielded by the learned Deception Game value "
+          "==")
+    egos = ["mpc", "mpc+deception-game"]
+    rows, results = compare(scenario, egos, ["belief-adversary"], trials=args.learned_trials,
+                            seed=args.seed, distribution="demo", progress=not args.no_progress,
+                            record=True, keep_results=True, shield_config=shield_config(0.2))
+    print(format_table(rows))
+    written = []
+    for (ego, opp), result in results.items():
+        written += write_pair_figures(scenario, result, directory=out,
+                                      stem=f"crossing-18d_{ego}_vs_{opp}", title=f"{ego} vs {opp}")
+    return [dict(r.as_dict(), part="learned-shield") for r in rows], written

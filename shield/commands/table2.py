@@ -4,9 +4,12 @@ Ego policies (rows of the JSON, ``ego``): ``map``, ``contingency``, ``robust``, 
 (the learned ISAACS policies, as the paper), ``mpc`` (the MPC planner unshielded) and
 ``mpc+deception-game`` (the MPC shielded by the learned Deception Game value; rollout monitor,
 20 steps, switch: the configuration that protected a nominal controller in the anchor
-measurements). Opponents (``opponent``): ``belief-adversary`` (learned, projected onto the inferred
-bound: modelled), ``belief-adversary-unmodeled`` (the same, unprojected), ``physical-adversary``
-(the learned non-belief adversary of the robust game) and ``noisily-rational``.
+measurements; the imagined game must also end with a learned value >= ``--terminal-margin``,
+default 0.2, measured in docs/isaacs.md: 17.5 % failures without the terminal check, 6.0 % at 0,
+1.0 % at 0.2, 0 % at 0.5, of 200 trials against the modelled adversary). Opponents
+(``opponent``): ``belief-adversary`` (learned, projected onto the inferred bound: modelled),
+``belief-adversary-unmodeled`` (the same, unprojected), ``physical-adversary`` (the learned
+non-belief adversary of the robust game) and ``noisily-rational``.
 
 Every cell runs the same ``--trials`` starts of the demo distribution (seeded), 10 s time limit.
 The printed table shows failure rate (incompletion rate) and completion time mean +- std; the JSON
@@ -53,6 +56,9 @@ def add_arguments(parser) -> None:
                         help="initial-state distribution (default demo, as facts 9.2)")
     parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    parser.add_argument("--terminal-margin", type=float, default=0.2,
+                        help="final learned value the shield's imagined game must reach "
+                             "(mpc+deception-game; default 0.2; negative: no terminal check)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -85,9 +91,16 @@ def format_table2(rows, egos, opponents) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
+def shield_config(terminal_margin: float):
+    """The ``mpc+deception-game`` shield: rollout monitor, 20 steps, switch, and the terminal
+    value check at ``terminal_margin`` (negative: none)."""
     from ..core import ShieldConfig
 
+    terminal = None if terminal_margin < 0 else float(terminal_margin)
+    return ShieldConfig(mode="switch", monitor="rollout", horizon=20, terminal_margin=terminal)
+
+
+def run(args) -> int:
     scenario = make_scenario("crossing-18d")
     egos = _subset(args.egos, EGOS, "egos")
     opponents = _subset(args.opponents, OPPONENTS, "opponents")
@@ -97,7 +110,7 @@ def run(args) -> int:
         print(f"skipping {missing}: ego {sorted({e.split('+')[0] for e in missing})} is not "
               f"registered")
         egos = [e for e in egos if e not in missing]
-    config = ShieldConfig(mode="switch", monitor="rollout", horizon=20)
+    config = shield_config(args.terminal_margin)
     rows, _ = compare(scenario, egos, opponents, trials=args.trials, seed=args.seed,
                       distribution=args.distribution, progress=not args.no_progress,
                       workers=args.workers, shield_config=config)
