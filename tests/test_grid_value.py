@@ -349,6 +349,8 @@ def test_registry_factories_refuse_scenarios_without_a_grid(crossing18d):
     (["table1", "--egos", "optimistic"], "egos"),
     (["table1", "--opponents", "random"], "opponents"),
     (["table1", "--trials", "0"], "trials"),
+    (["demo", "--shield-trials", "0"], "shield-trials"),
+    (["demo", "--learned-trials", "0"], "learned-trials"),
 ])
 def test_cli_rejects_bad_arguments(argv, match, capsys):
     from shield.cli import main

@@ -403,6 +403,10 @@ def test_learned_game_implements_the_shield_protocols(tiny_artifact, crossing18d
                                    atol=1e-5)
         assert lg.q_value_single(z.physical[k], z.belief[k], u[k]) == pytest.approx(
             q_nom[k], abs=1e-5)
+    with pytest.raises(ValueError, match="expected one state"):
+        lg.q_value_single(z.physical[:2], z.belief[0], u[0])
+    with pytest.raises(ValueError, match="ego_control"):
+        lg.q_value_single(z.physical[0], z.belief[0], u[:2])
 
 
 def test_map_belief_is_one_hot_at_the_argmax(crossing18d):

@@ -118,6 +118,10 @@ class LearnedGame:
 
     # --- batch-1 fast paths (``Shield.filter_single``) ---------------------------------------
     def _obs_single(self, physical: np.ndarray, belief: np.ndarray) -> np.ndarray:
+        n, nb = self.scenario.dynamics.state_dim, self.scenario.hypotheses.belief_dim
+        if np.shape(physical) != (n,) or np.shape(belief) != (nb,):
+            raise ValueError(f"expected one state ({n},) and belief ({nb},), got "
+                             f"{np.shape(physical)}, {np.shape(belief)}")
         if self.game == "deception":
             return np.concatenate([physical, belief[self._belief_index]])
         return physical
@@ -126,6 +130,9 @@ class LearnedGame:
                        ego_control: np.ndarray) -> float:
         """``q_value`` for one state ``(n,)``, belief ``(nb,)`` and control ``(m,)``."""
         obs = self._obs_single(physical, belief)
+        if np.shape(ego_control) != self._ego_box[0].shape:
+            raise ValueError(f"ego_control: expected shape {self._ego_box[0].shape}, got "
+                             f"{np.shape(ego_control)}")
         u_o = np.minimum(np.maximum(self._opp.single(obs), self._opp_box[0]), self._opp_box[1])
         return self._critic.q_single(obs, ego_control, u_o)
 

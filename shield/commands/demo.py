@@ -49,6 +49,9 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    for name in ("trials", "shield_trials", "learned_trials"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"{name.replace('_', '-')}: expected >= 1, got {getattr(args, name)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
