@@ -53,8 +53,8 @@ BASELINES = ("map", "contingency", "robust", "deception-game")
 FORMS = ("least-restrictive", "value-optimal")
 OUTSIDE_RULES = ("avoid", "argmax")
 # the switch margin on the avoid value: it must cover the avoid value's interpolation drift along
-# a braking manoeuvre (docs/grid_dp.md: the robust policy failed 57 / 33 / 0 / 0 % of 200 trials
-# at 0.25 / 0.5 / 0.75 / 1.0)
+# a braking manoeuvre (docs/grid_dp.md: the robust policy failed 57.5 / 33.0 / 0.5 / 0.0 % of 200
+# trials at 0.25 / 0.5 / 0.75 / 1.0)
 DEFAULT_AVOID_MARGIN = 1.0
 _VARIANT_ORDER = ("pedestrian", "segway", "robust", "deception-game")
 # the avoid-only value that stands in for each entry of _VARIANT_ORDER outside its set

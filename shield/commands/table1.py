@@ -25,7 +25,7 @@ rule on an avoid-only value with the switch margin ``--avoid-margin``, i.e. stay
 ``argmax``: keep the reach-avoid argmax, which there prefers a near-miss approach that fails to a
 stop; see ``learned_values.grid_policies``). The avoid margin (default 1.0) covers the avoid
 value's interpolation drift along a braking manoeuvre (measured in docs/grid_dp.md: the robust
-policy fails 57 % / 33 % / 0 % / 0 % of 200 trials at 0.25 / 0.5 / 0.75 / 1.0). Time-outs (no
+policy fails 57.5 / 33.0 / 0.5 / 0.0 % of 200 trials at 0.25 / 0.5 / 0.75 / 1.0). Time-outs (no
 completion within the scenario's 10 s) are reported beside the failures.
 
 Trials: candidate starts are drawn from the scenario's distribution (trial indices 0, 1, ...) and
