@@ -274,6 +274,8 @@ def _constant_target_learner(scenario, mode, constant=0.5):
 
 def test_reach_avoid_target_by_hand(crossing5d):
     lrn, gamma = _constant_target_learner(crossing5d, "reach-avoid", -0.4)
+    lrn.cfg = dataclasses.replace(lrn.cfg, game=dataclasses.replace(lrn.cfg.game,
+                                                                      target_floor=None))
     g = torch.tensor([1.0, 1.0, 0.3, -0.2, 1.0])
     l = torch.tensor([-1.0, 0.5, -5.0, 0.1, 0.2])  # -5 is clipped to -2
     terminal = torch.tensor([0.0, 0.0, 0.0, 1.0, 1.0])
@@ -285,6 +287,23 @@ def test_reach_avoid_target_by_hand(crossing5d):
         (1 - gamma) * -2.0 + gamma * min(0.3, max(-2.0, -0.4)),
         -0.2, 0.2])
     assert torch.allclose(y, expected, atol=1e-6)
+
+
+def test_reach_avoid_target_floor_clips_only_the_approach(crossing5d):
+    """target_floor: l is clipped to [-floor, target_clip]; a reached target keeps its value."""
+    lrn, gamma = _constant_target_learner(crossing5d, "reach-avoid", 0.3)
+    lrn.cfg = dataclasses.replace(lrn.cfg, game=dataclasses.replace(lrn.cfg.game,
+                                                                      target_floor=0.05))
+    assert lrn.cfg.game.target_range == (-0.05, 2.0)
+    g = torch.tensor([1.0, 1.0, 1.0])
+    l = torch.tensor([-40.0, 0.4, 5.0])
+    terminal = torch.tensor([0.0, 1.0, 1.0])
+    obs = torch.zeros(3, 5)
+    y = lrn.bellman_target(Batch(obs, torch.zeros(3, 2), torch.zeros(3, 1), g, obs, terminal, l))
+    expected = torch.tensor([(1 - gamma) * -0.05 + gamma * min(1.0, max(-0.05, 0.3)), 0.4, 1.0])
+    assert torch.allclose(y, expected, atol=1e-6)
+    with pytest.raises(ValueError, match="target_floor"):
+        dataclasses.replace(lrn.cfg.game, target_floor=0.0)
 
 
 def test_bellman_target_terminal_bootstrap_and_cap(crossing5d):

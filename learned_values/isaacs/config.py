@@ -133,7 +133,10 @@ class GameConfig:
     # scenario's default distribution
     timeout_steps: int = 200  # episode length; a time-out is a truncation (bootstrapped)
     mode: str = "avoid"  # "avoid" (the authors' safety game) or "reach-avoid" (target margin l)
-    target_clip: float = 2.0  # reach-avoid: l is clipped to [-target_clip, target_clip]
+    target_clip: float = 2.0  # reach-avoid: l is clipped to [-target_floor, target_clip]
+    target_floor: float | None = None  # reach-avoid: the lower clip (None: target_clip). A small
+    # floor keeps the discount's pull (1 - gamma) l on the approach below the value of reaching
+    # the target; the sign of l, hence the exact reach-avoid set, is unchanged (docs/isaacs.md)
 
     def __post_init__(self):
         if self.game not in GAMES:
@@ -142,11 +145,19 @@ class GameConfig:
             raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
         if not self.target_clip > 0:
             raise ValueError(f"target_clip: expected > 0, got {self.target_clip}")
+        if self.target_floor is not None and not self.target_floor > 0:
+            raise ValueError(f"target_floor: expected > 0 or None, got {self.target_floor}")
         if int(self.timeout_steps) < 1:
             raise ValueError(f"timeout_steps: expected >= 1, got {self.timeout_steps}")
         for name, weight in self.distributions:
             if not weight > 0:
                 raise ValueError(f"distributions: expected positive weights, got {name}: {weight}")
+
+    @property
+    def target_range(self) -> tuple[float, float]:
+        """``(low, high)`` of the clipped target margin (reach-avoid)."""
+        floor = self.target_clip if self.target_floor is None else self.target_floor
+        return -float(floor), float(self.target_clip)
 
     @property
     def projected(self) -> bool:
@@ -239,7 +250,8 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=200)
     elif scenario == "crossing-5d":
         # reach-avoid, like the exact grid solution it is checked against
-        game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150, mode="reach-avoid")
+        game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150, mode="reach-avoid",
+                              target_floor=0.05)
         phases = _phases(150_000, 150_000, 600_000, per_round=2000, updates=200,
                          warmup=20_000, min_replay=20_000)
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=150)

@@ -16,11 +16,20 @@ is::
     y = (1 - gamma) g' + gamma min(g', min_i Qbar_i(z', a_e', a_o'))   otherwise (incl. time-outs)
 
 (``GameConfig.mode = "avoid"``, the authors' game). The reach-avoid game (``"reach-avoid"``,
-with the target margin ``l``, clipped to ``[-c, c]``; used for crossing-5d, whose exact grid
-solution is a reach-avoid value ``V = min{g, max{l, max min V'}}``) uses::
+with the target margin ``l``, clipped to ``[-f, c]`` (``GameConfig.target_floor``, ``target_clip``);
+used for crossing-5d, whose exact grid solution is a reach-avoid value
+``V = min{g, max{l, max min V'}}``) uses::
 
     y = min(l', g')                                                   if d
     y = (1 - gamma) min(l', g') + gamma min(g', max(l', min_i Qbar_i(z', a_e', a_o')))  otherwise
+
+Why a small floor ``f``: far from the target ``l' = -f`` on every step of the approach, so a state
+that reaches the target after ``k`` steps with the terminal value ``y_T`` gets about
+``gamma^k y_T - (1 - gamma^k) f``. crossing-5d's starts are about 50 steps from the line; at
+``gamma = 0.99`` that is ``0.61 y_T - 0.39 f``, negative for ``f = 2`` whenever ``y_T < 1.3``, and
+``y_T = min(l', g')`` is the target margin just past the line (under one step, about 1 m): the
+symmetric clip makes the discounted value call every such start unsafe. Clipping only the lower
+side changes no sign of ``l``, so the undiscounted reach-avoid set is the same.
 
 where ``Qbar_i`` are the target twins (Polyak-averaged), ``a_e' ~ pi_e(z')`` and ``a_o' ~ pi_o(z')``
 are sampled from the *current* actors (phase 1: ``a_o'`` uniform in the opponent's box; phase 2:
@@ -149,8 +158,8 @@ class Learner:
             q_next = self.critic_target(obs2, a_e, a_o).min(dim=0).values
             g = batch.margin_next
             if self.cfg.game.mode == "reach-avoid":
-                clip = self.cfg.game.target_clip
-                target = batch.target_next.clamp(-clip, clip)
+                low, high = self.cfg.game.target_range
+                target = batch.target_next.clamp(low, high)
                 anchor = torch.minimum(target, g)
                 bootstrap = (1.0 - gamma) * anchor + gamma * torch.minimum(
                     g, torch.maximum(target, q_next))
