@@ -52,6 +52,27 @@ def _bare_forward(game, obs, u_nom):
     return game._critic.q_single(obs, u_nom, u_o), game._ego.single(obs)
 
 
+def _compiled_forward(game, shield, z, u_nom):
+    """The compiled networks alone (``learned_values.isaacs.compiled``: Q of the nominal, and the
+    fallback action where the shield rejects it), without the shield's checks: the floor of the
+    compiled decision. None without numba."""
+    from learned_values.isaacs import compiled
+
+    program = game.compiled_program()
+    if program is None:
+        return None
+    arrays, out, margin = program.arrays, np.empty(u_nom.shape[1]), shield.config.margin
+    i = [0]
+
+    def forward():
+        k = i[0] % 200
+        i[0] += 1
+        if compiled.q_value(arrays, z.physical[k], z.belief[k], u_nom[k]) < margin:
+            compiled.control(arrays, z.physical[k], z.belief[k], out)
+
+    return forward
+
+
 def run(quick: bool = False) -> list[dict]:
     from shield.core import Shield
     from shield.monitors import RolloutMonitor
@@ -86,11 +107,18 @@ def run(quick: bool = False) -> list[dict]:
         j[0] += 1
         _bare_forward(game, obs[k], u_nom[k])
 
+    kernels = _compiled_forward(game, switch, z, u_nom)
     base = latency(bare, repeat=repeat)
     ours = latency(decide, repeat=repeat)
-    rows.append({"name": "value-decision", "unit": "us", "p50": ours["p50"], "p99": ours["p99"],
-                 "baseline": base["p50"], "ratio_to_baseline": ours["p50"] / base["p50"],
-                 "target": "p50 <= 15, p99 <= 30, ratio <= 1.5", **env})
+    row = {"name": "value-decision", "unit": "us", "p50": ours["p50"], "p99": ours["p99"],
+           "baseline": base["p50"], "ratio_to_baseline": ours["p50"] / base["p50"],
+           "compiled": switch.compiled, "rejected_fraction": float(np.mean(q_nom < margin)),
+           "target": "p50 <= 15, p99 <= 30, ratio <= 1.5", **env}
+    if kernels is not None:
+        kern = latency(kernels, repeat=repeat)
+        row.update(kernels_p50=kern["p50"], kernels_p99=kern["p99"],
+                   ratio_to_kernels=ours["p50"] / kern["p50"])
+    rows.append(row)
 
     rejected = np.flatnonzero((q_nom < margin) & (q_fb >= margin))
     if rejected.size == 0:
@@ -103,7 +131,7 @@ def run(quick: bool = False) -> list[dict]:
 
         def step(blend=blend, k_iter=k_iter):
             k = next(k_iter)
-            blend.filter(z[k:k + 1], u_nom[k:k + 1])
+            blend.filter_single(z.physical[k], z.belief[k], u_nom[k])
 
         res = latency(step, repeat=repeat, warmup=50)
         counts = blend.filter(z[rejected], u_nom[rejected]).reasons()

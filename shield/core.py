@@ -30,7 +30,6 @@ configured.
 
 from __future__ import annotations
 
-import enum
 import math
 import time
 from dataclasses import dataclass, field
@@ -40,28 +39,13 @@ import numpy as np
 from games.joint import JointState
 from games.scenario import Scenario
 
+from . import fast as _fast
 from .monitors import MonitorResult, RolloutMonitor, ValueMonitor
 from .protocols import Adversary, FallbackPolicy, ValueFunction
 from .qp import PersistentOSQPBlend, QPStatus, closed_form_blend, qpsolvers_blend
+from .reasons import Reason
 
 __all__ = ["Reason", "ShieldConfig", "ShieldDecision", "Shield"]
-
-
-class Reason(enum.IntEnum):
-    CERTIFIED = 0
-    LATCHED = 1
-    SWITCHED = 2
-    BLENDED = 3
-    BLEND_INFEASIBLE = 4
-    BLEND_SOLVER_ERROR = 5
-    BLEND_RECHECK_FAILED = 6
-    NONFINITE_VALUE = 7
-    BAD_NOMINAL = 8
-    BAD_STATE = 9
-    MONITOR_ERROR = 10
-    FALLBACK_ERROR = 11
-    OUTPUT_GUARD = 12
-    PLANNER_ERROR = 13
 
 
 @dataclass(frozen=True)
@@ -180,8 +164,35 @@ class Shield:
         self._held = np.zeros(0, dtype=np.int64)
         self._n, self._m = scenario.dynamics.state_dim, ego.control_dim
         self._nb = scenario.hypotheses.belief_dim
-        self._family_starts = np.array([sl.start for sl in scenario.hypotheses.slices()])
+        self._family_starts = np.array([sl.start for sl in scenario.hypotheses.slices()],
+                                       dtype=np.int64)
         self._osqp = None
+        self._program = self._compiled_program()
+
+    def _compiled_program(self):
+        """The compiled batch-1 program (``shield.fast``) when this configuration has a kernel:
+        value monitor, no latch, switch or closed-form blend (m <= 2), and one trained game as
+        value function and fallback that offers ``compiled_program()``; else None."""
+        cfg, vf = self.config, self.value_function
+        if not (_fast.HAVE_NUMBA and cfg.monitor == "value" and not cfg.latch
+                and vf is not None and vf is self.fallback and hasattr(vf, "compiled_program")):
+            return None
+        if cfg.mode == "blend" and not (cfg.qp_backend == "closed-form" and self._m <= 2):
+            return None
+        program = vf.compiled_program()
+        if program is None:
+            return None
+        weights = (np.ones(self._m) if cfg.blend_weights is None
+                   else np.asarray(cfg.blend_weights, dtype=np.float64))
+        if weights.shape != (self._m,) or np.any(weights <= 0):
+            return None  # the general path reports the bad weights
+        self._blend_w = weights
+        return program.arrays
+
+    @property
+    def compiled(self) -> bool:
+        """Whether one-state decisions run the compiled kernels of ``shield.fast``."""
+        return self._program is not None
 
     # --- latch state ----------------------------------------------------------------------------
     def reset(self, num_rows: int | None = None) -> None:
@@ -199,6 +210,10 @@ class Shield:
     def filter(self, z: JointState, nominal_control) -> ShieldDecision:
         start = time.perf_counter()
         unbatched = np.ndim(z.physical) == 1
+        if unbatched and self._program is not None:
+            u, why, q = self._compiled_single(z.physical, z.belief, nominal_control)
+            return ShieldDecision(u, np.bool_(why != Reason.CERTIFIED), np.int64(why),
+                                  np.float64(q), time.perf_counter() - start)
         if unbatched:
             z = JointState(np.asarray(z.physical, float)[None], np.asarray(z.belief, float)[None])
             nominal_control = np.asarray(nominal_control, dtype=np.float64)[None]
@@ -223,6 +238,8 @@ class Shield:
         batched methods are called on a batch of one.
         """
         cfg = self.config
+        if self._program is not None:
+            return self._compiled_single(physical, belief, nominal_control)
         if cfg.monitor != "value" or cfg.mode != "switch" or cfg.latch:
             d = self.filter(JointState(np.asarray(physical, float), np.asarray(belief, float)),
                             nominal_control)
@@ -248,6 +265,25 @@ class Shield:
             return u, Reason.CERTIFIED, q
         return self._single_fallback(
             x, b, Reason.SWITCHED if math.isfinite(q) else Reason.NONFINITE_VALUE, q)
+
+    def _compiled_single(self, physical, belief, nominal_control):
+        x = np.asarray(physical, dtype=np.float64)
+        b = np.asarray(belief, dtype=np.float64)
+        u = np.asarray(nominal_control, dtype=np.float64)
+        if x.shape != (self._n,) or b.shape != (self._nb,) or u.shape != (self._m,):
+            raise ValueError(f"expected physical ({self._n},), belief ({self._nb},), control "
+                             f"({self._m},), got {x.shape}, {b.shape}, {u.shape}")
+        out = np.empty(self._m)
+        cfg = self.config
+        if cfg.mode == "switch":
+            code, q = _fast.switch_single(self._program, x, b, u, cfg.margin,
+                                          self._family_starts, self._lo, self._hi,
+                                          self.default_control, out)
+        else:
+            code, q = _fast.blend_single(self._program, x, b, u, cfg.margin, cfg.blend_offset,
+                                         self._blend_w, self._family_starts, self._lo,
+                                         self._hi, self.default_control, out)
+        return out, Reason(code), q
 
     def _q_single(self, x, b, u):
         vf = self.value_function

@@ -141,6 +141,15 @@ class LearnedGame:
         u = self._ego.single(self._obs_single(physical, belief))
         return np.minimum(np.maximum(u, self._ego_box[0]), self._ego_box[1])
 
+    def compiled_program(self):
+        """The networks packed for the compiled batch-1 kernels
+        (``learned_values.isaacs.compiled``; a new scratch per call), or None without numba."""
+        from . import compiled
+
+        if not compiled.HAVE_NUMBA:
+            return None
+        return compiled.program_from_game(self)
+
     def q_value_and_gradient(self, z: JointState, ego_control: np.ndarray):
         obs = self._obs(z)
         u_e = self._controls(ego_control, obs.shape[0])

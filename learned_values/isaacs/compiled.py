@@ -1,0 +1,268 @@
+"""Compiled batch-1 inference of a trained game (numba): the shield's 100 Hz path.
+
+At batch 1 numpy spends most of its time between layers (about 1-2 us per call, a dozen calls
+per network), not in them. ``Program`` packs the three networks of a ``LearnedGame`` (opponent
+actor, twin critic, ego actor; input normalisation folded into each first layer; float32, as the
+numpy batch-1 path) into one flat parameter array and a layer table, and the kernels below
+evaluate a whole query in one compiled call:
+
+* ``forward``: one MLP on one input, ReLU between layers. The inner loop is an axpy over the
+  rows of ``W`` (shape ``(in, out)``) whose input is non-zero, four rows at a time: after a ReLU
+  about half of the inputs are zero, and the four-row blocking quarters the loads and stores of
+  the output vector.
+* ``q_value(P, x, b, u)``: ``min_i Q_i(o, u, pi_o(o))`` with ``o`` the observation of the
+  physical state ``x`` and belief ``b`` (``LearnedGame.q_value``).
+* ``control(P, x, b, out)``: the ego actor's deterministic action clipped to the box
+  (``LearnedGame.control``).
+* ``q_and_gradient(P, x, b, u, grad)``: ``q_value`` and its gradient with respect to ``u`` (of the
+  smaller twin; ``LearnedGame.q_value_and_gradient``), by back-propagation through the ReLUs.
+
+``P`` is the tuple ``Program.arrays`` (parameters, layer table, network table, dimensions,
+observation index, action constants, scratch). The kernels agree with the numpy paths to float32
+rounding (tested). A ``Program`` owns its scratch arrays: use one per thread.
+
+The arithmetic kernels use numba's fast-math flags *without* ``nnan``/``ninf`` (reassociation and
+contraction only), so NaN and infinity propagate and are caught by the callers' checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+try:  # numba is a dependency; without it the numpy batch-1 paths are used (slower)
+    from numba import njit
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    HAVE_NUMBA = False
+
+    def njit(*args, **kwargs):
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
+
+__all__ = ["Program", "program_from_game", "HAVE_NUMBA", "forward", "q_value", "control",
+           "q_and_gradient"]
+
+_FAST = {"reassoc", "contract", "nsz", "arcp"}  # no nnan / ninf: NaN must survive
+_OPP, _CRITIC_1, _CRITIC_2, _EGO = 0, 1, 2, 3  # rows of the network table
+# rows of the action constants: mid, half range, lower, upper (ego), then the opponent's
+_EGO_MID, _EGO_HALF, _EGO_LO, _EGO_HI, _OPP_MID, _OPP_HALF, _OPP_LO, _OPP_HI = range(8)
+
+
+@dataclass(frozen=True)
+class Program:
+    """The packed networks of one trained game (see the module docstring).
+
+    ``params (P,) float32``; ``layers (L, 4) int64`` rows ``(weight offset, in, out, bias
+    offset)``; ``nets (4, 2) int64`` rows ``(first layer, layer count)`` of the opponent actor,
+    critic twin 1, critic twin 2 and ego actor; ``dims (4,) int64`` = ``(n physical, n observation,
+    m ego, m opponent)``; ``obs_index (k,) int64``: the belief entries appended to the physical
+    state to form the observation; ``consts (8, m_max) float64``: ego mid, half range, lower,
+    upper, then the same for the opponent; ``work (rows, width) float32`` and ``index (width,)``
+    scratch.
+    """
+
+    params: np.ndarray
+    layers: np.ndarray
+    nets: np.ndarray
+    dims: np.ndarray
+    obs_index: np.ndarray
+    consts: np.ndarray
+    work: np.ndarray
+    index: np.ndarray
+
+    @property
+    def arrays(self) -> tuple:
+        return (self.params, self.layers, self.nets, self.dims, self.obs_index, self.consts,
+                self.work, self.index)
+
+
+def _pack(networks: list[list[tuple[np.ndarray, np.ndarray]]]):
+    chunks, layers, nets, offset = [], [], [], 0
+    for net in networks:
+        nets.append((len(layers), len(net)))
+        for w, b in net:
+            w = np.ascontiguousarray(w, dtype=np.float32)
+            b = np.ascontiguousarray(np.ravel(b), dtype=np.float32)
+            if w.ndim != 2 or b.shape != (w.shape[1],):
+                raise ValueError(f"layer: expected W (in, out) and b (out,), got {w.shape}, "
+                                 f"{b.shape}")
+            layers.append((offset, w.shape[0], w.shape[1], offset + w.size))
+            chunks += [w.ravel(), b]
+            offset += w.size + b.size
+    return (np.concatenate(chunks), np.array(layers, dtype=np.int64),
+            np.array(nets, dtype=np.int64))
+
+
+def program_from_game(game) -> Program:
+    """The ``Program`` of a ``LearnedGame`` (its numpy networks' folded float32 layers)."""
+    ego, opp, critic = game._ego, game._opp, game._critic
+    twins = [[(w[k], b[k].ravel()) for w, b in critic._folded] for k in range(2)]
+    params, layers, nets = _pack([list(opp._folded), twins[0], twins[1], list(ego._folded)])
+    sc = game.scenario
+    n = sc.dynamics.state_dim
+    obs_index = (np.asarray(game._belief_index, dtype=np.int64) if game.game == "deception"
+                 else np.zeros(0, dtype=np.int64))
+    d = n + obs_index.size
+    m_e, m_o = game._ego_box[0].size, game._opp_box[0].size
+    if layers[nets[_CRITIC_1, 0], 1] != d + m_e + m_o or layers[nets[_OPP, 0], 1] != d:
+        raise ValueError(f"networks: expected an observation of width {d} and a critic input of "
+                         f"width {d + m_e + m_o}, got {layers[nets[_OPP, 0], 1]} and "
+                         f"{layers[nets[_CRITIC_1, 0], 1]}")
+    consts = np.zeros((8, max(m_e, m_o)))
+    for row, values in ((_EGO_MID, ego.mid), (_EGO_HALF, ego.half_range),
+                        (_EGO_LO, game._ego_box[0]), (_EGO_HI, game._ego_box[1]),
+                        (_OPP_MID, opp.mid), (_OPP_HALF, opp.half_range),
+                        (_OPP_LO, game._opp_box[0]), (_OPP_HI, game._opp_box[1])):
+        values = np.asarray(values, dtype=np.float64)
+        consts[row, :values.size] = values
+    width = int(max(layers[:, 1].max(), layers[:, 2].max()))
+    rows = 1 + 2 * int(nets[:, 1].max())  # the input row, then one row per layer of two twins
+    return Program(params, layers, nets, np.array([n, d, m_e, m_o], dtype=np.int64), obs_index,
+                   consts, np.zeros((rows, width), dtype=np.float32),
+                   np.zeros(width, dtype=np.int64))
+
+
+# --- kernels -----------------------------------------------------------------------------------
+
+@njit(fastmath=_FAST, cache=True, nogil=True)
+def _dense(params, layer, src, dst, index, relu):
+    """``dst = src @ W + b`` (ReLU if ``relu``) for one layer row ``(w offset, in, out, b)``."""
+    ow, n_in, n_out, ob = layer[0], layer[1], layer[2], layer[3]
+    w = params[ow:ow + n_in * n_out].reshape((n_in, n_out))
+    for j in range(n_out):
+        dst[j] = params[ob + j]
+    nz = 0
+    for i in range(n_in):
+        if src[i] != 0.0:
+            index[nz] = i
+            nz += 1
+    k = 0
+    while k + 4 <= nz:
+        i0, i1, i2, i3 = index[k], index[k + 1], index[k + 2], index[k + 3]
+        x0, x1, x2, x3 = src[i0], src[i1], src[i2], src[i3]
+        for j in range(n_out):
+            dst[j] += (x0 * w[i0, j] + x1 * w[i1, j]) + (x2 * w[i2, j] + x3 * w[i3, j])
+        k += 4
+    while k < nz:
+        i0 = index[k]
+        x0 = src[i0]
+        for j in range(n_out):
+            dst[j] += x0 * w[i0, j]
+        k += 1
+    if relu:
+        for j in range(n_out):
+            if dst[j] < 0.0:
+                dst[j] = 0.0
+
+
+@njit(fastmath=_FAST, cache=True, nogil=True)
+def forward(params, layers, first, count, work, row0, index):
+    """The MLP of layers ``first .. first + count - 1`` on the input in ``work[0]``; layer ``l``'s
+    output goes to ``work[row0 + l]`` (kept for back-propagation). Returns the output row."""
+    src = work[0]
+    for l in range(count):
+        dst = work[row0 + l]
+        _dense(params, layers[first + l], src, dst, index, l < count - 1)
+        src = dst
+    return src
+
+
+@njit(cache=True, nogil=True)
+def _observe(x, b, obs_index, out):
+    n = x.shape[0]
+    for i in range(n):
+        out[i] = x[i]
+    for k in range(obs_index.shape[0]):
+        out[n + k] = b[obs_index[k]]
+
+
+@njit(cache=True, nogil=True)
+def _actor(params, layers, nets, which, consts, mid_row, m, work, index, out):
+    """The deterministic action of actor ``which`` on the observation in ``work[0]``, clipped."""
+    h = forward(params, layers, nets[which, 0], nets[which, 1], work, 1, index)
+    for k in range(m):
+        v = consts[mid_row, k] + consts[mid_row + 1, k] * np.tanh(np.float64(h[k]))
+        out[k] = min(max(v, consts[mid_row + 2, k]), consts[mid_row + 3, k])
+
+
+@njit(cache=True, nogil=True)
+def _critic(params, layers, nets, work, index):
+    """``(Q_1, Q_2)`` of the critic input in ``work[0]``; twin 1's layers in rows 1.., twin 2's
+    after them."""
+    count = nets[_CRITIC_1, 1]
+    q1 = forward(params, layers, nets[_CRITIC_1, 0], count, work, 1, index)[0]
+    q2 = forward(params, layers, nets[_CRITIC_2, 0], nets[_CRITIC_2, 1], work, 1 + count,
+                 index)[0]
+    return np.float64(q1), np.float64(q2)
+
+
+@njit(cache=True, nogil=True)
+def _critic_input(params, layers, nets, dims, obs_index, consts, work, index, x, b, u):
+    """Leave ``[o, u, pi_o(o)]`` in ``work[0]`` (the opponent actor runs on ``o`` first)."""
+    d, m_e, m_o = dims[1], dims[2], dims[3]
+    _observe(x, b, obs_index, work[0])
+    u_o = np.empty(m_o)
+    _actor(params, layers, nets, _OPP, consts, _OPP_MID, m_o, work, index, u_o)
+    for k in range(m_e):
+        work[0, d + k] = u[k]
+    for k in range(m_o):
+        work[0, d + m_e + k] = u_o[k]
+
+
+@njit(cache=True, nogil=True)
+def q_value(P, x, b, u):
+    """``min_i Q_i(o, u, pi_o(o))`` for one state (see the module docstring)."""
+    params, layers, nets, dims, obs_index, consts, work, index = P
+    _critic_input(params, layers, nets, dims, obs_index, consts, work, index, x, b, u)
+    q1, q2 = _critic(params, layers, nets, work, index)
+    return min(q1, q2)
+
+
+@njit(cache=True, nogil=True)
+def control(P, x, b, out):
+    """The ego actor's deterministic action for one state, clipped to the box, into ``out``."""
+    params, layers, nets, dims, obs_index, consts, work, index = P
+    _observe(x, b, obs_index, work[0])
+    _actor(params, layers, nets, _EGO, consts, _EGO_MID, dims[2], work, index, out)
+
+
+@njit(fastmath=_FAST, cache=True, nogil=True)
+def q_and_gradient(P, x, b, u, grad):
+    """``q_value`` and ``dQ/du`` (of the smaller twin) into ``grad``; returns Q."""
+    params, layers, nets, dims, obs_index, consts, work, index = P
+    _critic_input(params, layers, nets, dims, obs_index, consts, work, index, x, b, u)
+    q1, q2 = _critic(params, layers, nets, work, index)
+    twin = _CRITIC_1 if q1 <= q2 else _CRITIC_2
+    first, count = nets[twin, 0], nets[twin, 1]
+    row0 = 1 if twin == _CRITIC_1 else 1 + nets[_CRITIC_1, 1]
+    d, m_e = dims[1], dims[2]
+    # g = dQ/dh_l for the hidden output of layer l = count - 2, then back through the ReLUs
+    last = layers[first + count - 1]
+    width = last[1]
+    g = np.empty(width, dtype=np.float32)
+    for i in range(width):
+        g[i] = params[last[0] + i] if work[row0 + count - 2, i] > 0.0 else 0.0
+    for l in range(count - 2, 0, -1):
+        lay = layers[first + l]
+        ow, n_in, n_out = lay[0], lay[1], lay[2]
+        w = params[ow:ow + n_in * n_out].reshape((n_in, n_out))
+        below = np.zeros(n_in, dtype=np.float32)
+        for i in range(n_in):
+            if work[row0 + l - 1, i] > 0.0:
+                s = np.float32(0.0)
+                for j in range(n_out):
+                    s += w[i, j] * g[j]
+                below[i] = s
+        g = below
+    lay = layers[first]
+    ow, n_in, n_out = lay[0], lay[1], lay[2]
+    w = params[ow:ow + n_in * n_out].reshape((n_in, n_out))
+    for k in range(m_e):
+        s = np.float32(0.0)
+        for j in range(n_out):
+            s += w[d + k, j] * g[j]
+        grad[k] = s
+    return min(q1, q2)

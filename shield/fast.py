@@ -1,0 +1,196 @@
+"""The shield's compiled batch-1 decisions (numba): one call per control step, no Python inside.
+
+``Shield.filter_single`` (and ``Shield.filter`` on one unbatched state) use these kernels when the
+value function and the fallback are one trained game that offers a compiled program
+(``LearnedGame.compiled_program``, see ``learned_values.isaacs.compiled``), the monitor is the
+value monitor, no latch is configured, and the mode is switch or blend with the closed-form QP.
+Everything else takes the general path of ``shield.core``.
+
+The kernels are the general path's rules written for one row, in the same order and with the
+same tolerances, and return the same ``Reason`` codes (tested against ``Shield.filter`` on random,
+boundary and corrupted inputs):
+
+``switch_single``: a state that is not finite or a belief off the simplex -> the default control
+(``BAD_STATE``); a nominal that is not finite or outside the box -> the fallback
+(``BAD_NOMINAL``); ``Q(z, u_nom) >= margin`` -> ``u_nom`` (``CERTIFIED``); otherwise the fallback
+(``SWITCHED``, or ``NONFINITE_VALUE`` for a NaN value). A fallback that is not finite gives the
+default control (``FALLBACK_ERROR``).
+
+``blend_single``: the same up to the rejection, then the blend of ``shield.core``: ``Q`` and
+``dQ/du`` at the fallback control, the closed-form projection of ``u_nom`` onto the box and the
+half-space ``Q(u_fb) + dQ/du (u - u_fb) >= margin + offset`` (``closed_form_single``, the one-row
+twin of ``shield.qp.closed_form_blend``), kept only when it is no farther from ``u_nom`` than the
+fallback and re-certified by ``Q(z, u_blend) >= margin`` (``BLENDED``; otherwise
+``BLEND_INFEASIBLE`` / ``SWITCHED`` / ``BLEND_RECHECK_FAILED`` with the fallback).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from learned_values.isaacs import compiled as _nets
+
+from .reasons import Reason
+
+__all__ = ["switch_single", "blend_single", "closed_form_single", "state_ok", "HAVE_NUMBA"]
+
+HAVE_NUMBA = _nets.HAVE_NUMBA
+njit = _nets.njit
+
+_CERTIFIED = int(Reason.CERTIFIED)
+_SWITCHED = int(Reason.SWITCHED)
+_BLENDED = int(Reason.BLENDED)
+_BLEND_INFEASIBLE = int(Reason.BLEND_INFEASIBLE)
+_BLEND_RECHECK_FAILED = int(Reason.BLEND_RECHECK_FAILED)
+_NONFINITE_VALUE = int(Reason.NONFINITE_VALUE)
+_BAD_NOMINAL = int(Reason.BAD_NOMINAL)
+_BAD_STATE = int(Reason.BAD_STATE)
+_FALLBACK_ERROR = int(Reason.FALLBACK_ERROR)
+_TOL = 1e-12
+
+
+@njit(cache=True, nogil=True)
+def state_ok(x, b, family_starts):
+    """Finite state, finite belief >= -1e-9, every family summing to 1 within 1e-6."""
+    for v in x:
+        if not np.isfinite(v):
+            return False
+    for v in b:
+        if not np.isfinite(v) or v < -1e-9:
+            return False
+    nf = family_starts.shape[0]
+    for f in range(nf):
+        stop = family_starts[f + 1] if f + 1 < nf else b.shape[0]
+        s = 0.0
+        for i in range(family_starts[f], stop):
+            s += b[i]
+        if abs(s - 1.0) > 1e-6:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _in_box(u, lo, hi):
+    for k in range(u.shape[0]):
+        if not (np.isfinite(u[k]) and u[k] >= lo[k] - 1e-9 and u[k] <= hi[k] + 1e-9):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _fallback(P, x, b, lo, hi, default, out, reason):
+    """The fallback control into ``out`` (clipped), or the default control if it is not finite."""
+    _nets.control(P, x, b, out)
+    if not _in_box(out, lo, hi):
+        out[:] = default
+        return _FALLBACK_ERROR
+    for k in range(out.shape[0]):
+        out[k] = min(max(out[k], lo[k]), hi[k])
+    return reason
+
+
+@njit(cache=True, nogil=True)
+def switch_single(P, x, b, u, margin, family_starts, lo, hi, default, out):
+    """Value monitor + switch for one state; the control goes to ``out``. Returns
+    ``(reason, Q(z, u_nom))`` (NaN where not evaluated)."""
+    if not state_ok(x, b, family_starts):
+        out[:] = default
+        return _BAD_STATE, math.nan
+    if not _in_box(u, lo, hi):
+        return _fallback(P, x, b, lo, hi, default, out, _BAD_NOMINAL), math.nan
+    q = _nets.q_value(P, x, b, u)
+    if q >= margin:
+        out[:] = np.minimum(np.maximum(u, lo), hi)
+        return _CERTIFIED, q
+    return _fallback(P, x, b, lo, hi, default, out,
+                     _SWITCHED if np.isfinite(q) else _NONFINITE_VALUE), q
+
+
+@njit(cache=True, nogil=True)
+def closed_form_single(u_nom, lo, hi, a, bound, w, out):
+    """The blend QP for one row (m <= 2): the point of ``[lo, hi] ∩ {a^T u >= bound}`` nearest to
+    ``u_nom`` in the ``w``-weighted norm, into ``out``. Returns False when infeasible (``out``
+    then holds NaN). The one-row twin of ``shield.qp.closed_form_blend``."""
+    m = u_nom.shape[0]
+    s = np.sqrt(w)
+    un, ls, hs, an = u_nom * s, lo * s, hi * s, a / s
+    p = np.minimum(np.maximum(un, ls), hs)
+    if np.dot(an, p) >= bound - 1e-12:
+        out[:] = p / s
+        return True
+    norm2 = np.dot(an, an)
+    degenerate = norm2 <= _TOL
+    if degenerate:
+        norm2 = 1.0
+    foot = un + ((bound - np.dot(an, un)) / norm2) * an
+    if m == 1:
+        feasible = (foot[0] >= ls[0] - 1e-9) and (foot[0] <= hs[0] + 1e-9) and not degenerate
+        point = np.minimum(np.maximum(foot, ls), hs)
+    else:
+        direction = np.array([-an[1], an[0]])
+        t_lo, t_hi = -np.inf, np.inf
+        for k in range(2):
+            d = direction[k]
+            if abs(d) > _TOL:
+                t1 = (ls[k] - foot[k]) / d
+                t2 = (hs[k] - foot[k]) / d
+                t_lo = max(t_lo, min(t1, t2))
+                t_hi = min(t_hi, max(t1, t2))
+            elif not ((foot[k] >= ls[k] - 1e-9) and (foot[k] <= hs[k] + 1e-9)):
+                t_hi = -np.inf
+        feasible = (t_lo <= t_hi + 1e-12) and not degenerate
+        t = min(max(0.0, t_lo), t_hi if feasible else t_lo)
+        if not np.isfinite(t):
+            t = 0.0
+        point = np.minimum(np.maximum(foot + t * direction, ls), hs)
+    if not feasible:
+        out[:] = np.nan
+        return False
+    out[:] = point / s
+    return True
+
+
+@njit(cache=True, nogil=True)
+def blend_single(P, x, b, u, margin, offset, w, family_starts, lo, hi, default, out):
+    """Value monitor + closed-form blend for one state (see the module docstring). Returns
+    ``(reason, Q(z, u_nom))``; the control goes to ``out``."""
+    if not state_ok(x, b, family_starts):
+        out[:] = default
+        return _BAD_STATE, math.nan
+    m = u.shape[0]
+    u_fb = np.empty(m)
+    fb = _fallback(P, x, b, lo, hi, default, u_fb, _SWITCHED)
+    out[:] = u_fb
+    if not _in_box(u, lo, hi):
+        return (_BAD_NOMINAL if fb == _SWITCHED else fb), math.nan
+    q = _nets.q_value(P, x, b, u)
+    if q >= margin:
+        out[:] = np.minimum(np.maximum(u, lo), hi)
+        return _CERTIFIED, q
+    if fb != _SWITCHED:
+        return fb, q
+    if not np.isfinite(q):
+        return _NONFINITE_VALUE, q
+    grad = np.empty(m)
+    q_fb = _nets.q_and_gradient(P, x, b, u_fb, grad)
+    usable = np.isfinite(q_fb)
+    for k in range(m):
+        usable = usable and np.isfinite(grad[k])
+    if usable:
+        bound = margin + offset - q_fb + np.dot(grad, u_fb)
+    else:
+        grad[:] = 0.0
+        bound = 1.0
+    blended = np.empty(m)
+    if not closed_form_single(u, lo, hi, grad, bound, w, blended) or not usable:
+        return _BLEND_INFEASIBLE, q
+    blended = np.minimum(np.maximum(blended, lo), hi)
+    if np.sum(w * (blended - u) ** 2) > np.sum(w * (u_fb - u) ** 2) + 1e-12:
+        return _SWITCHED, q
+    q_blend = _nets.q_value(P, x, b, blended)
+    if q_blend >= margin:
+        out[:] = blended
+        return _BLENDED, q
+    return _BLEND_RECHECK_FAILED, q

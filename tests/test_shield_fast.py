@@ -1,0 +1,173 @@
+"""The compiled batch-1 path (learned_values.isaacs.compiled, shield.fast) against the numpy
+networks and the general (batched) shield: same values to float32 rounding, same decisions."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from games.joint import JointState
+from learned_values.isaacs import compiled
+from learned_values.isaacs.policies import load
+from shield.core import Reason, Shield
+from shield.fast import closed_form_single
+from shield.qp import QPStatus, closed_form_blend
+
+pytestmark = pytest.mark.skipif(not compiled.HAVE_NUMBA, reason="numba is not installed")
+
+GAMES = ("crossing-18d/deception-game", "crossing-5d/deception-game", "crossing-18d/robust")
+
+
+@pytest.fixture(scope="module", params=GAMES)
+def game(request):
+    return load(request.param)
+
+
+def _states(game, n=300, seed=3):
+    sc = game.scenario
+    z = sc.sample_initial(seed, range(n))
+    rng = np.random.default_rng(seed)
+    ego = sc.dynamics.ego
+    u = rng.uniform(ego.control_lower, ego.control_upper, (n, ego.control_dim))
+    return z, u
+
+
+def test_kernels_match_the_numpy_networks(game):
+    z, u = _states(game)
+    arrays = game.compiled_program().arrays
+    q_ref = game.q_value(z, u)
+    u_ref = game.control(z)
+    q_fb_ref, g_ref = game.q_value_and_gradient(z, u)
+    out, grad = np.empty(2), np.empty(2)
+    for k in range(len(u)):
+        x, b = z.physical[k], z.belief[k]
+        assert compiled.q_value(arrays, x, b, u[k]) == pytest.approx(q_ref[k], abs=1e-5)
+        compiled.control(arrays, x, b, out)
+        np.testing.assert_allclose(out, u_ref[k], atol=1e-4)
+        q = compiled.q_and_gradient(arrays, x, b, u[k], grad)
+        assert q == pytest.approx(q_fb_ref[k], abs=1e-5)
+        np.testing.assert_allclose(grad, g_ref[k], atol=1e-4 * (1 + np.abs(g_ref[k]).max()))
+
+
+def test_gradient_is_the_derivative_of_the_compiled_value(game):
+    """Central differences of the compiled Q itself (independent of the numpy back-propagation);
+    float32 rounding limits the step, so only states away from ReLU kinks are compared."""
+    z, u = _states(game, n=40, seed=5)
+    arrays = game.compiled_program().arrays
+    grad, h = np.empty(2), 1e-2
+    agree = 0
+    for k in range(len(u)):
+        x, b = z.physical[k], z.belief[k]
+        compiled.q_and_gradient(arrays, x, b, u[k], grad)
+        fd = np.empty(2)
+        for i in range(2):
+            e = np.zeros(2)
+            e[i] = h
+            fd[i] = (compiled.q_value(arrays, x, b, u[k] + e)
+                     - compiled.q_value(arrays, x, b, u[k] - e)) / (2 * h)
+        agree += np.allclose(grad, fd, atol=2e-3 + 0.05 * np.abs(fd).max())
+    assert agree >= 0.8 * len(u)
+
+
+def test_packing_checks_the_layer_shapes():
+    with pytest.raises(ValueError, match="layer"):
+        compiled._pack([[(np.zeros((3, 4)), np.zeros(5))]])
+
+
+def _corrupt(z, u, rng):
+    """Copies with bad rows: NaN state, belief off the simplex, nominal NaN / outside the box."""
+    x, b, u = z.physical.copy(), z.belief.copy(), u.copy()
+    n = len(u)
+    rows = rng.permutation(n)[:40]
+    x[rows[:8], 0] = np.nan
+    b[rows[8:16], 0] += 0.1
+    b[rows[16:20], -1] = np.inf
+    u[rows[20:28], 1] = np.nan
+    u[rows[28:40], 0] = 1e3
+    return JointState(x, b), u
+
+
+@pytest.mark.parametrize("mode", ["switch", "blend"])
+def test_compiled_decisions_equal_the_general_path(game, mode):
+    z, u = _states(game)
+    margin = float(np.median(game.q_value(z, u)))
+    z, u = _corrupt(z, u, np.random.default_rng(0))
+    fast = Shield(game.scenario, fallback=game, value_function=game, margin=margin, mode=mode)
+    general = Shield(game.scenario, fallback=game, value_function=game, margin=margin, mode=mode)
+    general._program = None  # the batched numpy path
+    assert fast.compiled and not general.compiled
+    ref = general.filter(z, u)
+    seen = set()
+    for k in range(len(u)):
+        if abs(ref.nominal_value[k] - margin) < 1e-4:
+            continue  # float32 rounding may decide either way at the margin
+        c, why, value = fast.filter_single(z.physical[k], z.belief[k], u[k])
+        assert why == ref.reason[k], k
+        seen.add(why)
+        tol = 1e-4 if why != Reason.BLENDED else 2e-3  # float32 rounding (and the gradient)
+        np.testing.assert_allclose(c, ref.control[k], atol=tol)
+        assert np.isnan(value) == np.isnan(ref.nominal_value[k])
+        lo, hi = game.scenario.dynamics.ego.control_lower, game.scenario.dynamics.ego.control_upper
+        assert np.all(np.isfinite(c)) and np.all(c >= lo) and np.all(c <= hi)
+        d = fast.filter(JointState(z.physical[k], z.belief[k]), u[k])  # unbatched filter
+        assert int(d.reason) == int(why) and np.array_equal(d.control, c)
+    expected = {Reason.CERTIFIED, Reason.BAD_STATE, Reason.BAD_NOMINAL}
+    assert expected <= seen
+    if mode == "switch":
+        assert Reason.SWITCHED in seen
+    else:
+        assert seen & {Reason.BLENDED, Reason.BLEND_RECHECK_FAILED, Reason.BLEND_INFEASIBLE}
+
+
+def test_a_broken_fallback_gives_the_default_control():
+    game = load("crossing-5d/deception-game")
+    z, u = _states(game, n=50)
+    shield = Shield(game.scenario, fallback=game, value_function=game, margin=1e9)
+    params, layers, nets = shield._program[0], shield._program[1], shield._program[2]
+    last = layers[nets[3, 0] + nets[3, 1] - 1]
+    params[last[3]:last[3] + last[2]] = np.nan  # the ego actor's output bias
+    for k in range(len(u)):
+        c, why, _ = shield.filter_single(z.physical[k], z.belief[k], u[k])
+        assert why == Reason.FALLBACK_ERROR
+        np.testing.assert_array_equal(c, shield.default_control)
+
+
+def test_a_nan_value_is_never_certified():
+    game = load("crossing-5d/deception-game")
+    z, u = _states(game, n=20)
+    shield = Shield(game.scenario, fallback=game, value_function=game, margin=-1e9)
+    params, layers, nets = shield._program[0], shield._program[1], shield._program[2]
+    last = layers[nets[1, 0] + nets[1, 1] - 1]
+    params[last[3]] = np.nan  # critic twin 1's output bias
+    for k in range(len(u)):
+        c, why, value = shield.filter_single(z.physical[k], z.belief[k], u[k])
+        assert why == Reason.NONFINITE_VALUE and np.isnan(value)
+        assert np.all(np.isfinite(c))
+
+
+def test_compiled_path_is_used_only_where_it_applies():
+    game = load("crossing-5d/deception-game")
+    sc = game.scenario
+    assert Shield(sc, fallback=game, value_function=game).compiled
+    assert Shield(sc, fallback=game, value_function=game, mode="blend").compiled
+    assert not Shield(sc, fallback=game, value_function=game, latch=True).compiled
+    assert not Shield(sc, fallback=game, value_function=game, mode="blend",
+                      qp_backend="osqp-persistent").compiled
+    assert not Shield(sc, fallback=game, value_function=game, monitor="rollout",
+                      adversary=game).compiled
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-10, 8), st.floats(-5, 5), st.floats(-2, 2), st.floats(-2, 2),
+       st.floats(-6, 6), st.floats(0.1, 10), st.floats(0.1, 10), st.booleans())
+def test_closed_form_single_equals_the_batched_closed_form(u0, u1, a0, a1, bound, w0, w1, one):
+    lo, hi = np.array([-6.0, -2.5]), np.array([4.0, 2.5])
+    u, a, w = np.array([u0, u1]), np.array([a0, a1]), np.array([w0, w1])
+    if one:
+        lo, hi, u, a, w = lo[:1], hi[:1], u[:1], a[:1], w[:1]
+    ref = closed_form_blend(u[None], lo[None], hi[None], a[None], np.array([bound]), w)
+    out = np.empty(u.size)
+    solved = closed_form_single(u, lo, hi, a, bound, w, out)
+    assert solved == (ref.status[0] == QPStatus.SOLVED)
+    if solved:
+        np.testing.assert_allclose(out, ref.control[0], atol=1e-9)
