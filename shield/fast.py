@@ -4,7 +4,9 @@
 value function and the fallback are one trained game that offers a compiled program
 (``LearnedGame.compiled_program``, see ``learned_values.isaacs.compiled``), the monitor is the
 value monitor, no latch is configured, and the mode is switch or blend with the closed-form QP.
-Everything else takes the general path of ``shield.core``.
+Everything else takes the general path of ``shield.core``. ``RolloutMonitor.check`` on one state
+uses ``rollout_single`` when the fallback, the adversary and the value function are one trained
+game with a compiled program and the scenario has a compiled joint step (``games.compiled``).
 
 The kernels are the general path's rules written for one row, in the same order and with the
 same tolerances, and return the same ``Reason`` codes (tested against ``Shield.filter`` on random,
@@ -30,11 +32,13 @@ import math
 
 import numpy as np
 
+from games import compiled as _step
 from learned_values.isaacs import compiled as _nets
 
 from .reasons import Reason
 
-__all__ = ["switch_single", "blend_single", "closed_form_single", "state_ok", "HAVE_NUMBA"]
+__all__ = ["switch_single", "blend_single", "closed_form_single", "rollout_single", "state_ok",
+           "HAVE_NUMBA"]
 
 HAVE_NUMBA = _nets.HAVE_NUMBA
 njit = _nets.njit
@@ -194,3 +198,52 @@ def blend_single(P, x, b, u, margin, offset, w, family_starts, lo, hi, default, 
         out[:] = blended
         return _BLENDED, q
     return _BLEND_RECHECK_FAILED, q
+
+
+ROLLOUT_OK, ROLLOUT_BAD_FALLBACK, ROLLOUT_BAD_ADVERSARY = 0, 1, 2
+
+
+@njit(cache=True, nogil=True)
+def rollout_single(P, J, x, b, u, horizon, project, terminal, terminal_margin):
+    """``RolloutMonitor.check`` for one state, with one trained game as fallback, imagined
+    adversary and (terminal check) value, and the scenario's compiled joint step ``J``
+    (``games.compiled``): one step of ``u``, then ``horizon`` steps of the fallback, against the
+    adversary projected onto the inferred bound when ``project``.
+
+    Returns ``(status, certified, finite, worst margin)``; status ``ROLLOUT_BAD_FALLBACK`` /
+    ``ROLLOUT_BAD_ADVERSARY`` when a network returned a non-finite action (the numpy monitor
+    raises then)."""
+    m_o = J[0][4]
+    x_cur, b_cur, u_cur = x.copy(), b.copy(), u.copy()
+    x_next, b_next = np.empty_like(x), np.empty_like(b)
+    u_o, applied = np.empty(m_o), np.empty(m_o)
+    lo_o, hi_o = J[11][0, :m_o], J[11][1, :m_o]
+    alive, failed, worst = True, False, np.inf
+    for k in range(horizon + 1):
+        if k > 0:
+            _nets.control(P, x_cur, b_cur, u_cur)
+            for i in range(u_cur.shape[0]):
+                if not np.isfinite(u_cur[i]):
+                    return ROLLOUT_BAD_FALLBACK, False, False, worst
+        _nets.opponent_action(P, x_cur, b_cur, u_o)
+        for i in range(m_o):
+            if not np.isfinite(u_o[i]):
+                return ROLLOUT_BAD_ADVERSARY, False, False, worst
+            u_o[i] = min(max(u_o[i], lo_o[i]), hi_o[i])
+        _step.step(J, x_cur, b_cur, u_cur, u_o, project, x_next, b_next, applied)
+        x_cur, x_next = x_next, x_cur
+        b_cur, b_next = b_next, b_cur
+        g = _step.failure(J, x_cur)
+        worst = _step._nan_min(worst, g)
+        if not g >= 0:
+            failed = True
+        if failed or _step.target(J, x_cur) >= 0:
+            alive = False
+            break
+    finite = np.isfinite(worst) or not failed
+    certified = not failed
+    if terminal:
+        v = _nets.value(P, x_cur, b_cur)
+        finite = finite and (np.isfinite(v) or not alive)
+        certified = certified and ((not alive) or (np.isfinite(v) and v >= terminal_margin))
+    return ROLLOUT_OK, certified and finite, finite, worst

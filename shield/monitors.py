@@ -7,6 +7,8 @@
   F (belief updated, adversary projected onto the inferred bound when ``project``); certify when
   the imagined game never fails (g >= 0 at every imagined state; reaching the target ends the
   check as safe) and, when ``terminal_margin`` is set, ends with ``V >= terminal_margin``.
+  A check of one state runs compiled (``shield.fast.rollout_single``) when the fallback, the
+  adversary and the value function are one trained game and the scenario's joint step compiles.
 
 Both return a ``MonitorResult``: ``certified (N,)``, ``value (N,)`` (Q for the value monitor; the
 smallest failure margin along the imagined game for the rollout monitor) and ``finite (N,)``
@@ -19,9 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from games.compiled import joint_program
 from games.joint import JointState
 from games.scenario import Scenario
 
+from . import fast as _fast
 from .protocols import Adversary, FallbackPolicy, ValueFunction
 
 __all__ = ["MonitorResult", "ValueMonitor", "RolloutMonitor", "MonitorError"]
@@ -72,6 +76,44 @@ class RolloutMonitor:
             raise ValueError(f"horizon: expected >= 0, got {self.horizon}")
         if self.terminal_margin is not None and self.value_function is None:
             raise ValueError("terminal_margin: expected a value_function to evaluate it")
+        object.__setattr__(self, "_compiled", self._compiled_programs())
+
+    def _compiled_programs(self):
+        """``(networks, joint step)`` for the one-state kernel ``shield.fast.rollout_single``:
+        when fallback, adversary and (with a terminal check) value function are one trained game
+        with a compiled program and the scenario's joint step compiles; else None."""
+        game = self.fallback
+        if not (_fast.HAVE_NUMBA and self.adversary is game and hasattr(game, "compiled_program")
+                and (self.terminal_margin is None or self.value_function is game)):
+            return None
+        program = game.compiled_program()
+        if program is None:
+            return None
+        try:
+            joint = joint_program(self.scenario)
+        except NotImplementedError:
+            return None
+        return program.arrays, joint.arrays
+
+    @property
+    def compiled(self) -> bool:
+        """Whether one-state checks run the compiled kernel."""
+        return self._compiled is not None
+
+    def _check_compiled(self, z: JointState, u: np.ndarray) -> MonitorResult:
+        nets, joint = self._compiled
+        x = np.ascontiguousarray(z.physical[0], dtype=np.float64)
+        b = np.ascontiguousarray(z.belief[0], dtype=np.float64)
+        status, certified, finite, worst = _fast.rollout_single(
+            nets, joint, x, b, np.ascontiguousarray(u[0], dtype=np.float64), int(self.horizon),
+            bool(self.project), self.terminal_margin is not None,
+            0.0 if self.terminal_margin is None else float(self.terminal_margin))
+        if status == _fast.ROLLOUT_BAD_FALLBACK:
+            raise MonitorError("fallback returned a non-finite control")
+        if status == _fast.ROLLOUT_BAD_ADVERSARY:
+            raise MonitorError("adversary returned a non-finite action")
+        return MonitorResult(certified=np.array([certified]), value=np.array([worst]),
+                             finite=np.array([finite]))
 
     def _opponent(self, z: JointState, u: np.ndarray) -> np.ndarray:
         opp = self.scenario.dynamics.opponent
@@ -93,6 +135,8 @@ class RolloutMonitor:
     def check(self, z: JointState, ego_control: np.ndarray) -> MonitorResult:
         game, margins = self.scenario.game, self.scenario.margins
         n = ego_control.shape[0]
+        if n == 1 and self._compiled is not None and np.shape(z.physical)[:1] == (1,):
+            return self._check_compiled(z, ego_control)
         alive = np.ones(n, dtype=bool)  # still being checked
         failed = np.zeros(n, dtype=bool)
         worst = np.full(n, np.inf)

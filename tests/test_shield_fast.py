@@ -171,3 +171,60 @@ def test_closed_form_single_equals_the_batched_closed_form(u0, u1, a0, a1, bound
     assert solved == (ref.status[0] == QPStatus.SOLVED)
     if solved:
         np.testing.assert_allclose(out, ref.control[0], atol=1e-9)
+
+
+@pytest.mark.parametrize("terminal", [None, 0.2])
+@pytest.mark.parametrize("project", [True, False])
+def test_compiled_rollout_equals_the_numpy_rollout(game, terminal, project):
+    from shield.monitors import RolloutMonitor
+
+    sc = game.scenario
+    dist = "training" if sc.name == "crossing-18d" else None  # starts near the human
+    z = sc.sample_initial(7, range(150), dist)
+    rng = np.random.default_rng(7)
+    ego = sc.dynamics.ego
+    u = rng.uniform(ego.control_lower, ego.control_upper, (150, ego.control_dim))
+    monitor = RolloutMonitor(sc, game, game, horizon=20, project=project, value_function=game,
+                             terminal_margin=terminal)
+    assert monitor.compiled
+    ref = monitor.check(z, u)  # batched: the numpy path
+    for k in range(len(u)):
+        one = monitor.check(z[k:k + 1], u[k:k + 1])
+        assert one.certified[0] == ref.certified[k], k
+        assert one.finite[0] == ref.finite[k]
+        assert one.value[0] == pytest.approx(ref.value[k], abs=1e-4)
+    if sc.name == "crossing-18d" or terminal is None:  # both outcomes are compared
+        assert ref.certified.any() and not ref.certified.all()
+
+
+def test_compiled_rollout_reports_a_broken_network():
+    from shield.monitors import MonitorError, RolloutMonitor
+
+    game = load("crossing-5d/deception-game")
+    z, u = _states(game, n=3)
+    monitor = RolloutMonitor(game.scenario, game, game, horizon=5)
+    params, layers, nets = monitor._compiled[0][:3]
+    last = layers[nets[0, 0] + nets[0, 1] - 1]
+    params[last[3]] = np.nan  # the opponent actor's output bias
+    with pytest.raises(MonitorError, match="adversary"):
+        monitor.check(z[:1], u[:1])
+    shield = Shield(game.scenario, fallback=game, value_function=game, adversary=game,
+                    monitor="rollout")
+    shield.monitor._compiled[0][0][last[3]] = np.nan
+    d = shield.filter(z[:1], u[:1])
+    assert d.reasons() == ["MONITOR_ERROR"] and np.all(np.isfinite(d.control))
+
+
+def test_rollout_is_compiled_only_for_one_game():
+    from shield.monitors import RolloutMonitor
+
+    game = load("crossing-5d/deception-game")
+    other = load("crossing-5d/deception-game")
+    sc = game.scenario
+    assert RolloutMonitor(sc, game, game).compiled
+    if other is game:  # load() caches: build a second game object
+        from learned_values.isaacs.policies import LearnedGame
+
+        other = LearnedGame(game.artifact, sc)
+    assert not RolloutMonitor(sc, game, other).compiled
+    assert not RolloutMonitor(sc, game, game, value_function=other, terminal_margin=0.1).compiled

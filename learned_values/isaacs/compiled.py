@@ -16,6 +16,8 @@ evaluate a whole query in one compiled call:
   (``LearnedGame.control``).
 * ``q_and_gradient(P, x, b, u, grad)``: ``q_value`` and its gradient with respect to ``u`` (of the
   smaller twin; ``LearnedGame.q_value_and_gradient``), by back-propagation through the ReLUs.
+* ``opponent_action(P, x, b, out)`` (``LearnedGame.action``) and ``value(P, x, b)``
+  (``LearnedGame.value``), for the rollout monitor's imagined game.
 
 ``P`` is the tuple ``Program.arrays`` (parameters, layer table, network table, dimensions,
 observation index, action constants, scratch). The kernels agree with the numpy paths to float32
@@ -43,7 +45,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
         return lambda f: f
 
 __all__ = ["Program", "program_from_game", "HAVE_NUMBA", "forward", "q_value", "control",
-           "q_and_gradient"]
+           "q_and_gradient", "opponent_action", "value"]
 
 _FAST = {"reassoc", "contract", "nsz", "arcp"}  # no nnan / ninf: NaN must survive
 _OPP, _CRITIC_1, _CRITIC_2, _EGO = 0, 1, 2, 3  # rows of the network table
@@ -266,3 +268,19 @@ def q_and_gradient(P, x, b, u, grad):
             s += w[d + k, j] * g[j]
         grad[k] = s
     return min(q1, q2)
+
+
+@njit(cache=True, nogil=True)
+def opponent_action(P, x, b, out):
+    """The opponent actor's deterministic action (the imagined adversary), clipped to its box."""
+    params, layers, nets, dims, obs_index, consts, work, index = P
+    _observe(x, b, obs_index, work[0])
+    _actor(params, layers, nets, _OPP, consts, _OPP_MID, dims[3], work, index, out)
+
+
+@njit(cache=True, nogil=True)
+def value(P, x, b):
+    """``V(z) = min_i Q_i(o, pi_e(o), pi_o(o))`` for one state (``LearnedGame.value``)."""
+    u = np.empty(P[3][2])
+    control(P, x, b, u)
+    return q_value(P, x, b, u)
