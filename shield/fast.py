@@ -169,7 +169,9 @@ def blend_single(P, x, b, u, margin, offset, w, family_starts, lo, hi, default, 
     out[:] = u_fb
     if not _in_box(u, lo, hi):
         return (_BAD_NOMINAL if fb == _SWITCHED else fb), math.nan
-    q = _nets.q_value(P, x, b, u)
+    u_o = np.empty(P[3][3])  # the imagined adversary's action: one per state, used three times
+    _nets.opponent_action(P, x, b, u_o)
+    q = _nets.q_given(P, x, b, u, u_o)
     if q >= margin:
         out[:] = np.minimum(np.maximum(u, lo), hi)
         return _CERTIFIED, q
@@ -178,7 +180,7 @@ def blend_single(P, x, b, u, margin, offset, w, family_starts, lo, hi, default, 
     if not np.isfinite(q):
         return _NONFINITE_VALUE, q
     grad = np.empty(m)
-    q_fb = _nets.q_and_gradient(P, x, b, u_fb, grad)
+    q_fb = _nets.q_and_gradient_given(P, x, b, u_fb, u_o, grad)
     usable = np.isfinite(q_fb)
     for k in range(m):
         usable = usable and np.isfinite(grad[k])
@@ -193,7 +195,7 @@ def blend_single(P, x, b, u, margin, offset, w, family_starts, lo, hi, default, 
     blended = np.minimum(np.maximum(blended, lo), hi)
     if np.sum(w * (blended - u) ** 2) > np.sum(w * (u_fb - u) ** 2) + 1e-12:
         return _SWITCHED, q
-    q_blend = _nets.q_value(P, x, b, blended)
+    q_blend = _nets.q_given(P, x, b, blended, u_o)
     if q_blend >= margin:
         out[:] = blended
         return _BLENDED, q

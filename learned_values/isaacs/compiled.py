@@ -45,7 +45,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
         return lambda f: f
 
 __all__ = ["Program", "program_from_game", "HAVE_NUMBA", "forward", "q_value", "control",
-           "q_and_gradient", "opponent_action", "value"]
+           "q_and_gradient", "opponent_action", "value", "q_given", "q_and_gradient_given"]
 
 _FAST = {"reassoc", "contract", "nsz", "arcp"}  # no nnan / ninf: NaN must survive
 _OPP, _CRITIC_1, _CRITIC_2, _EGO = 0, 1, 2, 3  # rows of the network table
@@ -202,12 +202,10 @@ def _critic(params, layers, nets, work, index):
 
 
 @njit(cache=True, nogil=True)
-def _critic_input(params, layers, nets, dims, obs_index, consts, work, index, x, b, u):
-    """Leave ``[o, u, pi_o(o)]`` in ``work[0]`` (the opponent actor runs on ``o`` first)."""
+def _critic_input(dims, obs_index, work, x, b, u, u_o):
+    """Leave ``[o, u, u_o]`` in ``work[0]``."""
     d, m_e, m_o = dims[1], dims[2], dims[3]
     _observe(x, b, obs_index, work[0])
-    u_o = np.empty(m_o)
-    _actor(params, layers, nets, _OPP, consts, _OPP_MID, m_o, work, index, u_o)
     for k in range(m_e):
         work[0, d + k] = u[k]
     for k in range(m_o):
@@ -215,12 +213,29 @@ def _critic_input(params, layers, nets, dims, obs_index, consts, work, index, x,
 
 
 @njit(cache=True, nogil=True)
-def q_value(P, x, b, u):
-    """``min_i Q_i(o, u, pi_o(o))`` for one state (see the module docstring)."""
+def opponent_action(P, x, b, out):
+    """The opponent actor's deterministic action (the imagined adversary), clipped to its box."""
     params, layers, nets, dims, obs_index, consts, work, index = P
-    _critic_input(params, layers, nets, dims, obs_index, consts, work, index, x, b, u)
+    _observe(x, b, obs_index, work[0])
+    _actor(params, layers, nets, _OPP, consts, _OPP_MID, dims[3], work, index, out)
+
+
+@njit(cache=True, nogil=True)
+def q_given(P, x, b, u, u_o):
+    """``min_i Q_i(o, u, u_o)`` for a given opponent action (``q_value`` with ``u_o`` computed
+    once when several controls are checked at one state)."""
+    params, layers, nets, dims, obs_index, consts, work, index = P
+    _critic_input(dims, obs_index, work, x, b, u, u_o)
     q1, q2 = _critic(params, layers, nets, work, index)
     return min(q1, q2)
+
+
+@njit(cache=True, nogil=True)
+def q_value(P, x, b, u):
+    """``min_i Q_i(o, u, pi_o(o))`` for one state (see the module docstring)."""
+    u_o = np.empty(P[3][3])
+    opponent_action(P, x, b, u_o)
+    return q_given(P, x, b, u, u_o)
 
 
 @njit(cache=True, nogil=True)
@@ -231,11 +246,19 @@ def control(P, x, b, out):
     _actor(params, layers, nets, _EGO, consts, _EGO_MID, dims[2], work, index, out)
 
 
-@njit(fastmath=_FAST, cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def q_and_gradient(P, x, b, u, grad):
     """``q_value`` and ``dQ/du`` (of the smaller twin) into ``grad``; returns Q."""
+    u_o = np.empty(P[3][3])
+    opponent_action(P, x, b, u_o)
+    return q_and_gradient_given(P, x, b, u, u_o, grad)
+
+
+@njit(fastmath=_FAST, cache=True, nogil=True)
+def q_and_gradient_given(P, x, b, u, u_o, grad):
+    """``q_and_gradient`` for a given opponent action."""
     params, layers, nets, dims, obs_index, consts, work, index = P
-    _critic_input(params, layers, nets, dims, obs_index, consts, work, index, x, b, u)
+    _critic_input(dims, obs_index, work, x, b, u, u_o)
     q1, q2 = _critic(params, layers, nets, work, index)
     twin = _CRITIC_1 if q1 <= q2 else _CRITIC_2
     first, count = nets[twin, 0], nets[twin, 1]
@@ -268,14 +291,6 @@ def q_and_gradient(P, x, b, u, grad):
             s += w[d + k, j] * g[j]
         grad[k] = s
     return min(q1, q2)
-
-
-@njit(cache=True, nogil=True)
-def opponent_action(P, x, b, out):
-    """The opponent actor's deterministic action (the imagined adversary), clipped to its box."""
-    params, layers, nets, dims, obs_index, consts, work, index = P
-    _observe(x, b, obs_index, work[0])
-    _actor(params, layers, nets, _OPP, consts, _OPP_MID, dims[3], work, index, out)
 
 
 @njit(cache=True, nogil=True)
