@@ -168,6 +168,9 @@ class Shield:
                                        dtype=np.int64)
         self._osqp = None
         self._program = self._compiled_program()
+        if self._program is not None:  # compile (or load from numba's cache) now, not mid-loop
+            self._compiled_single(np.zeros(self._n), scenario.hypotheses.uniform_belief(),
+                                  self.default_control)
 
     def _compiled_program(self):
         """The compiled batch-1 program (``shield.fast``) when this configuration has a kernel:
