@@ -189,7 +189,7 @@ class Shield:
                    else np.asarray(cfg.blend_weights, dtype=np.float64))
         if weights.shape != (self._m,) or np.any(weights <= 0):
             return None  # the general path reports the bad weights
-        self._blend_w = weights
+        self._box = np.stack([self._lo, self._hi, self.default_control, weights])
         return program.arrays
 
     @property
@@ -280,12 +280,10 @@ class Shield:
         cfg = self.config
         if cfg.mode == "switch":
             code, q = _fast.switch_single(self._program, x, b, u, cfg.margin,
-                                          self._family_starts, self._lo, self._hi,
-                                          self.default_control, out)
+                                          self._family_starts, self._box, out)
         else:
             code, q = _fast.blend_single(self._program, x, b, u, cfg.margin, cfg.blend_offset,
-                                         self._blend_w, self._family_starts, self._lo,
-                                         self._hi, self.default_control, out)
+                                         self._family_starts, self._box, out)
         return out, Reason(code), q
 
     def _q_single(self, x, b, u):

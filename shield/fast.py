@@ -96,9 +96,12 @@ def _fallback(P, x, b, lo, hi, default, out, reason):
 
 
 @njit(cache=True, nogil=True)
-def switch_single(P, x, b, u, margin, family_starts, lo, hi, default, out):
-    """Value monitor + switch for one state; the control goes to ``out``. Returns
-    ``(reason, Q(z, u_nom))`` (NaN where not evaluated)."""
+def switch_single(P, x, b, u, margin, family_starts, box, out):
+    """Value monitor + switch for one state; the control goes to ``out``. ``box (4, m)``: the
+    ego box's lower and upper bounds, the default control and the blend weights (one array: each
+    array argument costs about 0.15 us to pass). Returns ``(reason, Q(z, u_nom))`` (NaN where not
+    evaluated)."""
+    lo, hi, default = box[0], box[1], box[2]
     if not state_ok(x, b, family_starts):
         out[:] = default
         return _BAD_STATE, math.nan
@@ -157,9 +160,10 @@ def closed_form_single(u_nom, lo, hi, a, bound, w, out):
 
 
 @njit(cache=True, nogil=True)
-def blend_single(P, x, b, u, margin, offset, w, family_starts, lo, hi, default, out):
-    """Value monitor + closed-form blend for one state (see the module docstring). Returns
-    ``(reason, Q(z, u_nom))``; the control goes to ``out``."""
+def blend_single(P, x, b, u, margin, offset, family_starts, box, out):
+    """Value monitor + closed-form blend for one state (see the module docstring; ``box`` as for
+    ``switch_single``). Returns ``(reason, Q(z, u_nom))``; the control goes to ``out``."""
+    lo, hi, default, w = box[0], box[1], box[2], box[3]
     if not state_ok(x, b, family_starts):
         out[:] = default
         return _BAD_STATE, math.nan

@@ -98,11 +98,21 @@ def _pack(networks: list[list[tuple[np.ndarray, np.ndarray]]]):
             np.array(nets, dtype=np.int64))
 
 
+def _mean_head(actor) -> list:
+    """The actor's folded layers with the output layer cut to the mean (the deterministic action
+    needs ``mu`` only, not ``log sigma``)."""
+    layers = list(actor._folded)
+    w, b = layers[-1]
+    m = actor.mid.size
+    layers[-1] = (w[:, :m], b[:m])
+    return layers
+
+
 def program_from_game(game) -> Program:
     """The ``Program`` of a ``LearnedGame`` (its numpy networks' folded float32 layers)."""
     ego, opp, critic = game._ego, game._opp, game._critic
     twins = [[(w[k], b[k].ravel()) for w, b in critic._folded] for k in range(2)]
-    params, layers, nets = _pack([list(opp._folded), twins[0], twins[1], list(ego._folded)])
+    params, layers, nets = _pack([_mean_head(opp), twins[0], twins[1], _mean_head(ego)])
     sc = game.scenario
     n = sc.dynamics.state_dim
     obs_index = (np.asarray(game._belief_index, dtype=np.int64) if game.game == "deception"
