@@ -184,6 +184,11 @@ def test_compiled_rollout_equals_the_numpy_rollout(game, terminal, project):
     rng = np.random.default_rng(7)
     ego = sc.dynamics.ego
     u = rng.uniform(ego.control_lower, ego.control_upper, (150, ego.control_dim))
+    # a fifth of the rows start 3.5 m behind the human at full throttle: the imagined game fails
+    # whatever the networks do, so both outcomes are compared
+    human = sc.opponent_position(z.physical[:30])
+    z.physical[:30, 0], z.physical[:30, 1] = human[:, 0] - 3.5, human[:, 1]
+    u[:30] = ego.control_upper * np.array([1.0, 0.0])
     monitor = RolloutMonitor(sc, game, game, horizon=20, project=project, value_function=game,
                              terminal_margin=terminal)
     assert monitor.compiled
@@ -193,8 +198,9 @@ def test_compiled_rollout_equals_the_numpy_rollout(game, terminal, project):
         assert one.certified[0] == ref.certified[k], k
         assert one.finite[0] == ref.finite[k]
         assert one.value[0] == pytest.approx(ref.value[k], abs=1e-4)
-    if sc.name == "crossing-18d" or terminal is None:  # both outcomes are compared
-        assert ref.certified.any() and not ref.certified.all()
+    assert not ref.certified[:30].any()
+    if sc.name == "crossing-18d" or terminal is None:
+        assert ref.certified[30:].any()
 
 
 def test_compiled_rollout_reports_a_broken_network():

@@ -252,7 +252,7 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
         # reach-avoid, like the exact grid solution it is checked against
         game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150, mode="reach-avoid",
                               target_floor=0.05)
-        phases = _phases(150_000, 150_000, 600_000, per_round=2000, updates=200,
+        phases = _phases(150_000, 150_000, 1_500_000, per_round=2000, updates=200,
                          warmup=20_000, min_replay=20_000)
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=150)
     else:
