@@ -6,19 +6,22 @@ crossing-5d one): two 3x256 actors and a twin 3x128 critic, numpy inference.
 Rows
 ----
 * ``value-decision`` (us): ``Shield.filter_single`` at batch 1, value monitor + switch (value,
-  threshold, fallback action when rejected; ``LearnedGame.q_value_single`` / ``control_single``),
-  on states where the nominal is rejected half of the time; ``baseline`` = a bare numpy forward
-  pass of the same three networks (opponent actor, critic on (o, u_nom, pi_o(o)), ego actor)
-  through their batch-1 path, written below, same run; target p50 <= 15 us, p99 <= 30 us,
-  ratio <= 1.5.
-* ``blend-step`` (us): ``Shield.filter`` at batch 1 in blend mode with the closed-form QP (value
-  gradient by back-propagation + QP + re-check), on states where the nominal is rejected;
-  target p99 <= 50 us.
-* ``blend-step-qpsolvers`` (us): the same with OSQP set up once and updated per call.
-* ``rollout-monitor-h20`` (us): ``RolloutMonitor.check`` at batch 1, horizon 20; target p50 <=
-  1 ms.
+  threshold, fallback action when rejected), on states where the nominal is rejected half of the
+  time; with numba it runs the compiled kernels (``compiled: true``; docs/shield.md, "The 100 Hz
+  path"). ``baseline`` = a bare numpy forward pass of the same three networks (opponent actor,
+  critic on (o, u_nom, pi_o(o)), ego actor) through their batch-1 path, written below, same run;
+  ``kernels_p50`` = the compiled networks alone on the same states (Q of the nominal, the fallback
+  where rejected), without the shield's checks: the floor of the compiled decision. Target p50 <=
+  15 us, p99 <= 30 us, ratio <= 1.5.
+* ``blend-step`` (us): ``Shield.filter_single`` at batch 1 in blend mode with the closed-form QP
+  (value gradient by back-propagation + QP + re-check; compiled), on states where the nominal is
+  rejected; target p99 <= 50 us.
+* ``blend-step-qpsolvers`` (us): the same through the general path with OSQP set up once and
+  updated per call.
+* ``rollout-monitor-h20`` (us): ``RolloutMonitor.check`` at batch 1, horizon 20 (compiled when
+  fallback, adversary and value are one trained game: here); target p50 <= 1 ms.
 * ``eval-shielded-1000x100`` (s): 1000 trials x 100 steps of the lane keeper shielded by the
-  learned value (value switch) against the learned belief adversary; target < 1 s.
+  learned value (value switch) against the learned belief adversary (batched numpy); target < 1 s.
 """
 
 from __future__ import annotations
@@ -136,6 +139,7 @@ def run(quick: bool = False) -> list[dict]:
         res = latency(step, repeat=repeat, warmup=50)
         counts = blend.filter(z[rejected], u_nom[rejected]).reasons()
         rows.append({"name": label, "unit": "us", "p50": res["p50"], "p99": res["p99"],
+                     "compiled": blend.compiled,
                      "blended_fraction": counts.count("BLENDED") / len(counts),
                      "target": "p99 <= 50 (closed form)", **env})
 
@@ -147,9 +151,10 @@ def run(quick: bool = False) -> list[dict]:
         m[0] += 1
         monitor.check(z[k:k + 1], u_nom[k:k + 1])
 
-    res = latency(rollout, repeat=max(repeat // 20, 50), warmup=10)
+    res = latency(rollout, repeat=max(repeat // 5, 50), warmup=10)
     rows.append({"name": "rollout-monitor-h20", "unit": "us", "p50": res["p50"],
-                 "p99": res["p99"], "target": "p50 <= 1000", **env})
+                 "p99": res["p99"], "compiled": monitor.compiled, "target": "p50 <= 1000",
+                 **env})
 
     from learned_values.isaacs.policies import LearnedOpponent
     from planners import LaneKeeper

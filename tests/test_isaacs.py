@@ -396,6 +396,25 @@ def test_checkpoint_refuses_foreign_files(tmp_path, crossing18d):
 
 # --- policies -------------------------------------------------------------------------------------
 
+def test_the_opponent_memo_is_transparent(tiny_artifact, crossing18d):
+    """The last opponent batch is reused only for equal observations; a fresh game (no memo)
+    gives the same numbers, and ``action`` returns a writable copy."""
+    path, _ = tiny_artifact
+    art = checkpoint.load_artifact(path, crossing18d)
+    lg = LearnedGame(art, crossing18d)
+    z = crossing18d.sample_initial(0, range(6))
+    u = lg.control(z)
+    q = lg.q_value(z, u)
+    a = lg.action(z, u)  # same observations: from the memo
+    np.testing.assert_array_equal(a, LearnedGame(art, crossing18d).action(z, u))
+    a[:] = 1e3  # the caller's copy; the memo is not changed
+    np.testing.assert_array_equal(lg.q_value(z, u), q)
+    z2 = JointState(z.physical + 0.5, z.belief)
+    np.testing.assert_array_equal(lg.q_value(z2, u), LearnedGame(art, crossing18d).q_value(z2, u))
+    np.testing.assert_array_equal(lg.action(z[:3], u[:3]),
+                                  LearnedGame(art, crossing18d).action(z[:3], u[:3]))
+
+
 def test_learned_game_implements_the_shield_protocols(tiny_artifact, crossing18d):
     from shield.protocols import Adversary, DifferentiableValue, FallbackPolicy, ValueFunction
 

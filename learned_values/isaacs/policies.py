@@ -75,6 +75,7 @@ class LearnedGame:
         self._ego_box = (ego.control_lower, ego.control_upper)
         self._opp_box = (opp.control_lower, opp.control_upper)
         self._belief_index = np.array(scenario.observation_belief_index, dtype=np.int64)
+        self._opp_memo = None
 
     @property
     def metadata(self) -> dict:
@@ -90,6 +91,19 @@ class LearnedGame:
                              f"{obs.shape}")
         return obs
 
+    def _opponent(self, obs: np.ndarray) -> np.ndarray:
+        """The opponent actor's action on ``obs`` (clipped to its box), read-only. The last batch
+        is remembered: evaluating a shield against this same game as the opponent (the modelled
+        adversary) asks for it twice per step, once as the imagined adversary of ``q_value`` and
+        once as the opponent's move (``action``), on equal observations."""
+        memo = self._opp_memo
+        if memo is not None and memo[0].shape == obs.shape and np.array_equal(memo[0], obs):
+            return memo[1]
+        out = np.clip(self._opp(obs), *self._opp_box)
+        out.setflags(write=False)
+        self._opp_memo = (obs.copy(), out)
+        return out
+
     def _controls(self, u_e, n: int) -> np.ndarray:
         u = np.asarray(u_e, dtype=np.float64)
         m = self._ego_box[0].size
@@ -102,19 +116,19 @@ class LearnedGame:
         return np.clip(self._ego(self._obs(z)), *self._ego_box)
 
     def action(self, z: JointState, ego_control: np.ndarray | None = None) -> np.ndarray:
-        return np.clip(self._opp(self._obs(z)), *self._opp_box)
+        return self._opponent(self._obs(z)).copy()
 
     # --- values -------------------------------------------------------------------------------
     def value(self, z: JointState) -> np.ndarray:
         obs = self._obs(z)
         u_e = np.clip(self._ego(obs), *self._ego_box)
-        u_o = np.clip(self._opp(obs), *self._opp_box)
+        u_o = self._opponent(obs)
         return self._critic.q(obs, u_e, u_o)
 
     def q_value(self, z: JointState, ego_control: np.ndarray) -> np.ndarray:
         obs = self._obs(z)
         u_e = self._controls(ego_control, obs.shape[0])
-        return self._critic.q(obs, u_e, np.clip(self._opp(obs), *self._opp_box))
+        return self._critic.q(obs, u_e, self._opponent(obs))
 
     # --- batch-1 fast paths (``Shield.filter_single``) ---------------------------------------
     def _obs_single(self, physical: np.ndarray, belief: np.ndarray) -> np.ndarray:
@@ -153,8 +167,7 @@ class LearnedGame:
     def q_value_and_gradient(self, z: JointState, ego_control: np.ndarray):
         obs = self._obs(z)
         u_e = self._controls(ego_control, obs.shape[0])
-        return self._critic.q_and_input_gradient(obs, u_e, np.clip(self._opp(obs),
-                                                                   *self._opp_box))
+        return self._critic.q_and_input_gradient(obs, u_e, self._opponent(obs))
 
 
 @functools.lru_cache(maxsize=16)
