@@ -111,14 +111,18 @@ def run(quick: bool = False) -> list[dict]:
         _bare_forward(game, obs[k], u_nom[k])
 
     kernels = _compiled_forward(game, switch, z, u_nom)
-    base = latency(bare, repeat=repeat)
+    # the single-thread measurements first, the numpy baseline last: numpy's BLAS threads keep
+    # spinning for a while after its calls and slowed the next measurement by up to 1.6x (p50)
+    # and 4x (p99) when it ran first; the pause lets the set-up's batched calls settle
+    time.sleep(0.5)
     ours = latency(decide, repeat=repeat)
+    kern = latency(kernels, repeat=repeat) if kernels is not None else None
+    base = latency(bare, repeat=repeat)
     row = {"name": "value-decision", "unit": "us", "p50": ours["p50"], "p99": ours["p99"],
            "baseline": base["p50"], "ratio_to_baseline": ours["p50"] / base["p50"],
            "compiled": switch.compiled, "rejected_fraction": float(np.mean(q_nom < margin)),
            "target": "p50 <= 15, p99 <= 30, ratio <= 1.5", **env}
-    if kernels is not None:
-        kern = latency(kernels, repeat=repeat)
+    if kern is not None:
         row.update(kernels_p50=kern["p50"], kernels_p99=kern["p99"],
                    ratio_to_kernels=ours["p50"] / kern["p50"])
     rows.append(row)
@@ -136,6 +140,7 @@ def run(quick: bool = False) -> list[dict]:
             k = next(k_iter)
             blend.filter_single(z.physical[k], z.belief[k], u_nom[k])
 
+        time.sleep(0.5)  # let numpy's BLAS threads settle (see value-decision)
         res = latency(step, repeat=repeat, warmup=50)
         counts = blend.filter(z[rejected], u_nom[rejected]).reasons()
         rows.append({"name": label, "unit": "us", "p50": res["p50"], "p99": res["p99"],
@@ -151,6 +156,7 @@ def run(quick: bool = False) -> list[dict]:
         m[0] += 1
         monitor.check(z[k:k + 1], u_nom[k:k + 1])
 
+    time.sleep(0.5)
     res = latency(rollout, repeat=max(repeat // 5, 50), warmup=10)
     rows.append({"name": "rollout-monitor-h20", "unit": "us", "p50": res["p50"],
                  "p99": res["p99"], "compiled": monitor.compiled, "target": "p50 <= 1000",

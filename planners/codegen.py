@@ -1,11 +1,9 @@
 """Compile CasADi functions to C once per machine and load them back (an on-disk cache).
 
 ``compile_functions(functions, name)`` writes the C code of the given functions with CasADi's
-code generator, hashes it, and compiles it with the system C compiler (``$CC``, else ``cc``) into
-a shared library under the cache directory (``$DGSHIELD_CACHE``, else
-``~/.cache/deception-shield/casadi``), unless a library with that hash is there already. The
-library is loaded with ``casadi.external``. Writes go to a temporary name and are renamed into
-place, so processes that compile the same code at the same time do not see half-written files.
+code generator and compiles it through ``games.native.build_library`` (a content-hashed on-disk
+cache under ``$DGSHIELD_CACHE/casadi``, else ``~/.cache/deception-shield/casadi``); the library
+is loaded with ``casadi.external``.
 
 ``compile_nlp_dependencies(solver, name)`` does the same for the functions an ``nlpsol`` solver
 evaluates, for building the solver again from the library.
@@ -16,53 +14,21 @@ interpreted functions (same results, slower), and say so.
 
 from __future__ import annotations
 
-import hashlib
 import os
-import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_directory", "compiler", "compile_functions", "compile_nlp_dependencies"]
+from games.native import build_library
+
+__all__ = ["compile_functions", "compile_nlp_dependencies"]
 
 _FLAGS = ("-O2", "-shared", "-fPIC")
 
 
-def cache_directory() -> Path:
-    root = os.environ.get("DGSHIELD_CACHE")
-    path = Path(root) if root else Path.home() / ".cache" / "deception-shield" / "casadi"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
-
-
-def compiler() -> str | None:
-    """The C compiler that would be used, or None."""
-    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if name and shutil.which(name):
-            return name
-    return None
-
-
 def _build(source: Path, name: str) -> Path | None:
-    cc = compiler()
-    if cc is None:
-        return None
-    digest = hashlib.sha256(source.read_bytes() + " ".join(_FLAGS).encode()).hexdigest()[:16]
-    target = cache_directory() / f"{name}_{digest}.so"
-    if target.exists():
-        return target
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-    os.close(fd)
-    try:
-        subprocess.run([cc, *_FLAGS, str(source), "-o", tmp], check=True,
-                       capture_output=True)
-        os.replace(tmp, target)
-    except (OSError, subprocess.CalledProcessError):
-        Path(tmp).unlink(missing_ok=True)
-        return None
-    return target
+    return build_library(source, name, _FLAGS, "casadi")
 
 
 def compile_functions(functions: list[ca.Function], name: str) -> dict[str, ca.Function] | None:

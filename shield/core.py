@@ -47,6 +47,8 @@ from .reasons import Reason
 
 __all__ = ["Reason", "ShieldConfig", "ShieldDecision", "Shield"]
 
+_REASONS = tuple(Reason)  # by value: the codes returned by the compiled kernels
+
 
 @dataclass(frozen=True)
 class ShieldConfig:
@@ -177,7 +179,7 @@ class Shield:
         value monitor, no latch, switch or closed-form blend (m <= 2), and one trained game as
         value function and fallback that offers ``compiled_program()``; else None."""
         cfg, vf = self.config, self.value_function
-        if not (_fast.HAVE_NUMBA and cfg.monitor == "value" and not cfg.latch
+        if not (_fast.AVAILABLE and cfg.monitor == "value" and not cfg.latch
                 and vf is not None and vf is self.fallback and hasattr(vf, "compiled_program")):
             return None
         if cfg.mode == "blend" and not (cfg.qp_backend == "closed-form" and self._m <= 2):
@@ -190,6 +192,8 @@ class Shield:
         if weights.shape != (self._m,) or np.any(weights <= 0):
             return None  # the general path reports the bad weights
         self._box = np.stack([self._lo, self._hi, self.default_control, weights])
+        self._shapes = ((self._n,), (self._nb,), (self._m,))
+        self._switch, self._margin = cfg.mode == "switch", float(cfg.margin)
         return program.arrays
 
     @property
@@ -273,18 +277,19 @@ class Shield:
         x = np.asarray(physical, dtype=np.float64)
         b = np.asarray(belief, dtype=np.float64)
         u = np.asarray(nominal_control, dtype=np.float64)
-        if x.shape != (self._n,) or b.shape != (self._nb,) or u.shape != (self._m,):
-            raise ValueError(f"expected physical ({self._n},), belief ({self._nb},), control "
-                             f"({self._m},), got {x.shape}, {b.shape}, {u.shape}")
-        out = np.empty(self._m)
-        cfg = self.config
-        if cfg.mode == "switch":
-            code, q = _fast.switch_single(self._program, x, b, u, cfg.margin,
+        shape_x, shape_b, shape_u = self._shapes
+        if x.shape != shape_x or b.shape != shape_b or u.shape != shape_u:
+            raise ValueError(f"expected physical {shape_x}, belief {shape_b}, control {shape_u}, "
+                             f"got {x.shape}, {b.shape}, {u.shape}")
+        out = np.empty(shape_u)
+        if self._switch:
+            code, q = _fast.switch_single(self._program, x, b, u, self._margin,
                                           self._family_starts, self._box, out)
         else:
-            code, q = _fast.blend_single(self._program, x, b, u, cfg.margin, cfg.blend_offset,
-                                         self._family_starts, self._box, out)
-        return out, Reason(code), q
+            code, q = _fast.blend_single(self._program, x, b, u, self._margin,
+                                         self.config.blend_offset, self._family_starts,
+                                         self._box, out)
+        return out, _REASONS[code], q
 
     def _q_single(self, x, b, u):
         vf = self.value_function

@@ -38,9 +38,9 @@ from learned_values.isaacs import compiled as _nets
 from .reasons import Reason
 
 __all__ = ["switch_single", "blend_single", "closed_form_single", "rollout_single", "state_ok",
-           "HAVE_NUMBA"]
+           "AVAILABLE"]
 
-HAVE_NUMBA = _nets.HAVE_NUMBA
+AVAILABLE = _nets.AVAILABLE
 njit = _nets.njit
 
 _CERTIFIED = int(Reason.CERTIFIED)
@@ -173,7 +173,8 @@ def blend_single(P, x, b, u, margin, offset, family_starts, box, out):
     out[:] = u_fb
     if not _in_box(u, lo, hi):
         return (_BAD_NOMINAL if fb == _SWITCHED else fb), math.nan
-    u_o = np.empty(P[3][3])  # the imagined adversary's action: one per state, used three times
+    # the imagined adversary's action: one per state, used by all three checks
+    u_o = np.empty(_nets.opponent_dim(P))
     _nets.opponent_action(P, x, b, u_o)
     q = _nets.q_given(P, x, b, u, u_o)
     if q >= margin:

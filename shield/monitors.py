@@ -88,7 +88,7 @@ class RolloutMonitor:
         when fallback, adversary and (with a terminal check) value function are one trained game
         with a compiled program and the scenario's joint step compiles; else None."""
         game = self.fallback
-        if not (_fast.HAVE_NUMBA and self.adversary is game and hasattr(game, "compiled_program")
+        if not (_fast.AVAILABLE and self.adversary is game and hasattr(game, "compiled_program")
                 and (self.terminal_margin is None or self.value_function is game)):
             return None
         program = game.compiled_program()

@@ -13,7 +13,7 @@ from shield.core import Reason, Shield
 from shield.fast import closed_form_single
 from shield.qp import QPStatus, closed_form_blend
 
-pytestmark = pytest.mark.skipif(not compiled.HAVE_NUMBA, reason="numba is not installed")
+pytestmark = pytest.mark.skipif(not compiled.AVAILABLE, reason="numba or a C compiler is missing")
 
 GAMES = ("crossing-18d/deception-game", "crossing-5d/deception-game", "crossing-18d/robust")
 
@@ -123,7 +123,7 @@ def test_a_broken_fallback_gives_the_default_control():
     game = load("crossing-5d/deception-game")
     z, u = _states(game, n=50)
     shield = Shield(game.scenario, fallback=game, value_function=game, margin=1e9)
-    params, layers, nets = shield._program[0], shield._program[1], shield._program[2]
+    params, layers, nets = compiled.unpack(shield._program)[:3]
     last = layers[nets[3, 0] + nets[3, 1] - 1]
     params[last[3]:last[3] + last[2]] = np.nan  # the ego actor's output bias
     for k in range(len(u)):
@@ -136,7 +136,7 @@ def test_a_nan_value_is_never_certified():
     game = load("crossing-5d/deception-game")
     z, u = _states(game, n=20)
     shield = Shield(game.scenario, fallback=game, value_function=game, margin=-1e9)
-    params, layers, nets = shield._program[0], shield._program[1], shield._program[2]
+    params, layers, nets = compiled.unpack(shield._program)[:3]
     last = layers[nets[1, 0] + nets[1, 1] - 1]
     params[last[3]] = np.nan  # critic twin 1's output bias
     for k in range(len(u)):
@@ -209,14 +209,14 @@ def test_compiled_rollout_reports_a_broken_network():
     game = load("crossing-5d/deception-game")
     z, u = _states(game, n=3)
     monitor = RolloutMonitor(game.scenario, game, game, horizon=5)
-    params, layers, nets = monitor._compiled[0][:3]
+    params, layers, nets = compiled.unpack(monitor._compiled[0])[:3]
     last = layers[nets[0, 0] + nets[0, 1] - 1]
     params[last[3]] = np.nan  # the opponent actor's output bias
     with pytest.raises(MonitorError, match="adversary"):
         monitor.check(z[:1], u[:1])
     shield = Shield(game.scenario, fallback=game, value_function=game, adversary=game,
                     monitor="rollout")
-    shield.monitor._compiled[0][0][last[3]] = np.nan
+    compiled.unpack(shield.monitor._compiled[0])[0][last[3]] = np.nan
     d = shield.filter(z[:1], u[:1])
     assert d.reasons() == ["MONITOR_ERROR"] and np.all(np.isfinite(d.control))
 

@@ -6,10 +6,13 @@ actor, twin critic, ego actor; input normalisation folded into each first layer;
 numpy batch-1 path) into one flat parameter array and a layer table, and the kernels below
 evaluate a whole query in one compiled call:
 
-* ``forward``: one MLP on one input, ReLU between layers. The inner loop is an axpy over the
-  rows of ``W`` (shape ``(in, out)``) whose input is non-zero, four rows at a time: after a ReLU
-  about half of the inputs are zero, and the four-row blocking quarters the loads and stores of
-  the output vector.
+* ``forward``: one MLP on one input, ReLU between layers. Each layer is one call of the C kernel
+  ``dgs_dense`` (``dense.c``, built once per machine with ``-march=native`` through
+  ``games.native``, loaded into numba as an external function): the rows of ``W`` whose input is
+  zero are skipped (after a ReLU about half are) and the outputs are accumulated in vector
+  registers. numba's own loops reached 2.7 us per 256 x 256 layer here, the kernel 1.5 us: LLVM
+  does not keep the output block in registers across rows, because it cannot prove that the
+  output and the weights do not alias.
 * ``q_value(P, x, b, u)``: ``min_i Q_i(o, u, pi_o(o))`` with ``o`` the observation of the
   physical state ``x`` and belief ``b`` (``LearnedGame.q_value``).
 * ``control(P, x, b, out)``: the ego actor's deterministic action clipped to the box
@@ -24,17 +27,21 @@ observation index, action constants, scratch). The kernels agree with the numpy 
 rounding (tested). A ``Program`` owns its scratch arrays: use one per thread.
 
 The arithmetic kernels use numba's fast-math flags *without* ``nnan``/``ninf`` (reassociation and
-contraction only), so NaN and infinity propagate and are caught by the callers' checks.
+contraction only) and the C kernel is built without ``-ffast-math``, so NaN and infinity
+propagate and are caught by the callers' checks. ``AVAILABLE`` is False without numba or without a
+C compiler; then ``LearnedGame.compiled_program()`` returns None and the shield keeps the numpy
+path.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-try:  # numba is a dependency; without it the numpy batch-1 paths are used (slower)
-    from numba import njit
+try:  # numba is a dependency; without it (or a C compiler) the numpy batch-1 paths are used
+    from numba import njit, types
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     HAVE_NUMBA = False
@@ -44,8 +51,36 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
             return args[0]
         return lambda f: f
 
-__all__ = ["Program", "program_from_game", "HAVE_NUMBA", "forward", "q_value", "control",
-           "q_and_gradient", "opponent_action", "value", "q_given", "q_and_gradient_given"]
+_SOURCE = Path(__file__).with_name("dense.c")
+_FLAG_SETS = (("-O3", "-march=native", "-mprefer-vector-width=512", "-shared", "-fPIC"),
+              ("-O3", "-march=native", "-shared", "-fPIC"), ("-O3", "-shared", "-fPIC"))
+
+
+def _load_dense_kernel() -> bool:
+    """Build (once per machine) and load the C dense-layer kernel ``dgs_dense``."""
+    if not HAVE_NUMBA:
+        return False
+    import llvmlite.binding as llvm
+
+    from games.native import build_library
+
+    for flags in _FLAG_SETS:
+        path = build_library(_SOURCE, "dgs_dense", flags, "kernels")
+        if path is not None:
+            llvm.load_library_permanently(str(path))
+            return True
+    return False
+
+
+AVAILABLE = _load_dense_kernel()  # the compiled kernels can run here
+if HAVE_NUMBA:
+    _c_dense = types.ExternalFunction("dgs_dense", types.void(
+        types.intp, types.intp, types.intp, types.intp, types.int64, types.int64, types.int64,
+        types.intp))
+
+__all__ = ["Program", "program_from_game", "AVAILABLE", "HAVE_NUMBA", "unpack", "forward",
+           "q_value", "control", "q_and_gradient", "opponent_action", "value", "q_given",
+           "q_and_gradient_given", "ego_dim", "opponent_dim"]
 
 _FAST = {"reassoc", "contract", "nsz", "arcp"}  # no nnan / ninf: NaN must survive
 _OPP, _CRITIC_1, _CRITIC_2, _EGO = 0, 1, 2, 3  # rows of the network table
@@ -57,32 +92,63 @@ _EGO_MID, _EGO_HALF, _EGO_LO, _EGO_HI, _OPP_MID, _OPP_HALF, _OPP_LO, _OPP_HI = r
 class Program:
     """The packed networks of one trained game (see the module docstring).
 
-    ``params (P,) float32``; ``layers (L, 4) int64`` rows ``(weight offset, in, out, bias
-    offset)``; ``nets (4, 2) int64`` rows ``(first layer, layer count)`` of the opponent actor,
-    critic twin 1, critic twin 2 and ego actor; ``dims (4,) int64`` = ``(n physical, n observation,
-    m ego, m opponent)``; ``obs_index (k,) int64``: the belief entries appended to the physical
-    state to form the observation; ``consts (8, m_max) float64``: ego mid, half range, lower,
-    upper, then the same for the opponent; ``work (rows, width) float32`` and ``index (width,)``
-    scratch.
+    ``params (P,) float32``: every layer's W and b, 64-byte aligned; ``table (T,) int64``: a
+    header of 8 offsets and sizes, then the layer table (rows ``(weight offset, in, out, bias
+    offset)``), the network table (rows ``(first layer, layer count)`` of the opponent actor,
+    critic twin 1, critic twin 2 and ego actor), ``dims = (n physical, n observation, m ego,
+    m opponent)``, the observation index (the belief entries appended to the physical state) and
+    an index scratch; ``consts (8, m_max) float64``: ego mid, half range, lower, upper, then the
+    same for the opponent; ``work (rows, width) float32``: scratch. ``arrays`` is what the
+    kernels take: four arrays (each array argument of a compiled call costs about 0.13 us).
     """
 
     params: np.ndarray
-    layers: np.ndarray
-    nets: np.ndarray
-    dims: np.ndarray
-    obs_index: np.ndarray
+    table: np.ndarray
     consts: np.ndarray
     work: np.ndarray
-    index: np.ndarray
 
     @property
     def arrays(self) -> tuple:
-        return (self.params, self.layers, self.nets, self.dims, self.obs_index, self.consts,
-                self.work, self.index)
+        return (self.params, self.table, self.consts, self.work)
+
+    @property
+    def layers(self) -> np.ndarray:
+        return unpack(self.arrays)[1]
+
+    @property
+    def nets(self) -> np.ndarray:
+        return unpack(self.arrays)[2]
+
+
+def _table(layers, nets, dims, obs_index, width) -> np.ndarray:
+    parts = [layers.ravel(), nets.ravel(), dims, obs_index, np.zeros(width, dtype=np.int64)]
+    offsets = np.cumsum([8] + [p.size for p in parts])[:-1]
+    header = np.array([layers.shape[0], offsets[0], offsets[1], offsets[2], offsets[3],
+                       obs_index.size, offsets[4], width], dtype=np.int64)
+    return np.concatenate([header, *[np.asarray(p, dtype=np.int64) for p in parts]])
+
+
+_ALIGN = 16  # floats: 64 bytes, one cache line and one AVX-512 vector
+
+
+def _aligned_zeros(shape, dtype) -> np.ndarray:
+    """Zeros whose data starts on a 64-byte boundary (the C kernel's vector loads)."""
+    n = int(np.prod(shape))
+    itemsize = np.dtype(dtype).itemsize
+    raw = np.zeros(n + 64 // itemsize, dtype=dtype)
+    start = (-raw.ctypes.data % 64) // itemsize
+    return raw[start:start + n].reshape(shape)
+
+
+def _pad(n: int) -> int:
+    return -(-n // _ALIGN) * _ALIGN
 
 
 def _pack(networks: list[list[tuple[np.ndarray, np.ndarray]]]):
-    chunks, layers, nets, offset = [], [], [], 0
+    """Flat float32 parameters (every W and b starting 64-byte aligned; W row-major ``(in, out)``,
+    transposed for heads of fewer than 16 outputs, see ``dense.c``), the layer table and the
+    network table."""
+    layers, nets, blocks, offset = [], [], [], 0
     for net in networks:
         nets.append((len(layers), len(net)))
         for w, b in net:
@@ -91,11 +157,16 @@ def _pack(networks: list[list[tuple[np.ndarray, np.ndarray]]]):
             if w.ndim != 2 or b.shape != (w.shape[1],):
                 raise ValueError(f"layer: expected W (in, out) and b (out,), got {w.shape}, "
                                  f"{b.shape}")
-            layers.append((offset, w.shape[0], w.shape[1], offset + w.size))
-            chunks += [w.ravel(), b]
-            offset += w.size + b.size
-    return (np.concatenate(chunks), np.array(layers, dtype=np.int64),
-            np.array(nets, dtype=np.int64))
+            w_at, b_at = offset, offset + _pad(w.size)
+            layers.append((w_at, w.shape[0], w.shape[1], b_at))
+            # heads of fewer than 16 outputs are stored transposed (dense.c: one dot per output)
+            stored = w.T.ravel() if w.shape[1] < 16 else w.ravel()
+            blocks += [(w_at, stored), (b_at, b)]
+            offset = b_at + _pad(b.size)
+    params = _aligned_zeros(offset, np.float32)
+    for at, values in blocks:
+        params[at:at + values.size] = values
+    return params, np.array(layers, dtype=np.int64), np.array(nets, dtype=np.int64)
 
 
 def _mean_head(actor) -> list:
@@ -123,6 +194,11 @@ def program_from_game(game) -> Program:
         raise ValueError(f"networks: expected an observation of width {d} and a critic input of "
                          f"width {d + m_e + m_o}, got {layers[nets[_OPP, 0], 1]} and "
                          f"{layers[nets[_CRITIC_1, 0], 1]}")
+    for twin in (_CRITIC_1, _CRITIC_2):  # the gradient reads hidden layers in (in, out) layout
+        first, count = nets[twin]
+        if count < 2 or (layers[first:first + count - 1, 2] < 16).any():
+            raise NotImplementedError("compiled networks: the critic needs at least one hidden "
+                                      "layer, each of at least 16 units")
     consts = np.zeros((8, max(m_e, m_o)))
     for row, values in ((_EGO_MID, ego.mid), (_EGO_HALF, ego.half_range),
                         (_EGO_LO, game._ego_box[0]), (_EGO_HI, game._ego_box[1]),
@@ -130,44 +206,46 @@ def program_from_game(game) -> Program:
                         (_OPP_LO, game._opp_box[0]), (_OPP_HI, game._opp_box[1])):
         values = np.asarray(values, dtype=np.float64)
         consts[row, :values.size] = values
-    width = int(max(layers[:, 1].max(), layers[:, 2].max()))
+    width = _pad(int(max(layers[:, 1].max(), layers[:, 2].max())))
     rows = 1 + 2 * int(nets[:, 1].max())  # the input row, then one row per layer of two twins
-    return Program(params, layers, nets, np.array([n, d, m_e, m_o], dtype=np.int64), obs_index,
-                   consts, np.zeros((rows, width), dtype=np.float32),
-                   np.zeros(width, dtype=np.int64))
+    table = _table(layers, nets, np.array([n, d, m_e, m_o], dtype=np.int64), obs_index, width)
+    return Program(params, table, consts, _aligned_zeros((rows, width), np.float32))
 
 
 # --- kernels -----------------------------------------------------------------------------------
 
-@njit(fastmath=_FAST, cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
+def unpack(P):
+    """``(params, layers, nets, dims, obs_index, consts, work, index)`` views of ``P``."""
+    params, table, consts, work = P
+    n_layers = table[0]
+    layers = table[table[1]:table[1] + 4 * n_layers].reshape((n_layers, 4))
+    nets = table[table[2]:table[2] + 8].reshape((4, 2))
+    dims = table[table[3]:table[3] + 4]
+    obs_index = table[table[4]:table[4] + table[5]]
+    index = table[table[6]:table[6] + table[7]]
+    return params, layers, nets, dims, obs_index, consts, work, index
+
+
+@njit(cache=True, nogil=True)
+def ego_dim(P):
+    table = P[1]
+    return table[table[3] + 2]
+
+
+@njit(cache=True, nogil=True)
+def opponent_dim(P):
+    table = P[1]
+    return table[table[3] + 3]
+
+
+@njit(cache=True, nogil=True)
 def _dense(params, layer, src, dst, index, relu):
-    """``dst = src @ W + b`` (ReLU if ``relu``) for one layer row ``(w offset, in, out, b)``."""
+    """``dst = src @ W + b`` (ReLU if ``relu``) for one layer row ``(w offset, in, out, b)``,
+    by the C kernel ``dgs_dense`` (``dense.c``)."""
     ow, n_in, n_out, ob = layer[0], layer[1], layer[2], layer[3]
-    w = params[ow:ow + n_in * n_out].reshape((n_in, n_out))
-    for j in range(n_out):
-        dst[j] = params[ob + j]
-    nz = 0
-    for i in range(n_in):
-        if src[i] != 0.0:
-            index[nz] = i
-            nz += 1
-    k = 0
-    while k + 4 <= nz:
-        i0, i1, i2, i3 = index[k], index[k + 1], index[k + 2], index[k + 3]
-        x0, x1, x2, x3 = src[i0], src[i1], src[i2], src[i3]
-        for j in range(n_out):
-            dst[j] += (x0 * w[i0, j] + x1 * w[i1, j]) + (x2 * w[i2, j] + x3 * w[i3, j])
-        k += 4
-    while k < nz:
-        i0 = index[k]
-        x0 = src[i0]
-        for j in range(n_out):
-            dst[j] += x0 * w[i0, j]
-        k += 1
-    if relu:
-        for j in range(n_out):
-            if dst[j] < 0.0:
-                dst[j] = 0.0
+    _c_dense(params[ow:].ctypes.data, params[ob:].ctypes.data, src.ctypes.data,
+             dst.ctypes.data, n_in, n_out, 1 if relu else 0, index.ctypes.data)
 
 
 @njit(fastmath=_FAST, cache=True, nogil=True)
@@ -225,7 +303,7 @@ def _critic_input(dims, obs_index, work, x, b, u, u_o):
 @njit(cache=True, nogil=True)
 def opponent_action(P, x, b, out):
     """The opponent actor's deterministic action (the imagined adversary), clipped to its box."""
-    params, layers, nets, dims, obs_index, consts, work, index = P
+    params, layers, nets, dims, obs_index, consts, work, index = unpack(P)
     _observe(x, b, obs_index, work[0])
     _actor(params, layers, nets, _OPP, consts, _OPP_MID, dims[3], work, index, out)
 
@@ -234,7 +312,7 @@ def opponent_action(P, x, b, out):
 def q_given(P, x, b, u, u_o):
     """``min_i Q_i(o, u, u_o)`` for a given opponent action (``q_value`` with ``u_o`` computed
     once when several controls are checked at one state)."""
-    params, layers, nets, dims, obs_index, consts, work, index = P
+    params, layers, nets, dims, obs_index, consts, work, index = unpack(P)
     _critic_input(dims, obs_index, work, x, b, u, u_o)
     q1, q2 = _critic(params, layers, nets, work, index)
     return min(q1, q2)
@@ -243,7 +321,7 @@ def q_given(P, x, b, u, u_o):
 @njit(cache=True, nogil=True)
 def q_value(P, x, b, u):
     """``min_i Q_i(o, u, pi_o(o))`` for one state (see the module docstring)."""
-    u_o = np.empty(P[3][3])
+    u_o = np.empty(opponent_dim(P))
     opponent_action(P, x, b, u_o)
     return q_given(P, x, b, u, u_o)
 
@@ -251,7 +329,7 @@ def q_value(P, x, b, u):
 @njit(cache=True, nogil=True)
 def control(P, x, b, out):
     """The ego actor's deterministic action for one state, clipped to the box, into ``out``."""
-    params, layers, nets, dims, obs_index, consts, work, index = P
+    params, layers, nets, dims, obs_index, consts, work, index = unpack(P)
     _observe(x, b, obs_index, work[0])
     _actor(params, layers, nets, _EGO, consts, _EGO_MID, dims[2], work, index, out)
 
@@ -259,7 +337,7 @@ def control(P, x, b, out):
 @njit(cache=True, nogil=True)
 def q_and_gradient(P, x, b, u, grad):
     """``q_value`` and ``dQ/du`` (of the smaller twin) into ``grad``; returns Q."""
-    u_o = np.empty(P[3][3])
+    u_o = np.empty(opponent_dim(P))
     opponent_action(P, x, b, u_o)
     return q_and_gradient_given(P, x, b, u, u_o, grad)
 
@@ -267,7 +345,7 @@ def q_and_gradient(P, x, b, u, grad):
 @njit(fastmath=_FAST, cache=True, nogil=True)
 def q_and_gradient_given(P, x, b, u, u_o, grad):
     """``q_and_gradient`` for a given opponent action."""
-    params, layers, nets, dims, obs_index, consts, work, index = P
+    params, layers, nets, dims, obs_index, consts, work, index = unpack(P)
     _critic_input(dims, obs_index, work, x, b, u, u_o)
     q1, q2 = _critic(params, layers, nets, work, index)
     twin = _CRITIC_1 if q1 <= q2 else _CRITIC_2
@@ -306,6 +384,6 @@ def q_and_gradient_given(P, x, b, u, u_o, grad):
 @njit(cache=True, nogil=True)
 def value(P, x, b):
     """``V(z) = min_i Q_i(o, pi_e(o), pi_o(o))`` for one state (``LearnedGame.value``)."""
-    u = np.empty(P[3][2])
+    u = np.empty(ego_dim(P))
     control(P, x, b, u)
     return q_value(P, x, b, u)

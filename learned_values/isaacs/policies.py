@@ -157,12 +157,16 @@ class LearnedGame:
 
     def compiled_program(self):
         """The networks packed for the compiled batch-1 kernels
-        (``learned_values.isaacs.compiled``; a new scratch per call), or None without numba."""
+        (``learned_values.isaacs.compiled``; a new scratch per call), or None where they cannot
+        run (no numba, no C compiler, or a network shape they do not cover)."""
         from . import compiled
 
-        if not compiled.HAVE_NUMBA:
+        if not compiled.AVAILABLE:
             return None
-        return compiled.program_from_game(self)
+        try:
+            return compiled.program_from_game(self)
+        except NotImplementedError:  # a network shape the kernels do not cover
+            return None
 
     def q_value_and_gradient(self, z: JointState, ego_control: np.ndarray):
         obs = self._obs(z)
