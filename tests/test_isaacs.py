@@ -522,3 +522,12 @@ def test_table2_subsets_and_layout():
                         intervention_rate=0.0, wall_time_s=1.0, ego_time_s=0.5)
     text = table2.format_table2([row], ["map", "robust"], ["noisily-rational"])
     assert "10.0% (20.0%)" in text and "6.50 +- 0.25" in text
+
+
+def test_preset_mode_override():
+    ra = config.preset("crossing-18d", "deception", mode="reach-avoid")
+    assert ra.game.mode == "reach-avoid" and ra.game.target_range == (-0.05, 2.0)
+    assert config.preset("crossing-18d", "deception").game.mode == "avoid"
+    assert config.preset("crossing-5d", mode="avoid").game.target_floor is None
+    with pytest.raises(ValueError, match="mode"):
+        config.preset("crossing-5d", mode="reach")

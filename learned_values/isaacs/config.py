@@ -230,14 +230,19 @@ def _phases(pre_ego: int, pre_opp: int, joint: int, *, per_round: int, updates: 
 
 
 def preset(scenario: str, game: str = "deception", budget: str = "full", *,
-           seed: int = 0) -> TrainConfig:
+           seed: int = 0, mode: str | None = None) -> TrainConfig:
     """The configuration of a bundled checkpoint (``budget="full"``) or of a smoke test.
 
     crossing-18d / full: the authors' phases scaled to this CPU (see docs/isaacs.md for the
     measured throughput that sets the step counts); crossing-5d / full: a shorter schedule.
+    ``mode`` overrides the scenario's objective (crossing-18d: "avoid", the authors' game;
+    crossing-5d: "reach-avoid"); a reach-avoid game gets the target floor 0.05 (see the trainer's
+    module docstring).
     """
     if budget not in PRESET_NAMES:
         raise ValueError(f"budget: expected one of {PRESET_NAMES}, got {budget!r}")
+    if mode is not None and mode not in MODES:
+        raise ValueError(f"mode: expected one of {MODES} or None, got {mode!r}")
     if scenario == "crossing-18d":
         dists = (("training", 0.5), ("demo", 0.5))
         game_cfg = GameConfig(scenario=scenario, game=game, distributions=dists,
@@ -257,6 +262,9 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=150)
     else:
         raise ValueError(f"scenario: expected 'crossing-18d' or 'crossing-5d', got {scenario!r}")
+    if mode is not None and mode != game_cfg.mode:
+        game_cfg = dataclasses.replace(game_cfg, mode=mode,
+                                       target_floor=0.05 if mode == "reach-avoid" else None)
     cfg = TrainConfig(game=game_cfg, phases=phases, leaderboard=board, num_envs=64,
                       replay_capacity=300_000, seed=seed,
                       sac=SACConfig(gamma=0.99, critic_lr=3e-4, actor_lr=1e-4))
