@@ -531,3 +531,21 @@ def test_preset_mode_override():
     assert config.preset("crossing-5d", mode="avoid").game.target_floor is None
     with pytest.raises(ValueError, match="mode"):
         config.preset("crossing-5d", mode="reach")
+
+
+def test_floor_anchor_only_keeps_collisions_below_safe_stops(crossing5d):
+    """floor_anchor_only: the floor clips l' in the anchor only; max(l', Q') and terminals use
+    the symmetric clip, so a failure far from the line is worth min(-c, g'), not -floor."""
+    lrn, gamma = _constant_target_learner(crossing5d, "reach-avoid", -1.5)
+    lrn.cfg = dataclasses.replace(lrn.cfg, game=dataclasses.replace(
+        lrn.cfg.game, target_floor=0.05, floor_anchor_only=True))
+    g = torch.tensor([1.0, -0.01, 1.0])
+    l = torch.tensor([-40.0, -40.0, 0.4])
+    terminal = torch.tensor([0.0, 1.0, 1.0])
+    obs = torch.zeros(3, 5)
+    y = lrn.bellman_target(Batch(obs, torch.zeros(3, 2), torch.zeros(3, 1), g, obs, terminal, l))
+    expected = torch.tensor([(1 - gamma) * -0.05 + gamma * min(1.0, max(-2.0, -1.5)),
+                             min(-2.0, -0.01), 0.4])
+    assert torch.allclose(y, expected, atol=1e-6)
+    assert config.preset("crossing-18d", mode="reach-avoid",
+                         floor_anchor_only=True).game.reach_range == (-2.0, 2.0)

@@ -137,6 +137,9 @@ class GameConfig:
     target_floor: float | None = None  # reach-avoid: the lower clip (None: target_clip). A small
     # floor keeps the discount's pull (1 - gamma) l on the approach below the value of reaching
     # the target; the sign of l, hence the exact reach-avoid set, is unchanged (docs/isaacs.md)
+    floor_anchor_only: bool = False  # reach-avoid: the floor clips l only in the (1 - gamma)
+    # anchor; the max(l', Q') term and failure terminals use [-target_clip, target_clip], so a
+    # future collision stays below a safe stop that never reaches the target (docs/isaacs.md)
 
     def __post_init__(self):
         if self.game not in GAMES:
@@ -158,6 +161,13 @@ class GameConfig:
         """``(low, high)`` of the clipped target margin (reach-avoid)."""
         floor = self.target_clip if self.target_floor is None else self.target_floor
         return -float(floor), float(self.target_clip)
+
+    @property
+    def reach_range(self) -> tuple[float, float]:
+        """``(low, high)`` of the target margin inside ``max(l', Q')`` and in terminal targets."""
+        if self.floor_anchor_only:
+            return -float(self.target_clip), float(self.target_clip)
+        return self.target_range
 
     @property
     def projected(self) -> bool:
@@ -230,14 +240,15 @@ def _phases(pre_ego: int, pre_opp: int, joint: int, *, per_round: int, updates: 
 
 
 def preset(scenario: str, game: str = "deception", budget: str = "full", *,
-           seed: int = 0, mode: str | None = None) -> TrainConfig:
+           seed: int = 0, mode: str | None = None,
+           floor_anchor_only: bool = False) -> TrainConfig:
     """The configuration of a bundled checkpoint (``budget="full"``) or of a smoke test.
 
     crossing-18d / full: the authors' phases scaled to this CPU (see docs/isaacs.md for the
     measured throughput that sets the step counts); crossing-5d / full: a shorter schedule.
     ``mode`` overrides the scenario's objective (crossing-18d: "avoid", the authors' game;
     crossing-5d: "reach-avoid"); a reach-avoid game gets the target floor 0.05 (see the trainer's
-    module docstring).
+    module docstring); ``floor_anchor_only`` limits that floor to the discount's anchor term.
     """
     if budget not in PRESET_NAMES:
         raise ValueError(f"budget: expected one of {PRESET_NAMES}, got {budget!r}")
@@ -265,6 +276,8 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
     if mode is not None and mode != game_cfg.mode:
         game_cfg = dataclasses.replace(game_cfg, mode=mode,
                                        target_floor=0.05 if mode == "reach-avoid" else None)
+    if floor_anchor_only:
+        game_cfg = dataclasses.replace(game_cfg, floor_anchor_only=True)
     cfg = TrainConfig(game=game_cfg, phases=phases, leaderboard=board, num_envs=64,
                       replay_capacity=300_000, seed=seed,
                       sac=SACConfig(gamma=0.99, critic_lr=3e-4, actor_lr=1e-4))

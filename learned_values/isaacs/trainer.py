@@ -31,6 +31,15 @@ that reaches the target after ``k`` steps with the terminal value ``y_T`` gets a
 symmetric clip makes the discounted value call every such start unsafe. Clipping only the lower
 side changes no sign of ``l``, so the undiscounted reach-avoid set is the same.
 
+``GameConfig.floor_anchor_only``: with the floor everywhere, ``max(l', Q') >= -f`` hides every
+future collision (and a failure terminal is worth about ``-f`` too), so a policy sees a crash and a
+safe stop that never reaches the target as equally bad. With the flag, ``l'`` inside
+``max(l', Q')`` and in terminal targets is clipped to ``[-c, c]`` and only the anchor uses the
+floor::
+
+    y = min(l_c', g')                                                                    if d
+    y = (1 - gamma) min(l_f', g') + gamma min(g', max(l_c', Q'))                         otherwise
+
 where ``Qbar_i`` are the target twins (Polyak-averaged), ``a_e' ~ pi_e(z')`` and ``a_o' ~ pi_o(z')``
 are sampled from the *current* actors (phase 1: ``a_o'`` uniform in the opponent's box; phase 2:
 the frozen ego's deterministic action). A time-out is a truncation: it is bootstrapped, never
@@ -159,11 +168,12 @@ class Learner:
             g = batch.margin_next
             if self.cfg.game.mode == "reach-avoid":
                 low, high = self.cfg.game.target_range
-                target = batch.target_next.clamp(low, high)
-                anchor = torch.minimum(target, g)
+                anchor = torch.minimum(batch.target_next.clamp(low, high), g)
+                low, high = self.cfg.game.reach_range
+                reach = batch.target_next.clamp(low, high)
                 bootstrap = (1.0 - gamma) * anchor + gamma * torch.minimum(
-                    g, torch.maximum(target, q_next))
-                return torch.where(batch.terminal > 0.5, anchor, bootstrap)
+                    g, torch.maximum(reach, q_next))
+                return torch.where(batch.terminal > 0.5, torch.minimum(reach, g), bootstrap)
             bootstrap = (1.0 - gamma) * g + gamma * torch.minimum(g, q_next)
             return torch.where(batch.terminal > 0.5, g, bootstrap)
 

@@ -31,6 +31,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mode", default=None, choices=("avoid", "reach-avoid"),
                         help="objective (default: the scenario's: avoid on crossing-18d, as the "
                              "authors; reach-avoid on crossing-5d, as its exact grid value)")
+    parser.add_argument("--floor-anchor-only", action="store_true",
+                        help="reach-avoid: the target floor only in the discount's anchor term "
+                             "(future collisions stay below safe stops; docs/isaacs.md)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--stop-after-rounds", type=int, default=None,
                         help="stop (saving the resume state) after this many rounds")
@@ -58,7 +61,9 @@ def run(args) -> int:
             raise ValueError("--check-only: expected --check-grid with it, got none")
         return _check_grid(scenario, out / "model.safetensors", out)
     cfg = dataclasses.replace(preset(args.scenario, args.game, args.budget, seed=args.seed,
-                                     mode=args.mode), torch_threads=args.threads)
+                                     mode=args.mode,
+                                     floor_anchor_only=args.floor_anchor_only),
+                              torch_threads=args.threads)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
     trainer = Trainer(scenario, cfg, out, progress=not args.no_progress,
