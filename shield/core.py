@@ -26,6 +26,11 @@ every latch (call it at each episode start).
 
 The default control is full braking with the other inputs zero (clipped to the box), unless
 configured.
+
+One state at a time (``filter_single``, or ``filter`` on an unbatched state) runs the compiled
+kernels of ``shield.fast`` when the configuration has one (``Shield.compiled``): the same rules
+and reasons, tested against this batched path. The compiled constants (box, default control,
+blend weights, margin) are taken from the configuration at construction.
 """
 
 from __future__ import annotations
