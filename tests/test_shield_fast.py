@@ -234,3 +234,52 @@ def test_rollout_is_compiled_only_for_one_game():
         other = LearnedGame(game.artifact, sc)
     assert not RolloutMonitor(sc, game, other).compiled
     assert not RolloutMonitor(sc, game, game, value_function=other, terminal_margin=0.1).compiled
+
+
+_GAME_5D = None
+
+
+def _game_5d():
+    global _GAME_5D
+    if _GAME_5D is None:
+        _GAME_5D = load("crossing-5d/deception-game")
+    return _GAME_5D
+
+
+_any = st.one_of(st.floats(-20, 20), st.just(np.nan), st.just(np.inf), st.just(-np.inf))
+
+
+@settings(max_examples=300, deadline=None)
+@given(x=st.tuples(st.floats(30, 110), st.floats(-1, 12), st.floats(0, 20), st.floats(-5, 20)),
+       p=st.floats(0, 1), u=st.tuples(_any, _any), margin=st.floats(-1, 1),
+       mode=st.sampled_from(["switch", "blend"]), bad_state=st.booleans())
+def test_compiled_shield_properties(x, p, u, margin, mode, bad_state):
+    """On any state and any nominal: the control is finite and in the box; a certified nominal
+    comes back unchanged; a blended control is no farther from the nominal than the fallback."""
+    game = _game_5d()
+    ego = game.scenario.dynamics.ego
+    x = np.array(x)
+    if bad_state:
+        x[0] = np.nan
+    b = np.array([p, 1.0 - p])
+    u = np.array(u)
+    shield = _shields(game, mode, margin)
+    c, why, _ = shield.filter_single(x, b, u)
+    assert np.all(np.isfinite(c))
+    assert np.all(c >= ego.control_lower) and np.all(c <= ego.control_upper)
+    if why == Reason.CERTIFIED:
+        np.testing.assert_array_equal(c, u)
+    if why == Reason.BLENDED:
+        u_fb = game.control_single(x, b)
+        assert np.sum((c - u) ** 2) <= np.sum((u_fb - u) ** 2) + 1e-6
+
+
+_SHIELDS = {}
+
+
+def _shields(game, mode, margin):
+    key = (mode, round(margin, 2))
+    if key not in _SHIELDS:
+        _SHIELDS[key] = Shield(game.scenario, fallback=game, value_function=game, mode=mode,
+                               margin=key[1])
+    return _SHIELDS[key]
