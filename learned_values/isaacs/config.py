@@ -267,7 +267,7 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
     elif scenario == "crossing-5d":
         # reach-avoid, like the exact grid solution it is checked against
         game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150, mode="reach-avoid",
-                              target_floor=0.05)
+                              target_floor=0.05, floor_anchor_only=True)
         phases = _phases(150_000, 150_000, 1_500_000, per_round=2000, updates=200,
                          warmup=20_000, min_replay=20_000)
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=150)
