@@ -166,7 +166,8 @@ class Shield:
             if default.shape != (ego.control_dim,):
                 raise ValueError(f"default_control: expected {ego.control_dim} values, got "
                                  f"{default.shape}")
-        self.default_control = np.clip(default, self._lo, self._hi)
+        self._default = np.clip(default, self._lo, self._hi)
+        self._default.setflags(write=False)
         self._engaged = np.zeros(0, dtype=bool)
         self._held = np.zeros(0, dtype=np.int64)
         self._n, self._m = scenario.dynamics.state_dim, ego.control_dim
@@ -205,6 +206,12 @@ class Shield:
     def compiled(self) -> bool:
         """Whether one-state decisions run the compiled kernels of ``shield.fast``."""
         return self._program is not None
+
+    @property
+    def default_control(self) -> np.ndarray:
+        """The control used when nothing else can be trusted (read-only; set it through
+        ``ShieldConfig.default_control``: the compiled path copies it at construction)."""
+        return self._default
 
     # --- latch state ----------------------------------------------------------------------------
     def reset(self, num_rows: int | None = None) -> None:

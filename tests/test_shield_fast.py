@@ -283,3 +283,16 @@ def _shields(game, mode, margin):
         _SHIELDS[key] = Shield(game.scenario, fallback=game, value_function=game, mode=mode,
                                margin=key[1])
     return _SHIELDS[key]
+
+
+def test_default_control_is_read_only():
+    """The compiled path copies the default control at construction, so it cannot be changed
+    afterwards (neither rebound nor written in place)."""
+    game = _game_5d()
+    shield = Shield(game.scenario, fallback=game, value_function=game,
+                    default_control=(-3.0, 0.5))
+    np.testing.assert_array_equal(shield.default_control, [-3.0, 0.5])
+    with pytest.raises(AttributeError):
+        shield.default_control = np.zeros(2)
+    with pytest.raises(ValueError):
+        shield.default_control[0] = 1.0
