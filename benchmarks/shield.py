@@ -20,6 +20,11 @@ Rows
   updated per call.
 * ``rollout-monitor-h20`` (us): ``RolloutMonitor.check`` at batch 1, horizon 20 (compiled when
   fallback, adversary and value are one trained game: here); target p50 <= 1 ms.
+* ``value-decision-certified`` / ``value-decision-rejected`` (us): the same decision with every
+  nominal certified (margin -1e9: opponent actor + critic) or rejected (margin 1e9: + the ego
+  actor), the two modes whose mixture ``value-decision`` measures.
+* ``dense-256x256`` (us): one 256 x 256 layer at batch 1 through the C kernel, against numpy's
+  ``h @ W + b`` + ReLU in the same run.
 * ``eval-shielded-1000x100`` (s): 1000 trials x 100 steps of the lane keeper shielded by the
   learned value (value switch) against the learned belief adversary (batched numpy); target < 1 s.
 """
@@ -76,6 +81,44 @@ def _compiled_forward(game, shield, z, u_nom):
     return forward
 
 
+def _dense_row(game, repeat: int, env: dict) -> dict:
+    """``dense-256x256`` (us): one 256 x 256 float32 layer with ReLU at batch 1 through the C
+    kernel (``dense.c``, called from numba, 100 calls per sample), against numpy's ``h @ W + b``
+    and ReLU on the same weights and input (one call per sample), same run."""
+    from numba import njit
+
+    from learned_values.isaacs import compiled
+
+    program = game.compiled_program()
+    if program is None:
+        return {"name": "dense-256x256", "unit": "us", "skipped": "no compiled kernels", **env}
+    params, layers, nets = compiled.unpack(program.arrays)[:3]
+    row = int(nets[3, 0]) + 1  # the ego actor's second layer: 256 x 256
+    ow, n_in, n_out, ob = (int(v) for v in layers[row])
+    w = params[ow:ow + n_in * n_out].reshape(n_in, n_out).copy()
+    b = params[ob:ob + n_out].copy()
+    rng = np.random.default_rng(0)
+    x = np.maximum(rng.normal(size=n_in), 0.0).astype(np.float32)  # about half zero, as after ReLU
+    work = program.work
+    work[0, :n_in] = x
+    index = compiled.unpack(program.arrays)[7]
+
+    @njit
+    def hundred(params, layer, src, dst, index):
+        for _ in range(100):
+            compiled._dense(params, layer, src, dst, index, True)
+
+    layer = layers[row].copy()
+    hundred(params, layer, work[0], work[1], index)
+    np.testing.assert_allclose(work[1, :n_out], np.maximum(x @ w + b, 0), rtol=1e-4, atol=1e-4)
+    time.sleep(0.5)
+    ours = latency(lambda: hundred(params, layer, work[0], work[1], index), repeat=repeat // 10)
+    base = latency(lambda: np.maximum(x @ w + b, 0.0), repeat=repeat)
+    return {"name": "dense-256x256", "unit": "us", "p50": ours["p50"] / 100,
+            "baseline": base["p50"], "ratio_to_baseline": ours["p50"] / 100 / base["p50"],
+            "nonzero_inputs": int((x != 0).sum()), "target": "(reported)", **env}
+
+
 def run(quick: bool = False) -> list[dict]:
     from shield.core import Shield
     from shield.monitors import RolloutMonitor
@@ -126,6 +169,23 @@ def run(quick: bool = False) -> list[dict]:
         row.update(kernels_p50=kern["p50"], kernels_p99=kern["p99"],
                    ratio_to_kernels=ours["p50"] / kern["p50"])
     rows.append(row)
+
+    for label, fixed in (("value-decision-certified", -np.inf), ("value-decision-rejected",
+                                                                   np.inf)):
+        one = Shield(sc, fallback=game, value_function=game, margin=float(np.sign(fixed) * 1e9))
+        n_iter = [0]
+
+        def decide_one(one=one, n_iter=n_iter):
+            k = n_iter[0] % 200
+            n_iter[0] += 1
+            one.filter_single(z.physical[k], z.belief[k], u_nom[k])
+
+        time.sleep(0.5)
+        res = latency(decide_one, repeat=repeat)
+        rows.append({"name": label, "unit": "us", "p50": res["p50"], "p99": res["p99"],
+                     "compiled": one.compiled, "target": "(reported: the two modes of "
+                     "value-decision)", **env})
+    rows.append(_dense_row(game, repeat, env))
 
     rejected = np.flatnonzero((q_nom < margin) & (q_fb >= margin))
     if rejected.size == 0:

@@ -10,8 +10,9 @@ evaluate a whole query in one compiled call:
   ``dgs_dense`` (``dense.c``, built once per machine with ``-march=native`` through
   ``games.native``, loaded into numba as an external function): the rows of ``W`` whose input is
   zero are skipped (after a ReLU about half are) and the outputs are accumulated in vector
-  registers. numba's own loops reached 2.7 us per 256 x 256 layer here, the kernel 1.5 us: LLVM
-  does not keep the output block in registers across rows, because it cannot prove that the
+  registers (`dgshield bench shield`, row ``dense-256x256``: 1.2 us against numpy's 5.0 us). In
+  a scratch measurement (not committed) numba's own loops took about 1.8x the kernel's time:
+  LLVM does not keep the output block in registers across rows, because it cannot prove that the
   output and the weights do not alias.
 * ``q_value(P, x, b, u)``: ``min_i Q_i(o, u, pi_o(o))`` with ``o`` the observation of the
   physical state ``x`` and belief ``b`` (``LearnedGame.q_value``).
@@ -301,11 +302,17 @@ def _critic_input(dims, obs_index, work, x, b, u, u_o):
 
 
 @njit(cache=True, nogil=True)
-def opponent_action(P, x, b, out):
-    """The opponent actor's deterministic action (the imagined adversary), clipped to its box."""
+def _act(P, x, b, which, mid_row, dim_row, out):
+    """Actor ``which``'s deterministic action for one state, clipped to its box, into ``out``."""
     params, layers, nets, dims, obs_index, consts, work, index = unpack(P)
     _observe(x, b, obs_index, work[0])
-    _actor(params, layers, nets, _OPP, consts, _OPP_MID, dims[3], work, index, out)
+    _actor(params, layers, nets, which, consts, mid_row, dims[dim_row], work, index, out)
+
+
+@njit(cache=True, nogil=True)
+def opponent_action(P, x, b, out):
+    """The opponent actor's deterministic action (the imagined adversary), clipped to its box."""
+    _act(P, x, b, _OPP, _OPP_MID, 3, out)
 
 
 @njit(cache=True, nogil=True)
@@ -329,9 +336,7 @@ def q_value(P, x, b, u):
 @njit(cache=True, nogil=True)
 def control(P, x, b, out):
     """The ego actor's deterministic action for one state, clipped to the box, into ``out``."""
-    params, layers, nets, dims, obs_index, consts, work, index = unpack(P)
-    _observe(x, b, obs_index, work[0])
-    _actor(params, layers, nets, _EGO, consts, _EGO_MID, dims[2], work, index, out)
+    _act(P, x, b, _EGO, _EGO_MID, 2, out)
 
 
 @njit(cache=True, nogil=True)

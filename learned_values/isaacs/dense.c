@@ -9,8 +9,8 @@
  * it); W and b are expected 64-byte aligned (the packer pads every offset). ReLU keeps NaN
  * (y < 0 ? 0 : y), so a non-finite network output is never hidden. idx: scratch of n_in ints.
  *
- * Measured on the project's 2-core machine: 1.5 us for a 256 x 256 layer with 175 non-zero
- * inputs, against 2.7 us for numba's best loop (the axpy over four rows at a time). */
+ * Measured by `dgshield bench shield` (row dense-256x256): 1.2 us for a 256 x 256 layer with
+ * about half the inputs zero, against 5.0 us for numpy's h @ W + b and ReLU. */
 #include <stdint.h>
 #include <string.h>
 
