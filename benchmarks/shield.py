@@ -156,7 +156,7 @@ def run(quick: bool = False) -> list[dict]:
     kernels = _compiled_forward(game, switch, z, u_nom)
     # the single-thread measurements first, the numpy baseline last: numpy's BLAS threads keep
     # spinning for a while after its calls and slowed the next measurement by up to 1.6x (p50)
-    # and 4x (p99) when it ran first; the pause lets the set-up's batched calls settle
+    # and 4x (p99) when it ran first (a scratch run); the pause lets the batched set-up settle
     time.sleep(0.5)
     ours = latency(decide, repeat=repeat)
     kern = latency(kernels, repeat=repeat) if kernels is not None else None
