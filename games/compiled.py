@@ -16,7 +16,8 @@ steering bounds) or ``PointMass3D``; opponent ``Human2D`` or ``CrossingHuman1D``
 families of ``BoxSet`` or equal-parameter ``GoalBandSet`` members with set-centre or constant
 mixture likelihoods; ``BayesianUpdater`` or ``ClampedLogOddsUpdater``; ``RoadCrossingMargins``
 or ``CrossingLineMargins``. Each kernel is the numpy code written for one row, in the same order;
-``tests/test_compiled_step.py`` checks them against the numpy model on random states.
+``tests/test_compiled_step.py`` checks them against the numpy model on random states. Like every
+numba kernel they do not check shapes (no bound checks): callers validate their inputs first.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .belief import BayesianUpdater
-from .dynamics import Bicycle5D, CrossingHuman1D, Human2D, PointMass3D
+from .dynamics import Bicycle5D, CrossingHuman1D, Human2D, PointMass3D, bicycle_rk4
 from .hypotheses import PLAUSIBILITY_TOL
 
 try:
@@ -196,23 +197,7 @@ def _time_to_bound(value, rate, lower, upper):
     return t if t > 0.0 or t != t else 0.0
 
 
-@njit(cache=True, nogil=True)
-def _rk4(x, y, v, psi, delta, a, omega, h, inv_l):
-    hh = 0.5 * h
-    v2, d2 = v + a * hh, delta + omega * hh
-    v4, d4 = v + a * h, delta + omega * h
-    c1, s1, w1 = math.cos(psi), math.sin(psi), v * math.tan(delta) * inv_l
-    p2 = psi + hh * w1
-    c2, s2, w2 = math.cos(p2), math.sin(p2), v2 * math.tan(d2) * inv_l
-    p3 = psi + hh * w2
-    c3, s3, w3 = math.cos(p3), math.sin(p3), w2
-    p4 = psi + h * w3
-    c4, s4, w4 = math.cos(p4), math.sin(p4), v4 * math.tan(d4) * inv_l
-    h6 = h / 6.0
-    x_n = x + h6 * (v * c1 + 2.0 * v2 * (c2 + c3) + v4 * c4)
-    y_n = y + h6 * (v * s1 + 2.0 * v2 * (s2 + s3) + v4 * s4)
-    psi_n = psi + h6 * (w1 + 2.0 * (w2 + w3) + w4)
-    return x_n, y_n, v4, psi_n, d4
+_rk4 = njit(cache=True, nogil=True)(bicycle_rk4)  # the numpy model's own RK4 segment
 
 
 @njit(cache=True, nogil=True)

@@ -47,6 +47,7 @@ __all__ = [
     "CrossingHuman1D",
     "CrossingDynamics",
     "check_control",
+    "bicycle_rk4",
 ]
 
 _BOUND_TOL = 1e-9
@@ -71,6 +72,27 @@ def _time_to_bound(value, rate, lower, upper):
         t = np.where(up, (upper - value) / np.where(up, rate, 1.0), t)
         t = np.where(down, (lower - value) / np.where(down, rate, 1.0), t)
     return np.maximum(t, 0.0)
+
+
+def bicycle_rk4(x, y, v, psi, delta, a, omega, h, inv_l):
+    """One RK4 segment of length ``h`` of the kinematic bicycle (``Bicycle5D``): v and delta are
+    linear in time within a segment, x, y, psi are integrated by RK4. Elementwise on arrays or
+    floats; ``games.compiled`` compiles this same function for its one-state step."""
+    hh = 0.5 * h
+    v2, d2 = v + a * hh, delta + omega * hh
+    v4, d4 = v + a * h, delta + omega * h
+    c1, s1, w1 = np.cos(psi), np.sin(psi), v * np.tan(delta) * inv_l
+    p2 = psi + hh * w1
+    c2, s2, w2 = np.cos(p2), np.sin(p2), v2 * np.tan(d2) * inv_l
+    p3 = psi + hh * w2
+    c3, s3, w3 = np.cos(p3), np.sin(p3), w2
+    p4 = psi + h * w3
+    c4, s4, w4 = np.cos(p4), np.sin(p4), v4 * np.tan(d4) * inv_l
+    h6 = h / 6.0
+    x_n = x + h6 * (v * c1 + 2.0 * v2 * (c2 + c3) + v4 * c4)
+    y_n = y + h6 * (v * s1 + 2.0 * v2 * (s2 + s3) + v4 * s4)
+    psi_n = psi + h6 * (w1 + 2.0 * (w2 + w3) + w4)
+    return x_n, y_n, v4, psi_n, d4
 
 
 class _ControlBox:
@@ -129,23 +151,7 @@ class Bicycle5D(_ControlBox):
                                                             self.steer_rate_bounds[1]]))
 
     def _rk4(self, x, y, v, psi, delta, a, omega, h):
-        inv_l = 1.0 / self.wheelbase
-        # v and delta are linear in time within a segment; x, y, psi are integrated by RK4.
-        hh = 0.5 * h
-        v2, d2 = v + a * hh, delta + omega * hh
-        v4, d4 = v + a * h, delta + omega * h
-        c1, s1, w1 = np.cos(psi), np.sin(psi), v * np.tan(delta) * inv_l
-        p2 = psi + hh * w1
-        c2, s2, w2 = np.cos(p2), np.sin(p2), v2 * np.tan(d2) * inv_l
-        p3 = psi + hh * w2
-        c3, s3, w3 = np.cos(p3), np.sin(p3), w2
-        p4 = psi + h * w3
-        c4, s4, w4 = np.cos(p4), np.sin(p4), v4 * np.tan(d4) * inv_l
-        h6 = h / 6.0
-        x_n = x + h6 * (v * c1 + 2.0 * v2 * (c2 + c3) + v4 * c4)
-        y_n = y + h6 * (v * s1 + 2.0 * v2 * (s2 + s3) + v4 * s4)
-        psi_n = psi + h6 * (w1 + 2.0 * (w2 + w3) + w4)
-        return x_n, y_n, v4, psi_n, d4
+        return bicycle_rk4(x, y, v, psi, delta, a, omega, h, 1.0 / self.wheelbase)
 
     def step_unchecked(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
         x, y, v, psi, delta = (state[..., i] for i in range(5))

@@ -167,12 +167,8 @@ def blend_single(P, x, b, u, margin, offset, family_starts, box, out):
     if not state_ok(x, b, family_starts):
         out[:] = default
         return _BAD_STATE, math.nan
-    m = u.shape[0]
-    u_fb = np.empty(m)
-    fb = _fallback(P, x, b, lo, hi, default, u_fb, _SWITCHED)
-    out[:] = u_fb
     if not _in_box(u, lo, hi):
-        return (_BAD_NOMINAL if fb == _SWITCHED else fb), math.nan
+        return _fallback(P, x, b, lo, hi, default, out, _BAD_NOMINAL), math.nan
     # the imagined adversary's action: one per state, used by all three checks
     u_o = np.empty(_nets.opponent_dim(P))
     _nets.opponent_action(P, x, b, u_o)
@@ -180,6 +176,12 @@ def blend_single(P, x, b, u, margin, offset, family_starts, box, out):
     if q >= margin:
         out[:] = np.minimum(np.maximum(u, lo), hi)
         return _CERTIFIED, q
+    # the fallback only where the nominal is not certified (the same reasons as the general
+    # path, which computes it for every row because latching needs it)
+    m = u.shape[0]
+    u_fb = np.empty(m)
+    fb = _fallback(P, x, b, lo, hi, default, u_fb, _SWITCHED)
+    out[:] = u_fb
     if fb != _SWITCHED:
         return fb, q
     if not np.isfinite(q):

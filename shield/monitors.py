@@ -140,7 +140,14 @@ class RolloutMonitor:
     def check(self, z: JointState, ego_control: np.ndarray) -> MonitorResult:
         game, margins = self.scenario.game, self.scenario.margins
         n = ego_control.shape[0]
-        if n == 1 and self._compiled is not None and np.shape(z.physical)[:1] == (1,):
+        sc = self.scenario
+        shapes = ((n, sc.dynamics.state_dim), (n, sc.hypotheses.belief_dim),
+                  (n, sc.dynamics.ego.control_dim))
+        if (np.shape(z.physical), np.shape(z.belief), np.shape(ego_control)) != shapes:
+            raise ValueError(f"RolloutMonitor.check: expected physical {shapes[0]}, belief "
+                             f"{shapes[1]} and controls {shapes[2]}, got {np.shape(z.physical)}, "
+                             f"{np.shape(z.belief)}, {np.shape(ego_control)}")
+        if n == 1 and self._compiled is not None:  # shapes checked: the kernel does not
             return self._check_compiled(z, ego_control)
         alive = np.ones(n, dtype=bool)  # still being checked
         failed = np.zeros(n, dtype=bool)

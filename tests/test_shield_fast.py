@@ -296,3 +296,16 @@ def test_default_control_is_read_only():
         shield.default_control = np.zeros(2)
     with pytest.raises(ValueError):
         shield.default_control[0] = 1.0
+
+
+def test_rollout_monitor_rejects_wrong_shapes():
+    from shield.monitors import RolloutMonitor
+
+    game = _game_5d()
+    sc = game.scenario
+    monitor = RolloutMonitor(sc, game, game)
+    z = sc.sample_initial(0, range(1))
+    with pytest.raises(ValueError, match="expected physical"):
+        monitor.check(JointState(np.zeros((1, 7)), z.belief), np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="controls"):
+        monitor.check(z, np.zeros((1, 3)))

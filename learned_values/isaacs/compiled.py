@@ -30,8 +30,9 @@ rounding (tested). A ``Program`` owns its scratch arrays: use one per thread.
 The arithmetic kernels use numba's fast-math flags *without* ``nnan``/``ninf`` (reassociation and
 contraction only) and the C kernel is built without ``-ffast-math``, so NaN and infinity
 propagate and are caught by the callers' checks. ``AVAILABLE`` is False without numba or without a
-C compiler; then ``LearnedGame.compiled_program()`` returns None and the shield keeps the numpy
-path.
+C compiler (a RuntimeWarning says which); then ``LearnedGame.compiled_program()`` returns None
+and the shield keeps the numpy path. The kernels do not check shapes or dtypes (numba does not
+bound-check): their callers (``Shield``, ``RolloutMonitor``) validate every input first.
 """
 
 from __future__ import annotations
@@ -70,6 +71,11 @@ def _load_dense_kernel() -> bool:
         if path is not None:
             llvm.load_library_permanently(str(path))
             return True
+    import warnings
+
+    warnings.warn("learned_values.isaacs.compiled: the C dense-layer kernel could not be built "
+                  "(no C compiler?); one-state shield decisions use the slower numpy path",
+                  RuntimeWarning, stacklevel=2)
     return False
 
 
