@@ -533,6 +533,15 @@ def test_preset_mode_override():
         config.preset("crossing-5d", mode="reach")
 
 
+def test_authors_budget_has_the_authors_step_counts_and_nothing_else_changes():
+    full = config.preset("crossing-18d", "deception")
+    authors = config.preset("crossing-18d", "deception", budget="authors")
+    assert [p.env_steps for p in authors.phases] == [1_000_000, 1_000_000, 5_000_000]
+    assert [p.kind for p in authors.phases] == [p.kind for p in full.phases]
+    assert authors.sac == full.sac and authors.game == full.game
+    assert authors.leaderboard == full.leaderboard
+
+
 def test_floor_anchor_only_keeps_collisions_below_safe_stops(crossing5d):
     """floor_anchor_only: the floor clips l' in the anchor only; max(l', Q') and terminals use
     the symmetric clip, so a failure far from the line is worth min(-c, g'), not -floor."""

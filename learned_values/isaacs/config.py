@@ -226,7 +226,7 @@ class TrainConfig:
 
 # --- presets ------------------------------------------------------------------------------------
 
-PRESET_NAMES = ("full", "smoke")
+PRESET_NAMES = ("full", "authors", "smoke")
 
 
 def _phases(pre_ego: int, pre_opp: int, joint: int, *, per_round: int, updates: int,
@@ -246,6 +246,8 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
 
     crossing-18d / full: the authors' phases scaled to this CPU (see docs/isaacs.md for the
     measured throughput that sets the step counts); crossing-5d / full: a shorter schedule.
+    ``budget="authors"``: the authors' step counts (1 M + 1 M + 5 M environment steps, facts
+    section 3.3) with everything else as ``"full"``.
     ``mode`` overrides the scenario's objective (crossing-18d: "avoid", the authors' game;
     crossing-5d: "reach-avoid"); a reach-avoid game gets the target floor 0.05 (see the trainer's
     module docstring); ``floor_anchor_only`` limits that floor to the discount's anchor term.
@@ -281,6 +283,10 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
     cfg = TrainConfig(game=game_cfg, phases=phases, leaderboard=board, num_envs=64,
                       replay_capacity=300_000, seed=seed,
                       sac=SACConfig(gamma=0.99, critic_lr=3e-4, actor_lr=1e-4))
+    if budget == "authors":
+        cfg = dataclasses.replace(cfg, phases=_phases(
+            1_000_000, 1_000_000, 5_000_000, per_round=2000, updates=200,
+            warmup=cfg.phases[0].warmup_steps, min_replay=cfg.phases[0].min_replay))
     if budget == "smoke":
         small = _phases(1000, 1000, 2000, per_round=200, updates=10, warmup=200, min_replay=256)
         cfg = dataclasses.replace(

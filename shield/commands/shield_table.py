@@ -7,8 +7,17 @@ opponent. Columns: failure rate, completion rate, completion time (mean +- std o
 trials), intervention rate, and ``time_vs_unshielded``: the mean completion time divided by the
 unshielded planner's, over the trials that both completed.
 
+The overall intervention rate mixes two kinds of trials: those the unshielded planner survives
+(where a least-restrictive shield should stay out of the way) and those it would fail (where the
+shield must act). The table therefore splits it: ``interv. | safe`` is the fraction of steps
+with an intervention over the trials on which the unshielded planner did not fail, ``interv. |
+unsafe`` over the trials on which it failed, and ``untouched`` the fraction of the unshielded
+planner's safe trials on which the shield never intervened.
+
 JSON rows are those of ``dgshield compare`` plus ``shield``, ``mode``, ``monitor``, ``margin``,
-``horizon`` and ``time_vs_unshielded``.
+``horizon``, ``time_vs_unshielded``, ``intervention_rate_nominal_safe``,
+``intervention_rate_nominal_unsafe`` and ``untouched_rate_nominal_safe`` (None where the
+unshielded planner has no such trials).
 """
 
 from __future__ import annotations
@@ -77,6 +86,29 @@ def _time_ratio(result, baseline) -> float:
     return float(result.completion_time_s[both].mean() / baseline.completion_time_s[both].mean())
 
 
+def _interventions_by_nominal_outcome(result, baseline) -> dict:
+    """Intervention rates split by whether the unshielded planner failed on the same trial."""
+    safe = ~np.asarray(baseline.failed, dtype=bool)
+    steps = np.asarray(result.active_steps)
+    hits = np.asarray(result.intervention_steps)
+    if steps.shape != safe.shape or hits.shape != safe.shape:
+        raise ValueError(f"expected results on the same {safe.size} trials, got "
+                         f"{steps.size} and {hits.size}")
+
+    def rate(mask):
+        total = int(steps[mask].sum())
+        return float(hits[mask].sum() / total) if total else None
+
+    return dict(intervention_rate_nominal_safe=rate(safe),
+                intervention_rate_nominal_unsafe=rate(~safe),
+                untouched_rate_nominal_safe=float((hits[safe] == 0).mean()) if safe.any()
+                else None)
+
+
+def _pct(value) -> str:
+    return "     -" if value is None else f"{100 * value:6.1f}"
+
+
 def _fmt(row: dict) -> str:
     t = row["completion_time_mean"]
     std = row["completion_time_std"]
@@ -85,6 +117,9 @@ def _fmt(row: dict) -> str:
     return (f"{row['shield']:<15} {row['mode']:<7} {row['monitor']:<8} {row['opponent']:<26} "
             f"{100 * row['failure_rate']:6.1f} % {100 * row['completion_rate']:6.1f} % "
             f"{time_text:>14} {100 * row['intervention_rate']:6.1f} % "
+            f"{_pct(row.get('intervention_rate_nominal_safe'))} % "
+            f"{_pct(row.get('intervention_rate_nominal_unsafe'))} % "
+            f"{_pct(row.get('untouched_rate_nominal_safe'))} % "
             f"{'-' if ratio is None else f'{ratio:5.3f}':>6}")
 
 
@@ -102,9 +137,12 @@ def run(args) -> int:
         out = row.as_dict()
         out.update(shield="none", mode="-", monitor="-", margin=None, horizon=None,
                    time_vs_unshielded=1.0)
+        base = base_results[(args.nominal, row.opponent)]
+        out.update(_interventions_by_nominal_outcome(base, base))
         rows.append(out)
     header = (f"{'shield':<15} {'mode':<7} {'monitor':<8} {'opponent':<26} {'fail':>8} "
-              f"{'complete':>8} {'time (s)':>14} {'interv.':>8} {'T/T0':>6}")
+              f"{'complete':>8} {'time (s)':>14} {'interv.':>8} {'| safe':>8} {'| unsafe':>8} "
+              f"{'untouched':>8} {'T/T0':>6}")
     print(header + "\n" + "-" * len(header))
     for r in rows:
         print(_fmt(r), flush=True)
@@ -119,11 +157,13 @@ def run(args) -> int:
                 part, results = compare(scenario, [ego], opponents, shield_config=cfg, **common)
                 for row in part:
                     out = row.as_dict()
-                    ratio = _time_ratio(results[(ego, row.opponent)],
-                                        base_results[(args.nominal, row.opponent)])
+                    result = results[(ego, row.opponent)]
+                    base = base_results[(args.nominal, row.opponent)]
+                    ratio = _time_ratio(result, base)
                     out.update(shield=value, mode=mode, monitor=monitor, margin=args.margin,
                                horizon=args.horizon,
                                time_vs_unshielded=None if math.isnan(ratio) else ratio)
+                    out.update(_interventions_by_nominal_outcome(result, base))
                     rows.append(out)
                     print(_fmt(out), flush=True)
     if args.json:

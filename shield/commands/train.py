@@ -25,8 +25,9 @@ def add_arguments(parser) -> None:
                         help="deception: belief-space game, opponent projected onto the inferred "
                              "bound; robust: physical state only, full opponent box")
     parser.add_argument("--out", required=True, help="output directory (resumed if it exists)")
-    parser.add_argument("--budget", default="full", choices=("full", "smoke"),
-                        help="preset schedule (default full; smoke: a few thousand steps)")
+    parser.add_argument("--budget", default="full", choices=("full", "authors", "smoke"),
+                        help="preset schedule (default full; authors: the authors' 1 M + 1 M + "
+                             "5 M steps; smoke: a few thousand steps)")
     parser.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     parser.add_argument("--mode", default=None, choices=("avoid", "reach-avoid"),
                         help="objective (default: the scenario's: avoid on crossing-18d, as the "
