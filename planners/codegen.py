@@ -31,14 +31,20 @@ def _build(source: Path, name: str) -> Path | None:
     return build_library(source, name, _FLAGS, "casadi")
 
 
-def compile_functions(functions: list[ca.Function], name: str) -> dict[str, ca.Function] | None:
-    """Compiled versions of ``functions`` (by name), or None without a working compiler."""
+def _generate_and_build(functions: list[ca.Function], name: str) -> Path | None:
+    """Generate C for ``functions`` into a temporary folder and build it (None without a
+    working compiler)."""
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         for f in functions:
             gen.add(f)
         gen.generate(tmp + os.sep)
-        library = _build(Path(tmp) / f"{name}.c", name)
+        return _build(Path(tmp) / f"{name}.c", name)
+
+
+def compile_functions(functions: list[ca.Function], name: str) -> dict[str, ca.Function] | None:
+    """Compiled versions of ``functions`` (by name), or None without a working compiler."""
+    library = _generate_and_build(functions, name)
     if library is None:
         return None
     return {f.name(): ca.external(f.name(), str(library)) for f in functions}
@@ -54,10 +60,5 @@ def compile_nlp_dependencies(solver: ca.Function, nlp: dict, name: str) -> str |
         f = solver.get_function(oracle)
         args = f.mx_in()
         functions.append(ca.Function(oracle, args, f.call(args), f.name_in(), f.name_out()))
-    with tempfile.TemporaryDirectory() as tmp:
-        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        for f in functions:
-            gen.add(f)
-        gen.generate(tmp + os.sep)
-        library = _build(Path(tmp) / f"{name}.c", name)
+    library = _generate_and_build(functions, name)
     return None if library is None else str(library)

@@ -7,6 +7,7 @@ import casadi as ca
 import control
 import numpy as np
 import pytest
+from lq_problems import A, B, Q, R, lq_problem
 from scipy.optimize import minimize
 
 from games.joint import JointState
@@ -27,18 +28,6 @@ from planners import (
 )
 from planners.ilqr import ILQR_BACKENDS, _StageFunctions
 from planners.ocp import BicycleRK4
-
-A = np.array([[1.0, 0.1], [0.0, 1.0]])
-B = np.array([[0.005, 0.0], [0.1, 0.05]])
-Q = np.diag([1.0, 0.5])
-R = np.diag([0.2, 0.3])
-
-
-def lq_problem(terminal, box=100.0):
-    return OptimalControlProblem(
-        state_dim=2, control_dim=2, dynamics=LinearDynamics(A, B), control_lower=[-box, -box],
-        control_upper=[box, box], state_weight=Q, control_weight=R, terminal_weight=terminal,
-        reference=np.zeros(2))
 
 
 @pytest.mark.parametrize("backend", ILQR_BACKENDS)

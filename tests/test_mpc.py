@@ -12,6 +12,7 @@ import pickle
 import control
 import numpy as np
 import pytest
+from lq_problems import A, B, Q, R, lq_problem
 
 from games.simulate import Outcome, simulate
 from planners import (
@@ -27,18 +28,6 @@ from planners import (
     opponent_parameters,
 )
 from planners.mpc import MPC_SOLVERS
-
-A = np.array([[1.0, 0.1], [0.0, 1.0]])
-B = np.array([[0.005, 0.0], [0.1, 0.05]])
-Q = np.diag([1.0, 0.5])
-R = np.diag([0.2, 0.3])
-
-
-def lq_problem(terminal, box=100.0, **extra):
-    return OptimalControlProblem(
-        state_dim=2, control_dim=2, dynamics=LinearDynamics(A, B), control_lower=[-box, -box],
-        control_upper=[box, box], state_weight=Q, control_weight=R, terminal_weight=terminal,
-        reference=np.zeros(2), **extra)
 
 
 def infeasible_problem():
