@@ -3,6 +3,11 @@
 The networks are the bundled ISAACS checkpoint (crossing-18d Deception Game if bundled, else the
 crossing-5d one): two 3x256 actors and a twin 3x128 critic, numpy inference.
 
+Latency rows also carry ``steal_fraction`` (share of the machine's CPU time the hypervisor gave
+to others during the row) and ``gc_collections`` (Python collections inside the timed loop):
+the usual suspects of a p99 tail. ``dgshield bench shield --cpu K`` pins the timed thread to
+CPU K, as a real-time loop would.
+
 Rows
 ----
 * ``value-decision`` (us): ``Shield.filter_single`` at batch 1, value monitor + switch (value,
@@ -39,6 +44,11 @@ import numpy as np
 from games.simulate import simulate
 
 from ._timing import environment, latency
+
+
+def _tail(res: dict) -> dict:
+    """What explains a measured tail (``_timing.latency``): stolen CPU share, collections."""
+    return {"steal_fraction": res["steal_fraction"], "gc_collections": res["gc_collections"]}
 
 
 def _bundled():
@@ -164,7 +174,7 @@ def run(quick: bool = False) -> list[dict]:
     row = {"name": "value-decision", "unit": "us", "p50": ours["p50"], "p99": ours["p99"],
            "baseline": base["p50"], "ratio_to_baseline": ours["p50"] / base["p50"],
            "compiled": switch.compiled, "rejected_fraction": float(np.mean(q_nom < margin)),
-           "target": "p50 <= 15, p99 <= 30, ratio <= 1.5", **env}
+           "target": "p50 <= 15, p99 <= 30, ratio <= 1.5", **_tail(ours), **env}
     if kern is not None:
         row.update(kernels_p50=kern["p50"], kernels_p99=kern["p99"],
                    ratio_to_kernels=ours["p50"] / kern["p50"])
@@ -184,7 +194,7 @@ def run(quick: bool = False) -> list[dict]:
         res = latency(decide_one, repeat=repeat)
         rows.append({"name": label, "unit": "us", "p50": res["p50"], "p99": res["p99"],
                      "compiled": one.compiled, "target": "(reported: the two modes of "
-                     "value-decision)", **env})
+                     "value-decision)", **_tail(res), **env})
     rows.append(_dense_row(game, repeat, env))
 
     rejected = np.flatnonzero((q_nom < margin) & (q_fb >= margin))
@@ -206,7 +216,7 @@ def run(quick: bool = False) -> list[dict]:
         rows.append({"name": label, "unit": "us", "p50": res["p50"], "p99": res["p99"],
                      "compiled": blend.compiled,
                      "blended_fraction": counts.count("BLENDED") / len(counts),
-                     "target": "p99 <= 50 (closed form)", **env})
+                     "target": "p99 <= 50 (closed form)", **_tail(res), **env})
 
     monitor = RolloutMonitor(sc, game, game, horizon=20)
     m = [0]
@@ -220,7 +230,7 @@ def run(quick: bool = False) -> list[dict]:
     res = latency(rollout, repeat=max(repeat // 5, 50), warmup=10)
     rows.append({"name": "rollout-monitor-h20", "unit": "us", "p50": res["p50"],
                  "p99": res["p99"], "compiled": monitor.compiled, "target": "p50 <= 1000",
-                 **env})
+                 **_tail(res), **env})
 
     from learned_values.isaacs.policies import LearnedOpponent
     from planners import LaneKeeper

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import pkgutil
 from pathlib import Path
 
@@ -28,11 +29,27 @@ def add_arguments(parser) -> None:
     parser.add_argument("suite", help="suite name: " + ", ".join(suites()))
     parser.add_argument("--json", metavar="PATH", help="write the rows to this file")
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (smoke test)")
+    parser.add_argument("--cpu", type=int, metavar="K",
+                        help="pin the process to CPU K first (as a real-time control loop would; "
+                             "Linux only); the rows record the affinity")
+
+
+def pin_cpu(cpu: int) -> None:
+    """Restrict the calling thread, which runs the timed loops, and the threads it starts later
+    to CPU ``cpu`` (threads that already exist, such as a BLAS pool, keep their affinity)."""
+    if not hasattr(os, "sched_setaffinity"):
+        raise ValueError("--cpu needs os.sched_setaffinity (Linux)")
+    allowed = sorted(os.sched_getaffinity(0))
+    if cpu not in allowed:
+        raise ValueError(f"--cpu {cpu}: expected one of the CPUs this process may use, {allowed}")
+    os.sched_setaffinity(0, {cpu})
 
 
 def run(args) -> int:
     if args.suite not in suites():
         raise ValueError(f"unknown suite {args.suite!r}: expected one of {suites()}")
+    if args.cpu is not None:
+        pin_cpu(args.cpu)
     module = importlib.import_module(f"benchmarks.{args.suite}")
     rows = module.run(quick=args.quick)
     text = json.dumps(rows, indent=2)

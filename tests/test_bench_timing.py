@@ -1,0 +1,68 @@
+"""The benchmark timing helpers: /proc/stat parsing and steal share by hand, the latency
+record's fields, and ``dgshield bench --cpu`` refusing a CPU the process may not use."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+import pytest
+
+from benchmarks._timing import cpu_times, latency, steal_fraction
+from shield.commands import bench
+
+
+def test_cpu_times_reads_total_and_steal_from_a_proc_stat_line(tmp_path):
+    stat = tmp_path / "stat"
+    # user nice system idle iowait irq softirq steal guest guest_nice
+    stat.write_text("cpu  100 5 20 800 10 1 4 60 30 0\ncpu0 1 2 3 4 5 6 7 8 9 10\n")
+    assert cpu_times(str(stat)) == (100 + 5 + 20 + 800 + 10 + 1 + 4 + 60, 60)
+
+
+def test_cpu_times_is_none_without_the_file_or_with_a_foreign_format(tmp_path):
+    assert cpu_times(str(tmp_path / "missing")) is None
+    bad = tmp_path / "bad"
+    bad.write_text("intr 1 2 3\n")
+    assert cpu_times(str(bad)) is None
+
+
+def test_steal_fraction_by_hand():
+    assert steal_fraction((1000, 10), (1400, 110)) == pytest.approx(0.25)
+    assert steal_fraction(None, (1, 1)) is None
+    assert steal_fraction((5, 1), (5, 1)) is None  # no tick passed
+
+
+def test_latency_record_has_ordered_percentiles_and_tail_facts():
+    calls = []
+    res = latency(lambda: calls.append(1), repeat=200, warmup=5)
+    assert len(calls) == 205
+    assert 0 <= res["p50"] <= res["p99"]
+    assert res["repeat"] == 200 and res["gc_collections"] >= 0
+    assert res["steal_fraction"] is None or 0.0 <= res["steal_fraction"] <= 1.0
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="Linux affinity API")
+def test_bench_cpu_rejects_a_cpu_outside_the_affinity_set():
+    bad = max(os.sched_getaffinity(0)) + 1000
+    args = argparse.Namespace(suite="sim", json=None, quick=True, cpu=bad)
+    with pytest.raises(ValueError, match="expected one of the CPUs"):
+        bench.run(args)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux affinity API")
+def test_pin_cpu_restricts_the_calling_thread_only():
+    import threading
+
+    target = min(os.sched_getaffinity(0))
+    seen = {}
+
+    def pinned():
+        bench.pin_cpu(target)
+        seen["inside"] = os.sched_getaffinity(0)
+
+    before = os.sched_getaffinity(0)
+    thread = threading.Thread(target=pinned)
+    thread.start()
+    thread.join()
+    assert seen["inside"] == {target}
+    assert os.sched_getaffinity(0) == before  # the test's own thread is untouched
