@@ -345,15 +345,13 @@ class Shield:
             control[rows] = u_fb
             reason[rows] = np.where(fb_ok, int(Reason.SWITCHED), int(Reason.FALLBACK_ERROR))
             nom = u_nom[rows]
-            nom_ok = np.all(np.isfinite(nom), axis=1) & np.all(
-                (nom >= self._lo - 1e-9) & (nom <= self._hi + 1e-9), axis=1)
+            nom_ok = self._in_box(nom)
             reason[rows[fb_ok & ~nom_ok]] = int(Reason.BAD_NOMINAL)
             check = np.flatnonzero(nom_ok)
             if check.size:
                 self._decide(zs, nom, u_fb, fb_ok, check, rows, control, reason, nominal_value)
         self._apply_latch(control, reason, nominal_value, fallback_control)
-        bad = ~np.all(np.isfinite(control), axis=1) | np.any(
-            (control < self._lo - 1e-9) | (control > self._hi + 1e-9), axis=1)
+        bad = ~self._in_box(control)
         if np.any(bad):
             control[bad] = self.default_control
             reason[bad] = int(Reason.OUTPUT_GUARD)
@@ -366,8 +364,7 @@ class Shield:
         does not certify (the same decisions and reasons as the general path, which computes
         the fallback of every row because blending and latching need it)."""
         n = nom.shape[0]
-        nom_ok = np.all(np.isfinite(nom), axis=1) & np.all(
-            (nom >= self._lo - 1e-9) & (nom <= self._hi + 1e-9), axis=1)
+        nom_ok = self._in_box(nom)
         certified = np.zeros(n, dtype=bool)
         monitor_error = np.zeros(n, dtype=bool)
         nonfinite = np.zeros(n, dtype=bool)
@@ -415,9 +412,13 @@ class Shield:
             return np.tile(self.default_control, (n, 1)), np.zeros(n, dtype=bool)
         if u.shape != (n, self._lo.size):
             return np.tile(self.default_control, (n, 1)), np.zeros(n, dtype=bool)
-        ok = np.all(np.isfinite(u), axis=1) & np.all(
-            (u >= self._lo - 1e-9) & (u <= self._hi + 1e-9), axis=1)
+        ok = self._in_box(u)
         return np.where(ok[:, None], np.clip(u, self._lo, self._hi), self.default_control), ok
+
+    def _in_box(self, u: np.ndarray) -> np.ndarray:
+        """``(N,)``: rows of ``u`` that are finite and inside the ego control box (to rounding)."""
+        return np.all(np.isfinite(u), axis=1) & np.all(
+            (u >= self._lo - 1e-9) & (u <= self._hi + 1e-9), axis=1)
 
     def _check(self, z: JointState, u: np.ndarray) -> tuple[MonitorResult | None, bool]:
         try:
