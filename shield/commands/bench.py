@@ -30,8 +30,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", metavar="PATH", help="write the rows to this file")
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (smoke test)")
     parser.add_argument("--cpu", type=int, metavar="K",
-                        help="pin the process to CPU K first (as a real-time control loop would; "
-                             "Linux only); the rows record the affinity")
+                        help="pin the timing thread (and threads it starts later) to CPU K "
+                             "first, as a real-time control loop would (Linux only); the rows "
+                             "record the affinity")
 
 
 def pin_cpu(cpu: int) -> None:
