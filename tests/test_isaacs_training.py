@@ -55,15 +55,19 @@ def scenario():
 @pytest.fixture(scope="module")
 def full_run(scenario, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    result = Trainer(scenario, micro_config(), out, progress=False, tensorboard=False).run()
+    result = Trainer(scenario, micro_config(), out, progress=False, tensorboard=True).run()
     return out, result
+
+
+def _rows(out):
+    return [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
 
 
 def test_training_runs_all_phases_and_writes_a_checked_checkpoint(full_run, scenario):
     out, result = full_run
     cfg = micro_config()
     assert result.env_steps == cfg.total_env_steps
-    rounds = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    rounds = _rows(out)
     assert {r["phase"] for r in rounds if r["kind"] == "round"} == {0, 1, 2}
     checks = [r for r in rounds if r["kind"] == "check" and r["phase"] == 2]
     assert checks and all(0.0 <= r["safe_worst"] <= 1.0 for r in checks)
@@ -94,6 +98,51 @@ def test_training_is_deterministic_for_a_seed_and_resume_matches(full_run, scena
     assert second.env_steps == first.env_steps > 0
     again = second.run()
     assert _same(_weights(again.artifact), _weights(result.artifact))
+
+
+def test_tensorboard_scalars_are_the_logged_values(full_run):
+    """Every finite scalar of the JSONL log is in the TensorBoard events under ``kind/key`` at
+    its environment step (the tensorboard package is a test dependency; it stays optional)."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out, _ = full_run
+    events = EventAccumulator(str(out / "tensorboard"), size_guidance={"scalars": 0}).Reload()
+    rows = _rows(out)
+    expected = {}
+    for row in rows:
+        for key, value in row.items():
+            if key in ("kind", "phase", "env_steps", "critic_steps", "wall_time_s"):
+                continue
+            if isinstance(value, (int, float)) and np.isfinite(value):
+                expected.setdefault(f"{row['kind']}/{key}", []).append((row["env_steps"], value))
+    assert {"round/critic_loss", "round/ego_entropy", "check/safe_worst",
+            "selection/ego_worst_safe"} <= expected.keys()
+    assert set(events.Tags()["scalars"]) == expected.keys()
+    for tag, pairs in expected.items():
+        got = [(e.step, e.value) for e in events.Scalars(tag)]
+        assert [s for s, _ in got] == [s for s, _ in pairs], tag
+        np.testing.assert_allclose([v for _, v in got], [v for _, v in pairs], rtol=1e-6,
+                                   err_msg=tag)
+
+
+def test_logged_wall_time_runs_on_through_rows_and_a_resume(scenario, tmp_path, monkeypatch):
+    """``wall_time_s`` in the log is the training time at that row, not the time banked at the
+    last checkpoint: with a clock that advances 1 s per reading it rises on every row, carries
+    over a resume, and the checkpoint's total is not below any row."""
+    from learned_values.isaacs import trainer as trainer_module
+
+    ticks = iter(range(10**6))
+    monkeypatch.setattr(trainer_module.time, "perf_counter", lambda: float(next(ticks)))
+    first = Trainer(scenario, micro_config(), tmp_path, progress=False, tensorboard=False)
+    assert first.run(stop_after_rounds=7) is None
+    n_before = len(_rows(tmp_path))
+    result = Trainer(scenario, micro_config(), tmp_path, progress=False, tensorboard=False).run()
+    walls = [r["wall_time_s"] for r in _rows(tmp_path)]
+    assert n_before > 2 and len(walls) > n_before
+    assert all(b > a for a, b in zip(walls, walls[1:], strict=False)), walls
+    assert walls[n_before] > first.wall_time_s
+    assert walls[-1] <= result.wall_time_s
 
 
 def test_resume_refuses_another_config(full_run, scenario):

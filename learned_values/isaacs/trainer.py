@@ -326,15 +326,27 @@ class Trainer:
         self.wall_time_s = 0.0
         self._writer = None
         self._tensorboard = tensorboard
+        self._tic = None  # start of the timed segment of this process (None: not running)
         self.obs = self.env.obs
         if (self.out / RESUME_FILE).exists():
             self._resume()
+
+    # --- wall time ----------------------------------------------------------------------------
+    def _elapsed(self) -> float:
+        """Training wall time so far: the banked time of earlier segments (and processes, on
+        resume) plus the running segment."""
+        live = 0.0 if self._tic is None else time.perf_counter() - self._tic
+        return self.wall_time_s + live
+
+    def _bank_time(self) -> None:
+        self.wall_time_s = self._elapsed()
+        self._tic = time.perf_counter()
 
     # --- logging ------------------------------------------------------------------------------
     def _log(self, kind: str, **values) -> None:
         row = {"kind": kind, "phase": self.phase, "env_steps": self.env_steps,
                "critic_steps": self.learner.critic_steps, "wall_time_s": round(
-                   self.wall_time_s, 2), **values}
+                   self._elapsed(), 2), **values}
         with open(self.out / LOG_FILE, "a") as fh:
             fh.write(json.dumps(row) + "\n")
         writer = self._tb()
@@ -526,7 +538,7 @@ class Trainer:
         the resume state, and return None)."""
         bar = _progress(self.cfg.total_env_steps, self.env_steps, self.progress)
         rounds_here = 0
-        tic = time.perf_counter()
+        self._tic = time.perf_counter()
         try:
             while self.phase < len(self.cfg.phases):
                 phase = self.cfg.phases[self.phase]
@@ -542,28 +554,25 @@ class Trainer:
                         self._log("round", **stats)
                         if self.phase_rounds % lb.check_every_rounds == 0:
                             self._log("check", **self._check(phase))
-                            self.wall_time_s += time.perf_counter() - tic
-                            tic = time.perf_counter()
+                            self._bank_time()
                             self._save_resume()
                     bar.update(self.env_steps - before)
                     rounds_here += 1
                     if stop_after_rounds is not None and rounds_here >= stop_after_rounds:
-                        self.wall_time_s += time.perf_counter() - tic
+                        self._bank_time()
                         self._save_resume()
                         return None
                 self._log("phase_end", **self._check(phase))
                 self.phase += 1
                 self.phase_steps = 0
                 self.phase_rounds = 0
-                self.wall_time_s += time.perf_counter() - tic
-                tic = time.perf_counter()
+                self._bank_time()
                 self._save_resume()
             selection = self._select()
-            self.wall_time_s += time.perf_counter() - tic
-            tic = time.perf_counter()
             self._log("selection", ego_worst_safe=selection["ego_worst_safe"],
                       ego_mean_safe=selection["ego_mean_safe"],
                       opponent_mean_safe=selection["opponent_mean_safe"])
+            self._bank_time()
             lrn = self.learner
             steps = {"env_steps": self.env_steps, "critic_steps": lrn.critic_steps,
                      "ego_steps": lrn.ego_steps, "opponent_steps": lrn.opponent_steps}
@@ -574,6 +583,7 @@ class Trainer:
             return TrainResult(path, self.env_steps, lrn.critic_steps, lrn.ego_steps,
                                lrn.opponent_steps, self.wall_time_s, selection)
         finally:
+            self._tic = None
             bar.close()
             if self._writer is not None:
                 self._writer.flush()
