@@ -121,9 +121,9 @@ def _batch(rng):
 
 def _bundled_run() -> dict:
     from learned_values.isaacs.checkpoint import read_metadata
-    from learned_values.isaacs.policies import bundled_path
+    from learned_values.isaacs.policies import checkpoint_path
 
-    path = bundled_path("crossing-18d", "deception")
+    path = checkpoint_path("crossing-18d", "deception")
     if not path.exists():
         return {"name": "train-18d-full", "unit": "s", "value": None,
                 "note": "no bundled crossing-18d checkpoint"}
@@ -134,14 +134,15 @@ def _bundled_run() -> dict:
             "env_steps": steps["env_steps"], "critic_updates": steps["critic_steps"],
             "env_steps_per_s": steps["env_steps"] / wall,
             "critic_updates_per_s": steps["critic_steps"] / wall,
-            "source": "metadata of the bundled checkpoint (recorded by dgshield train)"}
+            "source": f"metadata of {path} (recorded by dgshield train; DGSHIELD_CHECKPOINTS "
+                      f"selects another checkpoint)"}
 
 
 def _decision_rows(repeat: int) -> list[dict]:
     import games
-    from learned_values.isaacs.policies import bundled_path, load
+    from learned_values.isaacs.policies import checkpoint_path, load
 
-    if not bundled_path("crossing-18d", "deception").exists():
+    if not checkpoint_path("crossing-18d", "deception").exists():
         return []
     scenario = games.scenario("crossing-18d")
     dg = load("crossing-18d/deception-game")

@@ -394,6 +394,72 @@ def test_checkpoint_refuses_foreign_files(tmp_path, crossing18d):
         checkpoint.load_artifact(tmp_path / "missing.safetensors", crossing18d)
 
 
+def test_checkpoint_override_replaces_the_bundled_file_by_name(tiny_artifact, crossing18d,
+                                                               monkeypatch):
+    """``DGSHIELD_CHECKPOINTS`` puts one's own checkpoint under a bundled name: ``load`` by name,
+    the registry's egos / value source and ``dgshield table2 --checkpoint`` then use it; its
+    metadata is checked for the name's game."""
+    import os
+
+    from learned_values.isaacs import policies
+    from shield import registry
+    from shield.commands import table2
+
+    path, lrn = tiny_artifact
+    monkeypatch.delenv(policies.CHECKPOINTS_ENV, raising=False)
+    bundled = policies.checkpoint_path("crossing-18d", "deception-game")
+    assert bundled == policies.bundled_path("crossing-18d", "deception")
+    monkeypatch.setenv(policies.CHECKPOINTS_ENV, f"crossing-18d/deception-game={path}")
+    assert policies.checkpoint_path("crossing-18d", "deception") == path.resolve()
+    z = crossing18d.sample_initial(0, range(4))
+    lg = policies.load("crossing-18d/deception-game")
+    obs = torch.from_numpy(observe(crossing18d, "deception", z).astype(np.float32))
+    with torch.no_grad():
+        expected = lrn.ego.deterministic(obs).numpy()
+    np.testing.assert_allclose(lg.control(z), expected, rtol=1e-5, atol=1e-6)
+    source = registry.make_value_source("deception-game", crossing18d)
+    np.testing.assert_allclose(source.fallback.control(z), expected, rtol=1e-5, atol=1e-6)
+    # the robust name still reads the bundled robust file
+    assert policies.checkpoint_path("crossing-18d", "robust") == policies.bundled_path(
+        "crossing-18d", "robust")
+    # a deception-game checkpoint under the robust name is refused by its metadata
+    monkeypatch.setenv(policies.CHECKPOINTS_ENV, f"crossing-18d/robust={path}")
+    with pytest.raises(ValueError, match="game"):
+        policies.load("crossing-18d/robust")
+    # the CLI helper merges into the environment and checks names and files
+    monkeypatch.delenv(policies.CHECKPOINTS_ENV)
+    table2.use_checkpoints([f"crossing-18d/deception-game={path}"])
+    assert os.environ[policies.CHECKPOINTS_ENV] == f"crossing-18d/deception={path.resolve()}"
+    with pytest.raises(ValueError, match="crossing-18d name"):
+        table2.use_checkpoints([f"crossing-5d/deception-game={path}"])
+
+
+@pytest.mark.parametrize("text, match", [
+    ("crossing-18d/deception-game", "NAME=PATH"),
+    ("crossing-18d/deception-game=", "NAME=PATH"),
+    ("crossing-18d=x.safetensors", "scenario>/<game"),
+    ("crossing-18d/lane-keep=x.safetensors", "game"),
+    ("crossing-18d/deception-game=missing.safetensors", "existing .safetensors"),
+])
+def test_checkpoint_override_refuses_malformed_entries(text, match):
+    from learned_values.isaacs.policies import checkpoint_overrides
+
+    with pytest.raises(ValueError, match=match):
+        checkpoint_overrides(text)
+
+
+def test_checkpoint_override_refuses_a_name_twice(tiny_artifact):
+    import os
+
+    from learned_values.isaacs.policies import checkpoint_overrides
+
+    path, _ = tiny_artifact
+    text = os.pathsep.join([f"crossing-18d/deception-game={path}",
+                            f"crossing-18d/deception={path}"])
+    with pytest.raises(ValueError, match="once"):
+        checkpoint_overrides(text)
+
+
 # --- policies -------------------------------------------------------------------------------------
 
 def test_the_opponent_memo_is_transparent(tiny_artifact, crossing18d):

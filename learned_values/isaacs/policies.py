@@ -22,12 +22,18 @@ The paper's baselines reuse these networks (``authors_code_facts.md`` section 5)
 * robust: the policy of the belief-less game on the physical state.
 
 Bundled checkpoints live in ``learned_values/data/isaacs/<scenario>-<game>.safetensors``;
-``load("crossing-18d/deception-game")`` returns the ``LearnedGame``.
+``load("crossing-18d/deception-game")`` returns the ``LearnedGame``. To evaluate a checkpoint of
+one's own under a bundled name (everything that loads by name: the registry's egos, opponents and
+value source, ``dgshield table2``, the benchmarks), set ``DGSHIELD_CHECKPOINTS`` to
+``NAME=PATH`` entries separated by ``os.pathsep``, e.g.
+``crossing-18d/deception-game=runs/18d/model.safetensors`` (``dgshield table2 --checkpoint``
+does this); the file's metadata is checked as for the bundled one, and worker processes inherit it.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,7 +45,8 @@ from games.scenario import Scenario
 from .checkpoint import Artifact, load_artifact
 from .vec_env import observe
 
-__all__ = ["LearnedGame", "load", "bundled_path", "available", "map_belief",
+__all__ = ["LearnedGame", "load", "bundled_path", "checkpoint_path", "checkpoint_overrides",
+           "CHECKPOINTS_ENV", "available", "map_belief",
            "contingency_belief", "LearnedEgo", "ContingencyEgo", "LearnedOpponent",
            "GAME_ALIASES"]
 
@@ -47,8 +54,52 @@ DATA = Path(__file__).resolve().parent.parent / "data" / "isaacs"
 GAME_ALIASES = {"deception-game": "deception", "deception": "deception", "robust": "robust"}
 
 
+CHECKPOINTS_ENV = "DGSHIELD_CHECKPOINTS"
+
+
 def bundled_path(scenario: str, game: str) -> Path:
     return DATA / f"{scenario}-{GAME_ALIASES.get(game, game)}.safetensors"
+
+
+def _canonical(name: str) -> str:
+    """``"<scenario>/<game>"`` with the game alias resolved (``deception-game`` -> ``deception``);
+    ValueError for anything else."""
+    if name.count("/") != 1:
+        raise ValueError(f"name: expected '<scenario>/<game>', got {name!r}")
+    scen, game = name.split("/")
+    if not scen or game not in GAME_ALIASES:
+        raise ValueError(f"game: expected '<scenario>/<game>' with game one of "
+                         f"{sorted(GAME_ALIASES)}, got {name!r}")
+    return f"{scen}/{GAME_ALIASES[game]}"
+
+
+def checkpoint_overrides(text: str | None = None) -> dict[str, Path]:
+    """The ``NAME=PATH`` entries of ``text`` (default: the ``DGSHIELD_CHECKPOINTS`` environment
+    variable), keyed by canonical name; ValueError on a malformed entry, a repeated name or a
+    path that is not a ``.safetensors`` file."""
+    text = os.environ.get(CHECKPOINTS_ENV, "") if text is None else text
+    out: dict[str, Path] = {}
+    for entry in filter(None, (e.strip() for e in text.split(os.pathsep))):
+        name, sep, path = entry.partition("=")
+        if not sep or not path:
+            raise ValueError(f"{CHECKPOINTS_ENV}: expected NAME=PATH entries separated by "
+                             f"{os.pathsep!r}, got {entry!r}")
+        key = _canonical(name.strip())
+        file = Path(path.strip()).expanduser().resolve()
+        if key in out:
+            raise ValueError(f"{CHECKPOINTS_ENV}: expected each name once, got {name!r} twice")
+        if file.suffix != ".safetensors" or not file.is_file():
+            raise ValueError(f"{CHECKPOINTS_ENV}: expected an existing .safetensors file for "
+                             f"{name!r}, got {str(file)!r}")
+        out[key] = file
+    return out
+
+
+def checkpoint_path(scenario: str, game: str) -> Path:
+    """The checkpoint that ``load(f"{scenario}/{game}")`` reads: the ``DGSHIELD_CHECKPOINTS``
+    override if there is one, else the bundled file (which may not exist)."""
+    key = _canonical(f"{scenario}/{game}")
+    return checkpoint_overrides().get(key, bundled_path(scenario, game))
 
 
 def available() -> tuple[str, ...]:
@@ -175,34 +226,31 @@ class LearnedGame:
 
 
 @functools.lru_cache(maxsize=16)
-def _load_cached(path: str, scenario_name: str) -> LearnedGame:
+def _load_cached(path: str, scenario_name: str, game: str) -> LearnedGame:
     import games
 
     scenario = games.scenario(scenario_name)
-    return LearnedGame(load_artifact(path, scenario), scenario)
+    return LearnedGame(load_artifact(path, scenario, game=game), scenario)
 
 
 def load(name: str, scenario: Scenario | None = None) -> LearnedGame:
     """A bundled trained game by name ``"<scenario>/<game>"`` (game: ``deception-game`` or
-    ``robust``), or a checkpoint path with the scenario it is for."""
+    ``robust``; the ``DGSHIELD_CHECKPOINTS`` override first, see the module docstring), or a
+    checkpoint path with the scenario it is for."""
     path = Path(name)
     if path.suffix == ".safetensors":
         if scenario is None:
             raise ValueError("load(path): expected the scenario the checkpoint is for, got None")
         return LearnedGame(load_artifact(path, scenario), scenario)
-    if name.count("/") != 1:
-        raise ValueError(f"name: expected '<scenario>/<game>', got {name!r}")
-    scen, game = name.split("/")
-    if game not in GAME_ALIASES:
-        raise ValueError(f"game: expected one of {sorted(GAME_ALIASES)}, got {game!r}")
-    file = bundled_path(scen, game)
+    scen, game = _canonical(name).split("/")
+    file = checkpoint_path(scen, game)
     if not file.exists():
         raise ValueError(f"no bundled checkpoint {name!r}: expected one of {list(available())}")
     if scenario is not None:
         if scenario.name != scen:
             raise ValueError(f"scenario: expected {scen!r}, got {scenario.name!r}")
-        return LearnedGame(load_artifact(file, scenario), scenario)
-    return _load_cached(str(file), scen)
+        return LearnedGame(load_artifact(file, scenario, game=game), scenario)
+    return _load_cached(str(file), scen, game)
 
 
 # --- modified beliefs (facts section 5) ----------------------------------------------------------

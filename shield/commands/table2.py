@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 from games import scenario as make_scenario
@@ -59,6 +60,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--terminal-margin", type=float, default=0.2,
                         help="final learned value the shield's imagined game must reach "
                              "(mpc+deception-game; default 0.2; negative: no terminal check)")
+    parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
+                        help="evaluate this checkpoint in place of a bundled one, e.g. "
+                             "crossing-18d/deception-game=runs/18d/model.safetensors "
+                             "(repeatable; sets DGSHIELD_CHECKPOINTS for the workers too)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -100,8 +105,26 @@ def shield_config(terminal_margin: float):
     return ShieldConfig(mode="switch", monitor="rollout", horizon=20, terminal_margin=terminal)
 
 
+def use_checkpoints(entries: list[str]) -> dict:
+    """Put the ``NAME=PATH`` entries into ``DGSHIELD_CHECKPOINTS`` (over any already there) after
+    checking them; returns the overrides in force."""
+    from learned_values.isaacs.policies import CHECKPOINTS_ENV, checkpoint_overrides
+
+    current = checkpoint_overrides()
+    new = checkpoint_overrides(os.pathsep.join(entries))
+    for name in new:
+        if not name.startswith("crossing-18d/"):
+            raise ValueError(f"--checkpoint: expected a crossing-18d name, got {name!r}")
+    current.update(new)
+    os.environ[CHECKPOINTS_ENV] = os.pathsep.join(f"{k}={v}" for k, v in current.items())
+    return current
+
+
 def run(args) -> int:
     scenario = make_scenario("crossing-18d")
+    if args.checkpoint:
+        for name, path in use_checkpoints(args.checkpoint).items():
+            print(f"{name}: {path}")
     egos = _subset(args.egos, EGOS, "egos")
     opponents = _subset(args.opponents, OPPONENTS, "opponents")
     known = set(ego_names())

@@ -14,9 +14,9 @@ _ISAACS_SCENARIOS = ("crossing-18d",)
 
 
 def _isaacs_game(scenario: Scenario, game: str):
-    from learned_values.isaacs.policies import bundled_path, load
+    from learned_values.isaacs.policies import checkpoint_path, load
 
-    if scenario.name not in _ISAACS_SCENARIOS or not bundled_path(scenario.name, game).exists():
+    if scenario.name not in _ISAACS_SCENARIOS or not checkpoint_path(scenario.name, game).exists():
         raise ValueError(f"learned {game} policy: expected a scenario with a bundled ISAACS "
                          f"checkpoint ({', '.join(_ISAACS_SCENARIOS)}), got {scenario.name!r}")
     return load(f"{scenario.name}/{game}")
