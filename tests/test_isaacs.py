@@ -4,6 +4,7 @@ metadata checks, the baselines' modified beliefs and the loaded policies' protoc
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -45,6 +46,7 @@ def tiny_config(scenario: str = "crossing-18d", game: str = "deception", **over)
     (lambda: config.SACConfig(batch_size=0), "batch_size"),
     (lambda: config.SACConfig(critic_lr=0.0), "critic_lr"),
     (lambda: config.SACConfig(grad_clip=-1.0), "grad_clip"),
+    (lambda: config.SACConfig(optimizer="sgd"), "optimizer"),
     (lambda: config.NetworkConfig(actor_hidden=()), "actor_hidden"),
     (lambda: config.NetworkConfig(log_std_bounds=(1.0, -1.0)), "log_std_bounds"),
     (lambda: config.PhaseConfig(kind="warmup", env_steps=1), "kind"),
@@ -71,6 +73,41 @@ def test_config_round_trip_through_json():
     cfg = config.preset("crossing-18d", "robust", "full", seed=3)
     back = config.config_from_dict(json.loads(json.dumps(config.config_to_dict(cfg))))
     assert back == cfg
+
+
+def test_recorded_configs_without_an_optimizer_read_as_foreach():
+    """Runs recorded before ``sac.optimizer`` existed ran the foreach AdamW; reading their
+    config must say so, so that their command regenerates them."""
+    cfg = config.preset("crossing-18d", "deception", "full", seed=0)
+    assert cfg.sac.optimizer == "fused"
+    record = config.config_to_dict(cfg)
+    del record["sac"]["optimizer"]
+    assert config.config_from_dict(record).sac.optimizer == "foreach"
+
+
+@pytest.mark.parametrize("kernel", ["fused", "foreach"])
+def test_learner_optimisers_use_the_configured_kernel_and_agree(kernel):
+    """Both AdamW kernels are the same algorithm: one step from equal weights and gradients
+    gives the same weights (to float32 rounding)."""
+    from learned_values.isaacs.trainer import _adamw
+
+    scenario = games.scenario("crossing-18d")
+    cfg = dataclasses.replace(tiny_config(), sac=config.SACConfig(optimizer=kernel))
+    lrn = _learner(scenario, cfg)
+    for opt in (lrn.critic_opt, lrn.ego_opt, lrn.opponent_opt):
+        assert opt.defaults[kernel] is True
+    other = "foreach" if kernel == "fused" else "fused"
+    twin = copy.deepcopy(lrn.ego)
+    opt_a, opt_b = lrn.ego_opt, _adamw(twin, cfg.sac.actor_lr, config.SACConfig(optimizer=other))
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        for p, q in zip(lrn.ego.parameters(), twin.parameters(), strict=True):
+            p.grad = torch.randn(p.shape, generator=gen)
+            q.grad = p.grad.clone()
+        opt_a.step()
+        opt_b.step()
+    for p, q in zip(lrn.ego.parameters(), twin.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
 
 
 # --- networks -------------------------------------------------------------------------------------

@@ -53,6 +53,8 @@ class NetworkConfig:
             raise ValueError(f"log_std_bounds: expected lower < upper, got {self.log_std_bounds}")
 
 
+OPTIMIZERS = ("fused", "foreach")
+
 @dataclass(frozen=True, kw_only=True)
 class SACConfig:
     """Optimisation constants (the authors' values unless noted)."""
@@ -68,8 +70,13 @@ class SACConfig:
     initial_alpha: float = 0.005  # initial entropy temperature; alpha is never raised above it
     learn_alpha: bool = True
     grad_clip: float | None = None  # optional gradient-norm clip
+    # AdamW kernel: "fused" (one pass per tensor; needs torch >= 2.4 on CPU) or "foreach" (what
+    # every run before this field ran; a recorded config without it reads as "foreach")
+    optimizer: str = "fused"
 
     def __post_init__(self):
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer: expected one of {OPTIMIZERS}, got {self.optimizer!r}")
         if not 0.0 < self.gamma < 1.0:
             raise ValueError(f"gamma: expected 0 < gamma < 1, got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:
@@ -316,6 +323,6 @@ def config_from_dict(data: dict) -> TrainConfig:
     game = GameConfig(**{k: _tuples(v) for k, v in d.pop("game").items()})
     phases = tuple(PhaseConfig(**p) for p in d.pop("phases"))
     network = NetworkConfig(**{k: _tuples(v) for k, v in d.pop("network").items()})
-    sac = SACConfig(**d.pop("sac"))
+    sac = SACConfig(**{"optimizer": "foreach", **d.pop("sac")})  # older records: foreach
     board = LeaderboardConfig(**d.pop("leaderboard"))
     return TrainConfig(game=game, phases=phases, network=network, sac=sac, leaderboard=board, **d)

@@ -111,6 +111,19 @@ def _step_on(loss: torch.Tensor, module: torch.nn.Module, opt: torch.optim.Optim
     opt.step()
 
 
+def _adamw(module: torch.nn.Module, lr: float, sac) -> torch.optim.AdamW:
+    """AdamW of ``module`` with the config's kernel. ``fused`` (one pass per tensor) is 3.2x
+    faster than ``foreach`` on an actor of the authors' size on this CPU; the optimiser steps were
+    31 % of a training round in a profile of the 7 M-step run (docs/isaacs.md)."""
+    kernel = {sac.optimizer: True}
+    try:
+        return torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=sac.weight_decay,
+                                 **kernel)
+    except (RuntimeError, TypeError) as err:  # torch < 2.4: no fused AdamW on CPU
+        raise ValueError(f"sac.optimizer: {sac.optimizer!r} is not available in torch "
+                         f"{torch.__version__} ({err}); expected 'foreach' there") from err
+
+
 class Learner:
     """The three networks, the target critic, the temperatures and their optimisers."""
 
@@ -134,10 +147,9 @@ class Learner:
         log_a0 = math.log(sac.initial_alpha)
         self.log_alpha_ego = torch.tensor(log_a0, requires_grad=True)
         self.log_alpha_opponent = torch.tensor(log_a0, requires_grad=True)
-        adamw = dict(weight_decay=sac.weight_decay, foreach=True)
-        self.critic_opt = torch.optim.AdamW(self.critic.parameters(), lr=sac.critic_lr, **adamw)
-        self.ego_opt = torch.optim.AdamW(self.ego.parameters(), lr=sac.actor_lr, **adamw)
-        self.opponent_opt = torch.optim.AdamW(self.opponent.parameters(), lr=sac.actor_lr, **adamw)
+        self.critic_opt = _adamw(self.critic, sac.critic_lr, sac)
+        self.ego_opt = _adamw(self.ego, sac.actor_lr, sac)
+        self.opponent_opt = _adamw(self.opponent, sac.actor_lr, sac)
         self.alpha_ego_opt = torch.optim.Adam([self.log_alpha_ego], lr=max(sac.alpha_lr, 1e-12))
         self.alpha_opponent_opt = torch.optim.Adam([self.log_alpha_opponent],
                                                    lr=max(sac.alpha_lr, 1e-12))
