@@ -8,6 +8,10 @@ Rows
   step with their temperature steps. ``baseline``: the same update written below in bare torch
   (two ``nn.Sequential`` critics, two actors, ``loss.backward()``), measured in the same run.
   Target: ``ratio_to_baseline <= 1.3``.
+* ``adamw-actor-step`` (ms): one AdamW step of an actor of the authors' size (18 -> 3 x 256 -> 4)
+  with the trainer's configured kernel (``sac.optimizer``, fused by default) against
+  ``baseline`` = the ``foreach`` kernel that the runs before it used, same gradients, same run.
+  The optimiser steps were 31 % of a training round in a profile of the 7 M-step run.
 * ``env-steps-18d`` (steps/s): lock-step environment steps of the deception game (64
   environments, projection + belief update + resets) with both actors acting.
 * ``learned-decision-batch1`` (us): one value-monitor decision of the bundled crossing-18d
@@ -26,6 +30,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -138,6 +143,26 @@ def _bundled_run() -> dict:
                       f"selects another checkpoint)"}
 
 
+def _adamw_row(repeat: int, sac) -> dict:
+    from learned_values.isaacs.trainer import _adamw
+
+    def stepper(kernel: str):
+        torch.manual_seed(0)
+        net = _mlp([OBS, 256, 256, 256, 2 * M_E])
+        for p in net.parameters():
+            p.grad = torch.randn_like(p)
+        opt = _adamw(net, 1e-4, replace(sac, optimizer=kernel))
+        return opt.step
+
+    ours, theirs = stepper(sac.optimizer), stepper("foreach")
+    base = latency(theirs, repeat=repeat, warmup=20)
+    mine = latency(ours, repeat=repeat, warmup=20)
+    return {"name": "adamw-actor-step", "unit": "ms", "p50": mine["p50"] / 1e3,
+            "p99": mine["p99"] / 1e3, "baseline": base["p50"] / 1e3,
+            "ratio_to_baseline": mine["p50"] / base["p50"], "kernel": sac.optimizer,
+            "baseline_kernel": "foreach"}
+
+
 def _decision_rows(repeat: int) -> list[dict]:
     import games
     from learned_values.isaacs.policies import checkpoint_path, load
@@ -196,6 +221,7 @@ def run(quick: bool = False) -> list[dict]:
         base = latency(lambda: bare.update(*raw), repeat=repeat, warmup=10)
         mine = latency(ours, repeat=repeat, warmup=10)
         base = latency(lambda: bare.update(*raw), repeat=repeat, warmup=5)  # interleaved again
+        adamw = _adamw_row(repeat * 3, cfg.sac)
         env = VecEnv(scenario, cfg.game, 64, seed=0)
         obs = torch.from_numpy(env.obs.astype(np.float32))
         steps = 50 if quick else 400
@@ -214,6 +240,7 @@ def run(quick: bool = False) -> list[dict]:
         {"name": "sac-update", "unit": "ms", "p50": mine["p50"] / 1e3, "p99": mine["p99"] / 1e3,
          "baseline": base["p50"] / 1e3, "ratio_to_baseline": mine["p50"] / base["p50"],
          "updates_per_s": 1e6 / mine["p50"], "target": "ratio_to_baseline <= 1.3", **info},
+        adamw | info,
         {"name": "env-steps-18d", "unit": "steps/s", "value": env_rate, "num_envs": 64, **info},
         *[row | info for row in decision],
         _bundled_run() | info,

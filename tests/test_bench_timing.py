@@ -66,3 +66,15 @@ def test_pin_cpu_restricts_the_calling_thread_only():
     thread.join()
     assert seen["inside"] == {target}
     assert os.sched_getaffinity(0) == before  # the test's own thread is untouched
+
+
+def test_adamw_row_times_the_configured_kernel_against_foreach():
+    """The trainer bench's ``adamw-actor-step`` row: both kernels timed in the same run, and the
+    row names which kernel each number is (no timing assertion: the ratio is for the reader)."""
+    from benchmarks.trainer import _adamw_row
+    from learned_values.isaacs.config import SACConfig
+
+    row = _adamw_row(5, SACConfig())
+    assert row["kernel"] == "fused" and row["baseline_kernel"] == "foreach"
+    assert row["p50"] > 0 and row["baseline"] > 0
+    assert row["ratio_to_baseline"] == row["p50"] / row["baseline"]
