@@ -145,6 +145,21 @@ def test_logged_wall_time_runs_on_through_rows_and_a_resume(scenario, tmp_path, 
     assert walls[-1] <= result.wall_time_s
 
 
+def test_a_resume_state_saved_before_the_optimizer_field_resumes_as_foreach(scenario, tmp_path):
+    """A resume state written before ``sac.optimizer`` existed (no such key) ran the foreach
+    AdamW: it resumes under an explicit foreach config and is refused under fused."""
+    foreach = dataclasses.replace(micro_config(), sac=config.SACConfig(optimizer="foreach"))
+    Trainer(scenario, foreach, tmp_path, progress=False, tensorboard=False).run(
+        stop_after_rounds=3)
+    state = torch.load(tmp_path / "resume.pt", weights_only=False)
+    del state["config"]["sac"]["optimizer"]
+    torch.save(state, tmp_path / "resume.pt")
+    again = Trainer(scenario, foreach, tmp_path, progress=False, tensorboard=False)
+    assert again.env_steps > 0 and again.learner.ego_opt.defaults["foreach"] is True
+    with pytest.raises(ValueError, match="same config"):
+        Trainer(scenario, micro_config(), tmp_path, progress=False, tensorboard=False)
+
+
 def test_resume_refuses_another_config(full_run, scenario):
     out, _ = full_run
     other = dataclasses.replace(micro_config(), seed=1)

@@ -80,7 +80,7 @@ import torch
 from games.scenario import Scenario
 
 from .checkpoint import save_artifact
-from .config import PhaseConfig, TrainConfig, config_to_dict
+from .config import PhaseConfig, TrainConfig, config_from_dict, config_to_dict
 from .networks import GaussianActor, Normalizer, TwinCritic
 from .replay import Batch, ReplayBuffer
 from .vec_env import VecEnv, evaluate_matchups, observation_names, observe, sample_starts
@@ -530,7 +530,9 @@ class Trainer:
 
     def _resume(self) -> None:
         state = torch.load(self.out / RESUME_FILE, weights_only=False)
-        if state["config"] != config_to_dict(self.cfg):
+        # read through config_from_dict: a state saved before a config field existed gets the
+        # value that run used (e.g. sac.optimizer "foreach")
+        if config_to_dict(config_from_dict(state["config"])) != config_to_dict(self.cfg):
             raise ValueError(f"{self.out / RESUME_FILE}: expected a run of the same config, got "
                              f"a different one (use a new --out directory)")
         self.learner.load_state_dict(state["learner"])

@@ -36,6 +36,9 @@ def add_arguments(parser) -> None:
                         help="reach-avoid: the target floor only in the discount's anchor term "
                              "(future collisions stay below safe stops; docs/isaacs.md)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--optimizer", default="fused", choices=("fused", "foreach"),
+                        help="AdamW kernel (default fused; foreach: what runs recorded before "
+                             "this option used, e.g. to resume or regenerate them)")
     parser.add_argument("--stop-after-rounds", type=int, default=None,
                         help="stop (saving the resume state) after this many rounds")
     parser.add_argument("--bundle", action="store_true",
@@ -61,10 +64,10 @@ def run(args) -> int:
         if not args.check_grid:
             raise ValueError("--check-only: expected --check-grid with it, got none")
         return _check_grid(scenario, out / "model.safetensors", out)
-    cfg = dataclasses.replace(preset(args.scenario, args.game, args.budget, seed=args.seed,
-                                     mode=args.mode,
-                                     floor_anchor_only=args.floor_anchor_only),
-                              torch_threads=args.threads)
+    cfg = preset(args.scenario, args.game, args.budget, seed=args.seed, mode=args.mode,
+                 floor_anchor_only=args.floor_anchor_only)
+    cfg = dataclasses.replace(cfg, torch_threads=args.threads,
+                              sac=dataclasses.replace(cfg.sac, optimizer=args.optimizer))
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
     trainer = Trainer(scenario, cfg, out, progress=not args.no_progress,
