@@ -160,6 +160,24 @@ def test_a_resume_state_saved_before_the_optimizer_field_resumes_as_foreach(scen
         Trainer(scenario, micro_config(), tmp_path, progress=False, tensorboard=False)
 
 
+def test_resume_drops_log_rows_written_after_the_resume_state(full_run, scenario, tmp_path):
+    """A run killed between two checkpoints has logged rounds that its resume state does not
+    hold; resuming drops them, so the log reads as the uninterrupted run's (same rows in the same
+    order, wall times aside)."""
+    out, _ = full_run
+    first = Trainer(scenario, micro_config(), tmp_path, progress=False, tensorboard=False)
+    first.run(stop_after_rounds=9)
+    with open(tmp_path / "log.jsonl", "a") as fh:  # rounds logged after the save, then killed
+        fh.write(json.dumps({"kind": "round", "phase": 9, "env_steps": 10**9}) + "\n")
+        fh.write('{"kind": "round", "pha')  # a row cut off by the kill
+    Trainer(scenario, micro_config(), tmp_path, progress=False, tensorboard=False).run()
+
+    def key(rows):
+        return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
+
+    assert key(_rows(tmp_path)) == key(_rows(out))
+
+
 def test_resume_refuses_another_config(full_run, scenario):
     out, _ = full_run
     other = dataclasses.replace(micro_config(), seed=1)

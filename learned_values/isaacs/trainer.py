@@ -523,6 +523,9 @@ class Trainer:
             "torch_rng": torch.get_rng_state(), "board": self.board.__dict__,
             "counters": (self.phase, self.phase_steps, self.phase_rounds, self.env_steps,
                          self.wall_time_s), "obs": self.obs,
+            # the log's length at this state: a resume drops the rows written after it (a run
+            # killed between checkpoints would otherwise log those rounds twice)
+            "log_bytes": self._log_bytes(),
         }
         tmp = self.out / (RESUME_FILE + ".tmp")
         torch.save(state, tmp)
@@ -545,6 +548,18 @@ class Trainer:
         (self.phase, self.phase_steps, self.phase_rounds, self.env_steps,
          self.wall_time_s) = state["counters"]
         self.obs = state["obs"]
+        self._truncate_log(state.get("log_bytes"))  # states saved before log_bytes: kept as is
+
+    def _log_bytes(self) -> int:
+        log = self.out / LOG_FILE
+        return log.stat().st_size if log.exists() else 0
+
+    def _truncate_log(self, size: int | None) -> None:
+        log = self.out / LOG_FILE
+        if size is None or not log.exists() or log.stat().st_size <= size:
+            return
+        with open(log, "r+b") as fh:
+            fh.truncate(size)
 
     # --- the run ---------------------------------------------------------------------------------
     def run(self, *, stop_after_rounds: int | None = None) -> TrainResult | None:
