@@ -178,6 +178,29 @@ def test_resume_drops_log_rows_written_after_the_resume_state(full_run, scenario
     assert key(_rows(tmp_path)) == key(_rows(out))
 
 
+def test_snapshot_writes_the_current_networks_of_a_stopped_run(scenario, tmp_path):
+    """``Trainer.snapshot`` (``dgshield train ... --snapshot PATH``): the learner's networks at
+    the resume state, as a checkpoint that loads and checks like a finished run's."""
+    first = Trainer(scenario, micro_config(), tmp_path / "run", progress=False, tensorboard=False)
+    first.run(stop_after_rounds=9)
+    again = Trainer(scenario, micro_config(), tmp_path / "run", progress=False, tensorboard=False)
+    path = again.snapshot(tmp_path / "snap.safetensors")
+    art = checkpoint.load_artifact(path, scenario)
+    assert art.metadata["extra"]["snapshot"] is True
+    assert art.metadata["steps"]["env_steps"] == first.env_steps
+    assert _same({k: v for k, v in _weights(path).items() if k.startswith("ego.")},
+                 {f"ego.{k}": v for k, v in first.learner.ego.state_dict().items()})
+
+
+def test_snapshot_command_needs_a_run(tmp_path, capsys):
+    from shield.cli import main
+
+    assert main(["train", "--scenario", "crossing-18d", "--out", str(tmp_path / "none"),
+                 "--snapshot", str(tmp_path / "s.safetensors")]) == 2
+    assert "expected a run to snapshot" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()
+
+
 def test_resume_refuses_another_config(full_run, scenario):
     out, _ = full_run
     other = dataclasses.replace(micro_config(), seed=1)

@@ -561,6 +561,22 @@ class Trainer:
         with open(log, "r+b") as fh:
             fh.truncate(size)
 
+    # --- snapshot -------------------------------------------------------------------------------
+    def snapshot(self, path) -> Path:
+        """Write the learner's current networks (not the leaderboard's selection, which only the
+        end of the run makes) as a checked checkpoint at ``path``, to look at a long run while it
+        trains or after it stopped; metadata ``extra`` says it is a snapshot and where."""
+        steps = self._steps()
+        extra = {"snapshot": True, "phase": self.phase, "phase_steps": self.phase_steps,
+                 "wall_time_s": self.wall_time_s}
+        return save_artifact(path, self.scenario, self.cfg, self.learner.ego,
+                             self.learner.opponent, self.learner.critic, steps=steps, extra=extra)
+
+    def _steps(self) -> dict:
+        lrn = self.learner
+        return {"env_steps": self.env_steps, "critic_steps": lrn.critic_steps,
+                "ego_steps": lrn.ego_steps, "opponent_steps": lrn.opponent_steps}
+
     # --- the run ---------------------------------------------------------------------------------
     def run(self, *, stop_after_rounds: int | None = None) -> TrainResult | None:
         """Train to the end of the schedule (or stop after ``stop_after_rounds`` rounds, saving
@@ -603,8 +619,7 @@ class Trainer:
                       opponent_mean_safe=selection["opponent_mean_safe"])
             self._bank_time()
             lrn = self.learner
-            steps = {"env_steps": self.env_steps, "critic_steps": lrn.critic_steps,
-                     "ego_steps": lrn.ego_steps, "opponent_steps": lrn.opponent_steps}
+            steps = self._steps()
             path = save_artifact(self.out / ARTIFACT_FILE, self.scenario, self.cfg, lrn.ego,
                                  lrn.opponent, lrn.critic, steps=steps,
                                  extra={"selection": selection,

@@ -48,6 +48,10 @@ def add_arguments(parser) -> None:
                              "grid solution (dgshield solve-grid) and write grid_check.json")
     parser.add_argument("--check-only", action="store_true",
                         help="with --check-grid: check the checkpoint already in --out")
+    parser.add_argument("--snapshot", metavar="PATH", default=None,
+                        help="write the current networks of the run in --out (from its resume "
+                             "state; same command otherwise) as a checkpoint at PATH and exit, "
+                             "without training; evaluate it with dgshield table2 --checkpoint")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard scalars")
 
@@ -57,6 +61,7 @@ def run(args) -> int:
 
     from learned_values.isaacs import Trainer, preset
     from learned_values.isaacs.policies import bundled_path
+    from learned_values.isaacs.trainer import RESUME_FILE
 
     scenario = make_scenario(args.scenario)
     out = Path(args.out)
@@ -68,6 +73,15 @@ def run(args) -> int:
                  floor_anchor_only=args.floor_anchor_only)
     cfg = dataclasses.replace(cfg, torch_threads=args.threads,
                               sac=dataclasses.replace(cfg.sac, optimizer=args.optimizer))
+    if args.snapshot is not None:
+        if not (out / RESUME_FILE).exists():
+            raise ValueError(f"--snapshot: expected a run to snapshot in {out} (its "
+                             f"{RESUME_FILE}), got none")
+        trainer = Trainer(scenario, cfg, out, progress=False, tensorboard=False)
+        path = trainer.snapshot(args.snapshot)
+        print(f"snapshot of {out} at {trainer.env_steps} env steps (phase {trainer.phase}): "
+              f"{path}")
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
     trainer = Trainer(scenario, cfg, out, progress=not args.no_progress,
