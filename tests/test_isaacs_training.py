@@ -208,6 +208,19 @@ def test_resume_refuses_another_config(full_run, scenario):
         Trainer(scenario, other, out, progress=False, tensorboard=False)
 
 
+def test_resume_accepts_another_thread_count(scenario, tmp_path):
+    """The torch thread count is an execution setting: a run resumes under another one."""
+    Trainer(scenario, micro_config(), tmp_path, progress=False, tensorboard=False).run(
+        stop_after_rounds=3)
+    threads = torch.get_num_threads()
+    try:
+        two = dataclasses.replace(micro_config(), torch_threads=2)
+        again = Trainer(scenario, two, tmp_path, progress=False, tensorboard=False)
+        assert again.env_steps > 0 and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+
+
 @pytest.mark.slow
 def test_robust_game_trains_on_the_physical_state(scenario, tmp_path):
     result = Trainer(scenario, micro_config("robust"), tmp_path, progress=False,

@@ -534,8 +534,11 @@ class Trainer:
     def _resume(self) -> None:
         state = torch.load(self.out / RESUME_FILE, weights_only=False)
         # read through config_from_dict: a state saved before a config field existed gets the
-        # value that run used (e.g. sac.optimizer "foreach")
-        if config_to_dict(config_from_dict(state["config"])) != config_to_dict(self.cfg):
+        # value that run used (e.g. sac.optimizer "foreach"). The thread count is how the run is
+        # executed, not what it computes: a run may resume with another one.
+        saved = config_to_dict(config_from_dict(state["config"]))
+        saved["torch_threads"] = self.cfg.torch_threads
+        if saved != config_to_dict(self.cfg):
             raise ValueError(f"{self.out / RESUME_FILE}: expected a run of the same config, got "
                              f"a different one (use a new --out directory)")
         self.learner.load_state_dict(state["learner"])
