@@ -110,6 +110,16 @@ def test_learner_optimisers_use_the_configured_kernel_and_agree(kernel):
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
 
 
+def test_temperature_gradient_by_hand_equals_autograd():
+    from learned_values.isaacs.trainer import Learner
+
+    gen = torch.Generator().manual_seed(3)
+    log_prob = torch.randn(128, generator=gen) * 2.0
+    log_alpha = torch.tensor(-4.0, requires_grad=True)
+    (-(log_alpha * (log_prob - 2)).mean()).backward()
+    torch.testing.assert_close(Learner.alpha_gradient(log_prob, 2), log_alpha.grad)
+
+
 # --- networks -------------------------------------------------------------------------------------
 
 def _nets(obs_dim=5, seed=0):

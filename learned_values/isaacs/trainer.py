@@ -150,9 +150,13 @@ class Learner:
         self.critic_opt = _adamw(self.critic, sac.critic_lr, sac)
         self.ego_opt = _adamw(self.ego, sac.actor_lr, sac)
         self.opponent_opt = _adamw(self.opponent, sac.actor_lr, sac)
-        self.alpha_ego_opt = torch.optim.Adam([self.log_alpha_ego], lr=max(sac.alpha_lr, 1e-12))
+        # the temperatures: plain Adam, with the fused kernel where the config asks for it (a
+        # step on a scalar is all optimiser overhead, which the fused kernel has least of)
+        alpha_kernel = {"fused": True} if sac.optimizer == "fused" else {}
+        self.alpha_ego_opt = torch.optim.Adam([self.log_alpha_ego], lr=max(sac.alpha_lr, 1e-12),
+                                              **alpha_kernel)
         self.alpha_opponent_opt = torch.optim.Adam([self.log_alpha_opponent],
-                                                   lr=max(sac.alpha_lr, 1e-12))
+                                                   lr=max(sac.alpha_lr, 1e-12), **alpha_kernel)
         self._log_alpha_max = log_a0
         self.critic_steps = 0
         self.ego_steps = 0
@@ -211,12 +215,16 @@ class Learner:
         dst = list(self.critic_target.parameters())
         torch._foreach_lerp_(dst, src, tau)
 
+    @staticmethod
+    def alpha_gradient(log_prob: torch.Tensor, action_dim: int) -> torch.Tensor:
+        """d/d(log alpha) of the temperature loss ``-(log_alpha * (log_prob - action_dim)).mean()``,
+        i.e. ``-(log_prob - action_dim).mean()``: set by hand, without a backward pass."""
+        return -(log_prob.detach() - action_dim).mean()
+
     def _alpha_step(self, log_alpha, opt, log_prob, action_dim) -> None:
         if not self.cfg.sac.learn_alpha:
             return
-        loss = -(log_alpha * (log_prob.detach() - action_dim)).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
+        log_alpha.grad = self.alpha_gradient(log_prob, action_dim)
         opt.step()
         with torch.no_grad():
             log_alpha.clamp_(max=self._log_alpha_max)
