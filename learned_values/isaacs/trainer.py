@@ -112,8 +112,9 @@ def _step_on(loss: torch.Tensor, module: torch.nn.Module, opt: torch.optim.Optim
 
 
 def _adamw(module: torch.nn.Module, lr: float, sac) -> torch.optim.AdamW:
-    """AdamW of ``module`` with the config's kernel. ``fused`` (one pass per tensor) is 3.2x
-    faster than ``foreach`` on an actor of the authors' size on this CPU; the optimiser steps were
+    """AdamW of ``module`` with the config's kernel. ``fused`` (one pass per tensor) took 0.45x
+    the time of ``foreach`` on an actor of the authors' size on this CPU (``dgshield bench
+    trainer``, ``adamw-actor-step``, 2026-12-17); the optimiser steps were
     31 % of a training round in a profile of the 7 M-step run (docs/isaacs.md)."""
     kernel = {sac.optimizer: True}
     try:
