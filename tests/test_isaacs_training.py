@@ -183,8 +183,13 @@ def test_snapshot_writes_the_current_networks_of_a_stopped_run(scenario, tmp_pat
     the resume state, as a checkpoint that loads and checks like a finished run's."""
     first = Trainer(scenario, micro_config(), tmp_path / "run", progress=False, tensorboard=False)
     first.run(stop_after_rounds=9)
+    log = tmp_path / "run" / "log.jsonl"
+    with open(log, "a") as fh:  # rows of a run still training after its last checkpoint
+        fh.write(json.dumps({"kind": "round", "phase": 0, "env_steps": 10**9}) + "\n")
+    before = log.read_bytes()
     again = Trainer(scenario, micro_config(), tmp_path / "run", progress=False, tensorboard=False)
     path = again.snapshot(tmp_path / "snap.safetensors")
+    assert log.read_bytes() == before  # reading the run's state leaves its log alone
     art = checkpoint.load_artifact(path, scenario)
     assert art.metadata["extra"]["snapshot"] is True
     assert art.metadata["steps"]["env_steps"] == first.env_steps

@@ -348,6 +348,7 @@ class Trainer:
         self._writer = None
         self._tensorboard = tensorboard
         self._tic = None  # start of the timed segment of this process (None: not running)
+        self._resume_log_bytes = None
         self.obs = self.env.obs
         if (self.out / RESUME_FILE).exists():
             self._resume()
@@ -560,7 +561,9 @@ class Trainer:
         (self.phase, self.phase_steps, self.phase_rounds, self.env_steps,
          self.wall_time_s) = state["counters"]
         self.obs = state["obs"]
-        self._truncate_log(state.get("log_bytes"))  # states saved before log_bytes: kept as is
+        # the log is cut back to this state only when training goes on (run), so that reading a
+        # run's state (a snapshot of a run still training) leaves its files alone
+        self._resume_log_bytes = state.get("log_bytes")  # states saved before it: kept as is
 
     def _log_bytes(self) -> int:
         log = self.out / LOG_FILE
@@ -595,6 +598,8 @@ class Trainer:
         the resume state, and return None)."""
         bar = _progress(self.cfg.total_env_steps, self.env_steps, self.progress)
         rounds_here = 0
+        self._truncate_log(self._resume_log_bytes)
+        self._resume_log_bytes = None
         self._tic = time.perf_counter()
         try:
             while self.phase < len(self.cfg.phases):
