@@ -77,4 +77,4 @@ def test_adamw_row_times_the_configured_kernel_against_foreach():
     row = _adamw_row(5, SACConfig())
     assert row["kernel"] == "fused" and row["baseline_kernel"] == "foreach"
     assert row["p50"] > 0 and row["baseline"] > 0
-    assert row["ratio_to_baseline"] == row["p50"] / row["baseline"]
+    assert row["ratio_to_baseline"] == pytest.approx(row["p50"] / row["baseline"], rel=1e-12)
