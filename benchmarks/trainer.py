@@ -12,6 +12,10 @@ Rows
   with the trainer's configured kernel (``sac.optimizer``, fused by default) against
   ``baseline`` = the ``foreach`` kernel that the runs before it used, same gradients, same run.
   The optimiser steps were 31 % of a training round in a profile of the 7 M-step run.
+* ``sac-update-2-threads`` (ms): the ``sac-update`` update with two torch threads (``dgshield
+  train --threads 2``) against ``baseline`` = the same update with one thread, same run: how much
+  the second core of a 2-core machine buys the trainer. Meaningless under ``--cpu K`` (both
+  threads share core K); the row records the affinity.
 * ``env-steps-18d`` (steps/s): lock-step environment steps of the deception game (64
   environments, projection + belief update + resets) with both actors acting.
 * ``learned-decision-batch1`` (us): one value-monitor decision of the bundled crossing-18d
@@ -221,6 +225,10 @@ def run(quick: bool = False) -> list[dict]:
         base = latency(lambda: bare.update(*raw), repeat=repeat, warmup=10)
         mine = latency(ours, repeat=repeat, warmup=10)
         base = latency(lambda: bare.update(*raw), repeat=repeat, warmup=5)  # interleaved again
+        torch.set_num_threads(2)
+        two = latency(ours, repeat=repeat, warmup=10)
+        torch.set_num_threads(1)
+        one = latency(ours, repeat=repeat, warmup=5)
         adamw = _adamw_row(repeat * 3, cfg.sac)
         env = VecEnv(scenario, cfg.game, 64, seed=0)
         obs = torch.from_numpy(env.obs.astype(np.float32))
@@ -240,6 +248,10 @@ def run(quick: bool = False) -> list[dict]:
         {"name": "sac-update", "unit": "ms", "p50": mine["p50"] / 1e3, "p99": mine["p99"] / 1e3,
          "baseline": base["p50"] / 1e3, "ratio_to_baseline": mine["p50"] / base["p50"],
          "updates_per_s": 1e6 / mine["p50"], "target": "ratio_to_baseline <= 1.3", **info},
+        {"name": "sac-update-2-threads", "unit": "ms", "p50": two["p50"] / 1e3,
+         "p99": two["p99"] / 1e3, "baseline": one["p50"] / 1e3,
+         "ratio_to_baseline": two["p50"] / one["p50"], **info, "torch_threads": 2,
+         "baseline_torch_threads": 1},
         adamw | info,
         {"name": "env-steps-18d", "unit": "steps/s", "value": env_rate, "num_envs": 64, **info},
         *[row | info for row in decision],
