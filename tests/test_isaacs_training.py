@@ -233,3 +233,46 @@ def test_robust_game_trains_on_the_physical_state(scenario, tmp_path):
     art = checkpoint.load_artifact(result.artifact, scenario, game="robust")
     assert art.metadata["observation_names"] == list(scenario.dynamics.state_names)
     assert art.ego_np.centre.shape == (7,)
+
+
+@pytest.mark.parametrize("caller_flushes", [False, True])
+def test_training_flushes_subnormals_and_restores_the_callers_setting(scenario, tmp_path,
+                                                                      monkeypatch,
+                                                                      caller_flushes):
+    """Every gradient step runs with subnormal floats flushed to zero (Adam's decaying second
+    moments made the critic's optimiser step ~3x slower after 5 M steps), and ``run`` hands the
+    thread back with the caller's setting, whatever it was."""
+    from learned_values.isaacs import trainer as trainer_module
+
+    seen = []
+    critic_step = trainer_module.Learner.critic_step
+
+    def recording(self, *args, **kwargs):
+        seen.append(trainer_module.flush_denormal_enabled())
+        return critic_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(trainer_module.Learner, "critic_step", recording)
+    torch.set_flush_denormal(caller_flushes)
+    try:
+        assert trainer_module.flush_denormal_enabled() == caller_flushes
+        Trainer(scenario, micro_config(), tmp_path, progress=False, tensorboard=False).run(
+            stop_after_rounds=4)
+        assert seen and all(seen)
+        assert trainer_module.flush_denormal_enabled() == caller_flushes
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def test_flush_probe_reads_the_thread_setting():
+    """The probe against an independent answer: a subnormal float32 survives a multiplication by
+    one without flushing and becomes 0 with it."""
+    from learned_values.isaacs.trainer import flush_denormal_enabled
+
+    tiny = torch.tensor([1e-39], dtype=torch.float32)
+    try:
+        torch.set_flush_denormal(False)
+        assert float(tiny.mul(1.0)[0]) > 0.0 and not flush_denormal_enabled()
+        if torch.set_flush_denormal(True):  # supported on this CPU (x86 with SSE3)
+            assert float(tiny.mul(1.0)[0]) == 0.0 and flush_denormal_enabled()
+    finally:
+        torch.set_flush_denormal(False)

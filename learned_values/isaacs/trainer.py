@@ -63,6 +63,13 @@ stronger (or the board is not full). Egos are scored by their worst-case safe ra
 ``keep_egos`` are kept with the critic of their time. At the end every stored ego plays every
 stored opponent; the bundled opponent is the one with the lowest mean safe rate, the bundled ego
 the one with the best worst-case (then mean) safe rate (the authors shipped the last iterate).
+
+Subnormal floats: ``Trainer.run`` trains with ``torch.set_flush_denormal(True)`` (and restores the
+caller's setting). Adam's second moments of weights whose gradient is zero (dead ReLU units)
+decay by ``beta2`` per step through the subnormal range, where x86 arithmetic is many times
+slower: after 5 M steps of crossing-18d 47 % of the critic's moment entries were subnormal and
+its AdamW step took 5.1 ms instead of 1.8 ms (docs/isaacs.md). Flushing changes only values below
+``1.2e-38``, which Adam's ``sqrt(v) + eps`` (``eps = 1e-8``) cannot tell from zero anyway.
 """
 
 from __future__ import annotations
@@ -99,6 +106,11 @@ def normalizer_from_starts(scenario: Scenario, cfg: TrainConfig, count: int = 20
     obs = observe(scenario, cfg.game, z)
     lo, hi = obs.min(axis=0), obs.max(axis=0)
     return 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 0.1)
+
+
+def flush_denormal_enabled() -> bool:
+    """Whether this thread flushes subnormal floats to zero (torch has no getter: a probe)."""
+    return float(torch.tensor([1e-39], dtype=torch.float32).mul(1.0)[0]) == 0.0
 
 
 def _step_on(loss: torch.Tensor, module: torch.nn.Module, opt: torch.optim.Optimizer) -> None:
@@ -600,6 +612,8 @@ class Trainer:
         rounds_here = 0
         self._truncate_log(self._resume_log_bytes)
         self._resume_log_bytes = None
+        flushed = flush_denormal_enabled()
+        torch.set_flush_denormal(True)  # see the module docstring ("Subnormal floats")
         self._tic = time.perf_counter()
         try:
             while self.phase < len(self.cfg.phases):
@@ -644,6 +658,7 @@ class Trainer:
             return TrainResult(path, self.env_steps, lrn.critic_steps, lrn.ego_steps,
                                lrn.opponent_steps, self.wall_time_s, selection)
         finally:
+            torch.set_flush_denormal(flushed)
             self._tic = None
             bar.close()
             if self._writer is not None:
