@@ -16,6 +16,11 @@ Rows
   train --threads 2``) against ``baseline`` = the same update with one thread, same run: how much
   the second core of a 2-core machine buys the trainer. Meaningless under ``--cpu K`` (both
   threads share core K); the row records the affinity.
+* ``adamw-subnormal-state`` (ms): the same actor's AdamW step (configured kernel) when half of
+  its moment entries are subnormal floats and their gradients zero (dead ReLU units: the state a
+  long run reaches; 47 % of the critic's entries after 5 M steps of crossing-18d), with subnormals
+  flushed to zero as ``Trainer.run`` trains, against ``baseline`` = the same step without
+  flushing, same run.
 * ``env-steps-18d`` (steps/s): lock-step environment steps of the deception game (64
   environments, projection + belief update + resets) with both actors acting.
 * ``learned-decision-batch1`` (us): one value-monitor decision of the bundled crossing-18d
@@ -167,6 +172,36 @@ def _adamw_row(repeat: int, sac) -> dict:
             "baseline_kernel": "foreach"}
 
 
+def _subnormal_row(repeat: int, sac) -> dict:
+    from learned_values.isaacs.trainer import _adamw
+
+    def stepper():
+        torch.manual_seed(0)
+        net = _mlp([OBS, 256, 256, 256, 2 * M_E])
+        for p in net.parameters():
+            p.grad = torch.randn_like(p)
+        opt = _adamw(net, 1e-4, sac)
+        opt.step()  # creates the moments
+        for p in net.parameters():
+            dead = torch.rand(p.shape, generator=torch.Generator().manual_seed(p.numel())) < 0.5
+            p.grad[dead] = 0.0
+            opt.state[p]["exp_avg"][dead] = 1e-41
+            opt.state[p]["exp_avg_sq"][dead] = 1e-40
+        return opt.step
+
+    torch.set_flush_denormal(False)
+    base = latency(stepper(), repeat=repeat, warmup=5)
+    supported = torch.set_flush_denormal(True)
+    try:
+        mine = latency(stepper(), repeat=repeat, warmup=5)
+    finally:
+        torch.set_flush_denormal(False)
+    return {"name": "adamw-subnormal-state", "unit": "ms", "p50": mine["p50"] / 1e3,
+            "p99": mine["p99"] / 1e3, "baseline": base["p50"] / 1e3,
+            "ratio_to_baseline": mine["p50"] / base["p50"], "kernel": sac.optimizer,
+            "flush_supported": bool(supported)}
+
+
 def _decision_rows(repeat: int) -> list[dict]:
     import games
     from learned_values.isaacs.policies import checkpoint_path, load
@@ -230,6 +265,7 @@ def run(quick: bool = False) -> list[dict]:
         torch.set_num_threads(1)
         one = latency(ours, repeat=repeat, warmup=5)
         adamw = _adamw_row(repeat * 3, cfg.sac)
+        subnormal = _subnormal_row(repeat, cfg.sac)
         env = VecEnv(scenario, cfg.game, 64, seed=0)
         obs = torch.from_numpy(env.obs.astype(np.float32))
         steps = 50 if quick else 400
@@ -253,6 +289,7 @@ def run(quick: bool = False) -> list[dict]:
          "ratio_to_baseline": two["p50"] / one["p50"], **info, "torch_threads": 2,
          "baseline_torch_threads": 1},
         adamw | info,
+        subnormal | info,
         {"name": "env-steps-18d", "unit": "steps/s", "value": env_rate, "num_envs": 64, **info},
         *[row | info for row in decision],
         _bundled_run() | info,

@@ -78,3 +78,16 @@ def test_adamw_row_times_the_configured_kernel_against_foreach():
     assert row["kernel"] == "fused" and row["baseline_kernel"] == "foreach"
     assert row["p50"] > 0 and row["baseline"] > 0
     assert row["ratio_to_baseline"] == pytest.approx(row["p50"] / row["baseline"], rel=1e-12)
+
+
+def test_subnormal_row_times_flushed_against_unflushed_and_leaves_flushing_off():
+    """The ``adamw-subnormal-state`` row times the flushed and the unflushed step in the same run
+    and hands the thread back without flushing (the process default)."""
+    from benchmarks.trainer import _subnormal_row
+    from learned_values.isaacs.config import SACConfig
+    from learned_values.isaacs.trainer import flush_denormal_enabled
+
+    row = _subnormal_row(5, SACConfig())
+    assert row["p50"] > 0 and row["baseline"] > 0 and row["kernel"] == "fused"
+    assert row["ratio_to_baseline"] == pytest.approx(row["p50"] / row["baseline"], rel=1e-12)
+    assert not flush_denormal_enabled()
