@@ -18,7 +18,7 @@ Rows
   threads share core K); the row records the affinity.
 * ``adamw-subnormal-state`` (ms): the same actor's AdamW step (configured kernel) when half of
   its moment entries are subnormal floats and their gradients zero (dead ReLU units: the state a
-  long run reaches; 47 % of the critic's entries after 5 M steps of crossing-18d), with subnormals
+  long run reaches; 34 % of the critic's entries after 1.3 M steps of crossing-18d), with subnormals
   flushed to zero as ``Trainer.run`` trains, against ``baseline`` = the same step without
   flushing, same run.
 * ``env-steps-18d`` (steps/s): lock-step environment steps of the deception game (64

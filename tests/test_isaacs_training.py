@@ -240,7 +240,7 @@ def test_training_flushes_subnormals_and_restores_the_callers_setting(scenario, 
                                                                       monkeypatch,
                                                                       caller_flushes):
     """Every gradient step runs with subnormal floats flushed to zero (Adam's decaying second
-    moments made the critic's optimiser step ~3x slower after 5 M steps), and ``run`` hands the
+    moments made the critic's optimiser step ~3x slower after 1.3 M steps), and ``run`` hands the
     thread back with the caller's setting, whatever it was."""
     from learned_values.isaacs import trainer as trainer_module
 

@@ -67,8 +67,9 @@ the one with the best worst-case (then mean) safe rate (the authors shipped the 
 Subnormal floats: ``Trainer.run`` trains with ``torch.set_flush_denormal(True)`` (and restores the
 caller's setting). Adam's second moments of weights whose gradient is zero (dead ReLU units)
 decay by ``beta2`` per step through the subnormal range, where x86 arithmetic is many times
-slower: after 5 M steps of crossing-18d 47 % of the critic's moment entries were subnormal and
-its AdamW step took 5.1 ms instead of 1.8 ms (docs/isaacs.md). Flushing changes only values below
+slower: after 1.3 M steps of crossing-18d 34 % of the critic's moment entries were subnormal and
+its AdamW step took 3.7-4.0 ms instead of 1.1-1.7 ms flushed (``docs/sweeps/subnormal_state.py``,
+docs/isaacs.md). Flushing changes only values below
 ``1.2e-38``, which Adam's ``sqrt(v) + eps`` (``eps = 1e-8``) cannot tell from zero anyway.
 """
 
