@@ -244,6 +244,8 @@ def test_training_flushes_subnormals_and_restores_the_callers_setting(scenario, 
     thread back with the caller's setting, whatever it was."""
     from learned_values.isaacs import trainer as trainer_module
 
+    if not torch.set_flush_denormal(True):
+        pytest.skip("this CPU cannot flush subnormals (torch.set_flush_denormal: x86 with SSE3)")
     seen = []
     critic_step = trainer_module.Learner.critic_step
 
