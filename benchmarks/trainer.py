@@ -152,18 +152,19 @@ def _bundled_run() -> dict:
                       f"selects another checkpoint)"}
 
 
-def _adamw_row(repeat: int, sac) -> dict:
+def _actor_adamw(sac) -> torch.optim.Optimizer:
+    """The trainer's AdamW (``sac``'s kernel) on an actor of the authors' size, gradients set."""
     from learned_values.isaacs.trainer import _adamw
 
-    def stepper(kernel: str):
-        torch.manual_seed(0)
-        net = _mlp([OBS, 256, 256, 256, 2 * M_E])
-        for p in net.parameters():
-            p.grad = torch.randn_like(p)
-        opt = _adamw(net, 1e-4, replace(sac, optimizer=kernel))
-        return opt.step
+    torch.manual_seed(0)
+    net = _mlp([OBS, 256, 256, 256, 2 * M_E])
+    for p in net.parameters():
+        p.grad = torch.randn_like(p)
+    return _adamw(net, 1e-4, sac)
 
-    ours, theirs = stepper(sac.optimizer), stepper("foreach")
+
+def _adamw_row(repeat: int, sac) -> dict:
+    ours, theirs = _actor_adamw(sac).step, _actor_adamw(replace(sac, optimizer="foreach")).step
     base = latency(theirs, repeat=repeat, warmup=20)
     mine = latency(ours, repeat=repeat, warmup=20)
     return {"name": "adamw-actor-step", "unit": "ms", "p50": mine["p50"] / 1e3,
@@ -173,16 +174,10 @@ def _adamw_row(repeat: int, sac) -> dict:
 
 
 def _subnormal_row(repeat: int, sac) -> dict:
-    from learned_values.isaacs.trainer import _adamw
-
     def stepper():
-        torch.manual_seed(0)
-        net = _mlp([OBS, 256, 256, 256, 2 * M_E])
-        for p in net.parameters():
-            p.grad = torch.randn_like(p)
-        opt = _adamw(net, 1e-4, sac)
+        opt = _actor_adamw(sac)
         opt.step()  # creates the moments
-        for p in net.parameters():
+        for p in (p for group in opt.param_groups for p in group["params"]):
             dead = torch.rand(p.shape, generator=torch.Generator().manual_seed(p.numel())) < 0.5
             p.grad[dead] = 0.0
             opt.state[p]["exp_avg"][dead] = 1e-41

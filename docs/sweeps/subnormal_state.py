@@ -11,12 +11,12 @@ Each timing starts from a fresh copy of the loaded learner.
 
 import argparse
 import copy
-import time
 
 import numpy as np
 import torch
 
 import games
+from benchmarks._timing import latency
 from benchmarks.trainer import _batch
 from learned_values.isaacs.config import config_from_dict
 from learned_values.isaacs.replay import Batch
@@ -33,15 +33,8 @@ def _subnormal(tensors) -> float:
     return s / max(n, 1)
 
 
-def _median_ms(fn, n: int = 100) -> float:
-    for _ in range(10):
-        fn()
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)) * 1e3
+def _median_ms(fn) -> float:
+    return latency(fn, repeat=100, warmup=10)["p50"] / 1e3
 
 
 def _timings(learner: Learner, batch: Batch) -> dict:
