@@ -60,6 +60,13 @@ def latency(fn, *, repeat: int, warmup: int = 20) -> dict:
             "gc_collections": int(gc_count)}
 
 
+def usable_cpus() -> int:
+    """How many CPUs this process may run on (its affinity where the OS has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def environment() -> dict:
     """Machine facts recorded with every suite (load average: the machine may be shared; the
     CPUs this process may run on: ``dgshield bench --cpu`` pins it)."""

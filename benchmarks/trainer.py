@@ -14,8 +14,9 @@ Rows
   The optimiser steps were 31 % of a training round in a profile of the 7 M-step run.
 * ``sac-update-2-threads`` (ms): the ``sac-update`` update with two torch threads (``dgshield
   train --threads 2``) against ``baseline`` = the same update with one thread, same run: how much
-  the second core of a 2-core machine buys the trainer. Meaningless under ``--cpu K`` (both
-  threads share core K); the row records the affinity.
+  the second core of a 2-core machine buys the trainer. Not measured when the process may run on
+  one CPU only (``--cpu K``, ``taskset``): both threads would share that core, so the row says
+  ``skipped`` with the affinity instead of a number.
 * ``adamw-subnormal-state`` (ms): the same actor's AdamW step (configured kernel) when half of
   its moment entries are subnormal floats and their gradients zero (dead ReLU units: the state a
   long run reaches; 34 % of the critic's entries after 1.3 M steps of crossing-18d), with subnormals
@@ -45,7 +46,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ._timing import environment, latency
+from ._timing import environment, latency, usable_cpus
 
 BATCH = 128
 OBS, M_E, M_O = 18, 2, 2
@@ -228,6 +229,23 @@ def _decision_rows(repeat: int) -> list[dict]:
              "ratio_to_baseline": mine["p50"] / base["p50"], "target": "p50 <= 15"}]
 
 
+def _two_threads_row(update, repeat: int) -> dict:
+    """``sac-update-2-threads``: ``update`` with two torch threads against one, same run; skipped
+    (no number) when the process may use one CPU only, where two threads would share it."""
+    row = {"name": "sac-update-2-threads", "unit": "ms"}
+    if usable_cpus() < 2:
+        return row | {"skipped": "the process may run on one CPU only (--cpu / taskset): two "
+                                 "threads would share it"}
+    torch.set_num_threads(2)
+    try:
+        two = latency(update, repeat=repeat, warmup=10)
+    finally:
+        torch.set_num_threads(1)
+    one = latency(update, repeat=repeat, warmup=5)
+    return row | {"p50": two["p50"] / 1e3, "p99": two["p99"] / 1e3, "baseline": one["p50"] / 1e3,
+                  "ratio_to_baseline": two["p50"] / one["p50"]}
+
+
 def run(quick: bool = False) -> list[dict]:
     import games
     from learned_values.isaacs import preset
@@ -255,10 +273,7 @@ def run(quick: bool = False) -> list[dict]:
         base = latency(lambda: bare.update(*raw), repeat=repeat, warmup=10)
         mine = latency(ours, repeat=repeat, warmup=10)
         base = latency(lambda: bare.update(*raw), repeat=repeat, warmup=5)  # interleaved again
-        torch.set_num_threads(2)
-        two = latency(ours, repeat=repeat, warmup=10)
-        torch.set_num_threads(1)
-        one = latency(ours, repeat=repeat, warmup=5)
+        threads_row = _two_threads_row(ours, repeat)
         adamw = _adamw_row(repeat * 3, cfg.sac)
         subnormal = _subnormal_row(repeat, cfg.sac)
         env = VecEnv(scenario, cfg.game, 64, seed=0)
@@ -279,10 +294,7 @@ def run(quick: bool = False) -> list[dict]:
         {"name": "sac-update", "unit": "ms", "p50": mine["p50"] / 1e3, "p99": mine["p99"] / 1e3,
          "baseline": base["p50"] / 1e3, "ratio_to_baseline": mine["p50"] / base["p50"],
          "updates_per_s": 1e6 / mine["p50"], "target": "ratio_to_baseline <= 1.3", **info},
-        {"name": "sac-update-2-threads", "unit": "ms", "p50": two["p50"] / 1e3,
-         "p99": two["p99"] / 1e3, "baseline": one["p50"] / 1e3,
-         "ratio_to_baseline": two["p50"] / one["p50"], **info, "torch_threads": 2,
-         "baseline_torch_threads": 1},
+        threads_row | info | {"torch_threads": 2, "baseline_torch_threads": 1},
         adamw | info,
         subnormal | info,
         {"name": "env-steps-18d", "unit": "steps/s", "value": env_rate, "num_envs": 64, **info},

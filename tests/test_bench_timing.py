@@ -91,3 +91,36 @@ def test_subnormal_row_times_flushed_against_unflushed_and_leaves_flushing_off()
     assert row["p50"] > 0 and row["baseline"] > 0 and row["kernel"] == "fused"
     assert row["ratio_to_baseline"] == pytest.approx(row["p50"] / row["baseline"], rel=1e-12)
     assert not flush_denormal_enabled()
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux affinity API")
+def test_two_threads_row_is_skipped_on_one_cpu_and_leaves_one_thread():
+    """``sac-update-2-threads`` has no number when the process may use one CPU only (two threads
+    would share it); where two CPUs are usable it times both thread counts and hands back one."""
+    import threading
+
+    import torch
+
+    from benchmarks.trainer import _two_threads_row
+
+    calls = []
+    seen = {}
+
+    def pinned():
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        seen["row"] = _two_threads_row(lambda: calls.append(1), 3)
+
+    thread = threading.Thread(target=pinned)
+    thread.start()
+    thread.join()
+    assert "skipped" in seen["row"] and "p50" not in seen["row"] and not calls
+    if len(os.sched_getaffinity(0)) >= 2:
+        before = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            row = _two_threads_row(lambda: calls.append(torch.get_num_threads()), 3)
+            assert torch.get_num_threads() == 1
+        finally:
+            torch.set_num_threads(before)
+        assert "skipped" not in row and row["p50"] > 0 and row["baseline"] > 0
+        assert set(calls) == {1, 2}
