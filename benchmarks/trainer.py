@@ -243,7 +243,8 @@ def _two_threads_row(update, repeat: int) -> dict:
         torch.set_num_threads(1)
     one = latency(update, repeat=repeat, warmup=5)
     return row | {"p50": two["p50"] / 1e3, "p99": two["p99"] / 1e3, "baseline": one["p50"] / 1e3,
-                  "ratio_to_baseline": two["p50"] / one["p50"]}
+                  "ratio_to_baseline": two["p50"] / one["p50"], "torch_threads": 2,
+                  "baseline_torch_threads": 1}
 
 
 def run(quick: bool = False) -> list[dict]:
@@ -294,7 +295,7 @@ def run(quick: bool = False) -> list[dict]:
         {"name": "sac-update", "unit": "ms", "p50": mine["p50"] / 1e3, "p99": mine["p99"] / 1e3,
          "baseline": base["p50"] / 1e3, "ratio_to_baseline": mine["p50"] / base["p50"],
          "updates_per_s": 1e6 / mine["p50"], "target": "ratio_to_baseline <= 1.3", **info},
-        threads_row | info | {"torch_threads": 2, "baseline_torch_threads": 1},
+        info | threads_row,
         adamw | info,
         subnormal | info,
         {"name": "env-steps-18d", "unit": "steps/s", "value": env_rate, "num_envs": 64, **info},
