@@ -57,6 +57,9 @@ def tiny_config(scenario: str = "crossing-18d", game: str = "deception", **over)
     (lambda: config.GameConfig(scenario="crossing-18d", distributions=(("demo", 0.0),)),
      "weights"),
     (lambda: config.LeaderboardConfig(eval_states=0), "eval_states"),
+    (lambda: config.LeaderboardConfig(ego_rule="fast"), "ego_rule"),
+    (lambda: config.LeaderboardConfig(max_failure=1.0), "max_failure"),
+    (lambda: config.LeaderboardConfig(eval_steps=50, progress_steps=51), "progress_steps"),
     (lambda: dataclasses.replace(tiny_config(), phases=()), "phases"),
     (lambda: dataclasses.replace(tiny_config(), replay_capacity=4), "replay_capacity"),
     (lambda: config.preset("crossing-99d"), "scenario"),
@@ -671,3 +674,55 @@ def test_floor_anchor_only_keeps_collisions_below_safe_stops(crossing5d):
     assert torch.allclose(y, expected, atol=1e-6)
     assert config.preset("crossing-18d", mode="reach-avoid",
                          floor_anchor_only=True).game.reach_range == (-2.0, 2.0)
+
+
+def test_safe_progress_rule_ranks_admissible_egos_by_progress():
+    """Among egos inside the failure tolerance the one that reaches the target more often wins;
+    an ego outside it ranks below every admissible one, whatever its progress; the "safe" rule
+    (every earlier run's) prefers the ego that never fails, however rarely it arrives."""
+    staller = (1.0, 1.0, 0.1, 0.2)      # worst / mean safe, worst / mean reached
+    passer = (0.98, 0.99, 0.8, 0.9)     # 2 % worst-case failures
+    gambler = (0.90, 0.95, 0.95, 0.97)  # 10 %
+    rule = config.LeaderboardConfig(ego_rule="safe-progress", max_failure=0.03)
+    ranked = sorted([staller, passer, gambler], key=lambda e: rule.ego_key(*e), reverse=True)
+    assert ranked == [passer, staller, gambler]
+    safe = config.LeaderboardConfig()
+    assert max([staller, passer, gambler], key=lambda e: safe.ego_key(*e)) == staller
+    # nothing admissible: the safest first
+    strict = config.LeaderboardConfig(ego_rule="safe-progress", max_failure=0.0)
+    assert max([passer, gambler], key=lambda e: strict.ego_key(*e)) == passer
+
+
+def test_preset_selection_counts_progress_within_the_tables_time_limit():
+    cfg = config.preset("crossing-18d", "deception", "authors", selection="safe-progress")
+    assert cfg.leaderboard.ego_rule == "safe-progress" and cfg.leaderboard.progress_steps == 100
+    smoke = config.preset("crossing-18d", "deception", "smoke", selection="safe-progress")
+    assert smoke.leaderboard.progress_steps == smoke.leaderboard.eval_steps == 20
+    assert config.preset("crossing-18d").leaderboard.ego_rule == "safe"
+
+
+def test_outcomes_count_arrivals_within_the_progress_limit_only(crossing18d):
+    """A full-throttle ego against the standing human: the first step at which each start
+    fails or arrives, found by a plain loop, gives both rates for every progress limit."""
+    from learned_values.isaacs.vec_env import evaluate_outcomes
+
+    sc = crossing18d
+    starts = sample_starts(sc, (), np.random.default_rng(3), 8)
+    game = config.GameConfig(scenario=sc.name)
+
+    def ego(obs):
+        return np.tile([4.0, 0.0], (obs.shape[0], 1))
+
+    # brute force: the first step at which each start reaches the target, or fails
+    z, first, fail = starts, np.full(8, -1), np.zeros(8, bool)
+    for t in range(200):
+        z, _ = sc.game.step_unchecked(z, ego(np.zeros((8, 1))), np.zeros((8, 2)), project=True)
+        g, l = sc.margins.failure(z.physical), sc.margins.target(z.physical)
+        new = (first < 0) & ~fail
+        fail |= new & (g < 0)
+        first[new & (g >= 0) & (l >= 0)] = t
+        # once finished, later steps do not matter for this check
+    for k in (20, 60, 200):
+        safe, reached = evaluate_outcomes(sc, game, ego, [None], starts, 200, progress_steps=k)
+        assert safe[0] == pytest.approx(1.0 - fail.mean())
+        assert reached[0] == pytest.approx(np.mean((first >= 0) & (first < k)))

@@ -27,6 +27,7 @@ __all__ = ["NetworkConfig", "SACConfig", "PhaseConfig", "GameConfig", "Leaderboa
 GAMES = ("deception", "robust")
 MODES = ("avoid", "reach-avoid")
 PHASE_KINDS = ("pretrain-ego", "pretrain-opponent", "joint")
+EGO_RULES = ("safe", "safe-progress")
 
 
 def _positive(name: str, value, *, allow_zero: bool = False) -> None:
@@ -193,13 +194,39 @@ class LeaderboardConfig:
     eval_states: int = 400  # fixed starts of every check
     eval_steps: int = 200  # rollout length of a check
     keep_opponents: int = 10  # stored opponents (plus the zero opponent)
-    keep_egos: int = 10  # stored egos (best worst-case safe rate)
+    keep_egos: int = 10  # stored egos (ranked by ``ego_rule``)
+    # how egos are ranked (kept during the joint phase, and chosen at the end): "safe" (worst-case,
+    # then mean, safe rate: what every run before this field used; a time-out counts as safe) or
+    # "safe-progress" (egos whose worst-case failure rate is at most ``max_failure`` first, ranked
+    # by their worst-case, then mean, rate of reaching the target within ``progress_steps``; the
+    # others after them, by worst-case safe rate). See docs/isaacs.md, "Selection".
+    ego_rule: str = "safe"
+    max_failure: float = 0.03
+    progress_steps: int | None = None  # None: eval_steps
 
     def __post_init__(self):
         for name in ("check_every_rounds", "eval_states", "eval_steps", "keep_opponents",
                      "keep_egos"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.ego_rule not in EGO_RULES:
+            raise ValueError(f"ego_rule: expected one of {EGO_RULES}, got {self.ego_rule!r}")
+        if not 0.0 <= self.max_failure < 1.0:
+            raise ValueError(f"max_failure: expected 0 <= max_failure < 1, got "
+                             f"{self.max_failure}")
+        if self.progress_steps is not None and not 1 <= int(self.progress_steps) <= int(
+                self.eval_steps):
+            raise ValueError(f"progress_steps: expected None or 1..eval_steps "
+                             f"({self.eval_steps}), got {self.progress_steps}")
+
+    def ego_key(self, worst_safe: float, mean_safe: float, worst_reached: float,
+                mean_reached: float) -> tuple:
+        """Sort key of an ego under ``ego_rule`` (larger is better)."""
+        if self.ego_rule == "safe":
+            return (worst_safe, mean_safe)
+        if 1.0 - worst_safe <= self.max_failure + 1e-12:
+            return (1, worst_reached, mean_reached, worst_safe)
+        return (0, worst_safe, mean_safe, worst_reached)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -248,7 +275,7 @@ def _phases(pre_ego: int, pre_opp: int, joint: int, *, per_round: int, updates: 
 
 def preset(scenario: str, game: str = "deception", budget: str = "full", *,
            seed: int = 0, mode: str | None = None,
-           floor_anchor_only: bool = False) -> TrainConfig:
+           floor_anchor_only: bool = False, selection: str | None = None) -> TrainConfig:
     """The configuration of a bundled checkpoint (``budget="full"``) or of a smoke test.
 
     crossing-18d / full: the authors' phases scaled to this CPU (see docs/isaacs.md for the
@@ -300,6 +327,11 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
             cfg, phases=small, num_envs=8, replay_capacity=10_000,
             leaderboard=LeaderboardConfig(check_every_rounds=5, eval_states=16, eval_steps=20,
                                           keep_opponents=3, keep_egos=3))
+    if selection is not None:
+        lb = cfg.leaderboard
+        progress = min(100, lb.eval_steps) if scenario == "crossing-18d" else None
+        cfg = dataclasses.replace(cfg, leaderboard=dataclasses.replace(
+            lb, ego_rule=selection, progress_steps=progress if selection != "safe" else None))
     return cfg
 
 

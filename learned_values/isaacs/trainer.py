@@ -59,10 +59,13 @@ Leaderboard (joint phase, every ``check_every_rounds`` rounds, on fixed evaluati
 once per run): the deterministic current ego is rolled out against the zero opponent, every stored
 opponent and the current one, all in one batch. Opponents are scored by the current ego's safe rate
 against them (lower is stronger); the current opponent replaces the weakest stored one when it is
-stronger (or the board is not full). Egos are scored by their worst-case safe rate; the best
-``keep_egos`` are kept with the critic of their time. At the end every stored ego plays every
-stored opponent; the bundled opponent is the one with the lowest mean safe rate, the bundled ego
-the one with the best worst-case (then mean) safe rate (the authors shipped the last iterate).
+stronger (or the board is not full). Egos are ranked by ``LeaderboardConfig.ego_rule``: "safe",
+their worst-case (then mean) safe rate, or "safe-progress", the egos whose worst-case failure
+rate is at most ``max_failure`` first, by how often they reach the target in time (a time-out is
+safe, so "safe" alone prefers an ego that stops); the best ``keep_egos`` are kept with the critic
+of their time. At the end every stored ego plays every stored opponent; the bundled opponent is
+the one with the lowest mean safe rate, the bundled ego the best under the same rule (the authors
+shipped the last iterate).
 
 Subnormal floats: ``Trainer.run`` trains with ``torch.set_flush_denormal(True)`` (and restores the
 caller's setting). Adam's second moments of weights whose gradient is zero (dead ReLU units)
@@ -91,7 +94,7 @@ from .checkpoint import save_artifact
 from .config import PhaseConfig, TrainConfig, config_from_dict, config_to_dict
 from .networks import GaussianActor, Normalizer, TwinCritic
 from .replay import Batch, ReplayBuffer
-from .vec_env import VecEnv, evaluate_matchups, observation_names, observe, sample_starts
+from .vec_env import VecEnv, evaluate_outcomes, observation_names, observe, sample_starts
 
 __all__ = ["Learner", "Trainer", "TrainResult", "normalizer_from_starts"]
 
@@ -474,12 +477,14 @@ class Trainer:
         ego_fn = _torch_policy(lrn.ego)
         stored = [self._opponent_fn(o["state"]) for o in board.opponents]
         opponents = [None, *stored, _torch_policy(lrn.opponent)]
-        safe = evaluate_matchups(self.scenario, self.cfg.game, ego_fn, opponents,
-                                 self.eval_starts, lb.eval_steps)
+        safe, reached = evaluate_outcomes(self.scenario, self.cfg.game, ego_fn, opponents,
+                                          self.eval_starts, lb.eval_steps,
+                                          progress_steps=lb.progress_steps)
         zero_rate, stored_rates, current_rate = safe[0], safe[1:-1], safe[-1]
         worst = float(safe.min())
         result = {"safe_vs_zero": float(zero_rate), "safe_vs_current": float(current_rate),
-                  "safe_worst": worst, "safe_mean": float(safe.mean())}
+                  "safe_worst": worst, "safe_mean": float(safe.mean()),
+                  "reached_worst": float(reached.min()), "reached_mean": float(reached.mean())}
         if phase.kind != "joint":
             return result
         for entry, rate in zip(board.opponents, stored_rates, strict=True):
@@ -496,16 +501,24 @@ class Trainer:
         board.egos.append({"id": board.next_id, "step": self.env_steps,
                            "ego": _snapshot(lrn.ego), "critic": _snapshot(lrn.critic),
                            "opponent": _snapshot(lrn.opponent), "worst": worst,
-                           "mean": float(safe.mean())})
+                           "mean": float(safe.mean()), "reached_worst": float(reached.min()),
+                           "reached_mean": float(reached.mean())})
         board.next_id += 1
-        board.egos.sort(key=lambda e: (e["worst"], e["mean"], e["step"]), reverse=True)
+        board.egos.sort(key=lambda e: (*self._ego_key(e), e["step"]), reverse=True)
         del board.egos[lb.keep_egos:]
         strongest = min(board.opponents, key=lambda o: o["safe_rate"])
         self.collector.load_state_dict(strongest["state"])
         result["strongest_opponent_safe"] = strongest["safe_rate"]
         result["board_best_ego_worst"] = board.egos[0]["worst"]
-        board.history.append({"env_steps": self.env_steps, "safe": safe.tolist()})
+        board.history.append({"env_steps": self.env_steps, "safe": safe.tolist(),
+                              "reached": reached.tolist()})
         return result
+
+    def _ego_key(self, entry: dict) -> tuple:
+        # entries stored by a run before the progress fields read as never reaching the target
+        return self.cfg.leaderboard.ego_key(entry["worst"], entry["mean"],
+                                            entry.get("reached_worst", 0.0),
+                                            entry.get("reached_mean", 0.0))
 
     def _select(self) -> dict:
         """Every stored ego (and the current one) against every stored opponent (and the
@@ -517,24 +530,33 @@ class Trainer:
         opps = list(board.opponents) + [{"id": -1, "step": self.env_steps,
                                          "state": _snapshot(lrn.opponent)}]
         opp_fns = [None] + [self._opponent_fn(o["state"]) for o in opps]
-        matrix = []
+        matrix, reach = [], []
         for e in egos:
             actor = copy.deepcopy(lrn.ego)
             actor.load_state_dict(e["ego"])
-            matrix.append(evaluate_matchups(self.scenario, self.cfg.game, _torch_policy(actor),
-                                            opp_fns, self.eval_starts, lb.eval_steps))
-        matrix = np.array(matrix)  # (egos, 1 + opponents)
+            safe, reached = evaluate_outcomes(self.scenario, self.cfg.game, _torch_policy(actor),
+                                              opp_fns, self.eval_starts, lb.eval_steps,
+                                              progress_steps=lb.progress_steps)
+            matrix.append(safe)
+            reach.append(reached)
+        matrix, reach = np.array(matrix), np.array(reach)  # (egos, 1 + opponents)
         strongest = int(np.argmin(matrix[:, 1:].mean(axis=0)))
         worst, mean = matrix.min(axis=1), matrix.mean(axis=1)
-        best = int(np.lexsort((mean, worst))[-1])
+        r_worst, r_mean = reach.min(axis=1), reach.mean(axis=1)
+        keys = [lb.ego_key(float(worst[i]), float(mean[i]), float(r_worst[i]), float(r_mean[i]))
+                for i in range(len(egos))]
+        best = max(range(len(egos)), key=lambda i: (keys[i], i))  # ties: the latest, as before
         chosen = egos[best]
         lrn.ego.load_state_dict(chosen["ego"])
         lrn.critic.load_state_dict(chosen["critic"])
         lrn.opponent.load_state_dict(opps[strongest]["state"])
         return {"ego_step": int(chosen["step"]), "ego_worst_safe": float(worst[best]),
-                "ego_mean_safe": float(mean[best]), "opponent_step": int(opps[strongest]["step"]),
+                "ego_mean_safe": float(mean[best]), "ego_worst_reached": float(r_worst[best]),
+                "ego_mean_reached": float(r_mean[best]), "ego_rule": lb.ego_rule,
+                "opponent_step": int(opps[strongest]["step"]),
                 "opponent_mean_safe": float(matrix[:, 1 + strongest].mean()),
-                "matrix": matrix.tolist(), "ego_steps": [int(e["step"]) for e in egos],
+                "matrix": matrix.tolist(), "reached_matrix": reach.tolist(),
+                "ego_steps": [int(e["step"]) for e in egos],
                 "opponent_steps": [0] + [int(o["step"]) for o in opps]}
 
     # --- resume --------------------------------------------------------------------------------

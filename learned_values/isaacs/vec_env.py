@@ -27,7 +27,7 @@ from games.scenario import Scenario
 from .config import GameConfig
 
 __all__ = ["observe", "observation_names", "sample_starts", "VecEnv", "StepResult",
-           "evaluate_matchups"]
+           "evaluate_matchups", "evaluate_outcomes"]
 
 
 def observe(scenario: Scenario, game: GameConfig | str, z: JointState) -> np.ndarray:
@@ -160,13 +160,29 @@ def evaluate_matchups(scenario: Scenario, game: GameConfig, ego, opponents, star
     All K x N rollouts run in one batch (the ego network sees K*N rows per step). A rollout is safe
     when it does not fail within ``steps`` (reaching the target ends it as safe).
     """
+    safe, _ = evaluate_outcomes(scenario, game, ego, opponents, starts, steps,
+                                opponent_game=opponent_game)
+    return safe
+
+
+def evaluate_outcomes(scenario: Scenario, game: GameConfig, ego, opponents, starts: JointState,
+                      steps: int, *, progress_steps: int | None = None,
+                      opponent_game: GameConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(safe, reached)``: rates ``(K,)`` as in ``evaluate_matchups``, and the rate of rollouts
+    that reach the target (``l >= 0``) without failing within ``progress_steps`` steps (default
+    ``steps``; ``progress_steps <= steps``)."""
     k, n = len(opponents), starts.physical.shape[0]
+    progress_steps = int(steps if progress_steps is None else progress_steps)
+    if not 1 <= progress_steps <= int(steps):
+        raise ValueError(f"progress_steps: expected 1 <= progress_steps <= steps ({steps}), got "
+                         f"{progress_steps}")
     z = JointState(np.tile(starts.physical, (k, 1)), np.tile(starts.belief, (k, 1)))
     alive = np.ones(k * n, bool)
     failed = np.zeros(k * n, bool)
+    reached = np.zeros(k * n, bool)
     opp_dim = scenario.dynamics.opponent.control_dim
     sc = scenario
-    for _ in range(int(steps)):
+    for t in range(int(steps)):
         obs = observe(sc, game, z)
         u_e = ego(obs)
         u_o = np.zeros((k * n, opp_dim))
@@ -180,8 +196,11 @@ def evaluate_matchups(scenario: Scenario, game: GameConfig, ego, opponents, star
         z_next.belief[frozen] = z.belief[frozen]
         g = sc.margins.failure(z_next.physical)
         failed |= alive & (g < 0)
-        alive &= ~failed & ~(sc.margins.target(z_next.physical) >= 0)
+        arrived = alive & ~failed & (sc.margins.target(z_next.physical) >= 0)
+        if t < progress_steps:
+            reached |= arrived
+        alive &= ~failed & ~arrived
         z = z_next
         if not alive.any():
             break
-    return 1.0 - failed.reshape(k, n).mean(axis=1)
+    return (1.0 - failed.reshape(k, n).mean(axis=1), reached.reshape(k, n).mean(axis=1))

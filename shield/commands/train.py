@@ -35,6 +35,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--floor-anchor-only", action="store_true",
                         help="reach-avoid: the target floor only in the discount's anchor term "
                              "(future collisions stay below safe stops; docs/isaacs.md)")
+    parser.add_argument("--selection", default=None, choices=("safe", "safe-progress"),
+                        help="how the leaderboard ranks egos (default safe: worst-case safe "
+                             "rate, a time-out counting as safe; safe-progress: egos within the "
+                             "failure tolerance first, by how often they reach the target in "
+                             "time; docs/isaacs.md)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--optimizer", default="fused", choices=("fused", "foreach"),
                         help="AdamW kernel (default fused; foreach: what runs recorded before "
@@ -70,7 +75,7 @@ def run(args) -> int:
             raise ValueError("--check-only: expected --check-grid with it, got none")
         return _check_grid(scenario, out / "model.safetensors", out)
     cfg = preset(args.scenario, args.game, args.budget, seed=args.seed, mode=args.mode,
-                 floor_anchor_only=args.floor_anchor_only)
+                 floor_anchor_only=args.floor_anchor_only, selection=args.selection)
     cfg = dataclasses.replace(cfg, torch_threads=args.threads,
                               sac=dataclasses.replace(cfg.sac, optimizer=args.optimizer))
     if args.snapshot is not None:
@@ -98,7 +103,10 @@ def run(args) -> int:
                "critic_steps_per_s": round(result.critic_steps / max(result.wall_time_s, 1e-9), 1),
                "ego_worst_safe": result.selection["ego_worst_safe"],
                "ego_mean_safe": result.selection["ego_mean_safe"],
-               "opponent_mean_safe": result.selection["opponent_mean_safe"]}
+               "opponent_mean_safe": result.selection["opponent_mean_safe"],
+               "ego_rule": result.selection["ego_rule"],
+               "ego_worst_reached": result.selection["ego_worst_reached"],
+               "ego_mean_reached": result.selection["ego_mean_reached"]}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
     if args.bundle:
