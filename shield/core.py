@@ -5,7 +5,10 @@
 1. Rows whose state is not finite or whose belief is off the simplex get the default control
    (``BAD_STATE``): nothing the shield relies on can be trusted there.
 2. The fallback control ``u_fb = fallback.control(z)`` is computed (a failure, a non-finite or an
-   out-of-box fallback gives the default control, ``FALLBACK_ERROR``).
+   out-of-box fallback gives the default control, ``FALLBACK_ERROR``, even where the monitor
+   would certify ``u_nom``: a certificate promises that the fallback can take over). Switch mode
+   without a latch computes the fallback only for the rows the monitor does not certify, so
+   there a broken fallback shows only where it is needed.
 3. A nominal control that is not finite or lies outside the ego box is not used
    (``BAD_NOMINAL``: the fallback is applied).
 4. The monitor checks ``u_nom``. Certified rows pass ``u_nom`` unchanged (``CERTIFIED``), unless a
@@ -37,7 +40,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -103,6 +106,36 @@ class ShieldConfig:
             raise ValueError(f"blend_offset: expected >= 0, got {self.blend_offset}")
         if not 0 < self.gradient_step < 1:
             raise ValueError(f"gradient_step: expected in (0, 1), got {self.gradient_step}")
+        if self.terminal_margin is not None and not np.isfinite(self.terminal_margin):
+            raise ValueError(f"terminal_margin: expected a finite number or None, got "
+                             f"{self.terminal_margin}")
+        if self.default_control is not None:
+            default = np.asarray(self.default_control, dtype=np.float64)
+            if default.ndim != 1 or not np.all(np.isfinite(default)):
+                raise ValueError(f"default_control: expected a finite 1-D sequence, got "
+                                 f"{self.default_control!r}")
+
+    def to_dict(self) -> dict:
+        """JSON-ready (tuples become lists); ``ShieldConfig.from_dict`` inverts it."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    @classmethod
+    def from_dict(cls, data) -> ShieldConfig:
+        """A validated configuration from ``to_dict``'s output (missing keys: the defaults;
+        unknown keys are refused)."""
+        if not isinstance(data, dict):
+            raise ValueError(f"shield configuration: expected a mapping, got {type(data).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"shield configuration: unknown keys {unknown}; expected some of "
+                             f"{sorted(names)}")
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -135,7 +168,7 @@ class Shield:
 
     def __init__(self, scenario: Scenario, *, fallback: FallbackPolicy,
                  value_function: ValueFunction | None = None, adversary: Adversary | None = None,
-                 config: ShieldConfig | None = None, **overrides):
+                 config: ShieldConfig | None = None, origin: dict | None = None, **overrides):
         if config is None:
             config = ShieldConfig(**overrides)
         elif overrides:
@@ -143,6 +176,8 @@ class Shield:
 
             config = replace(config, **overrides)
         self.scenario, self.config = scenario, config
+        # where the configuration came from (a value source's calibration, overrides), for records
+        self.origin = dict(origin or {})
         self.fallback, self.value_function, self.adversary = fallback, value_function, adversary
         ego = scenario.dynamics.ego
         self._lo, self._hi = ego.control_lower, ego.control_upper
@@ -166,6 +201,10 @@ class Shield:
             if default.shape != (ego.control_dim,):
                 raise ValueError(f"default_control: expected {ego.control_dim} values, got "
                                  f"{default.shape}")
+            if np.any(default < self._lo) or np.any(default > self._hi):
+                raise ValueError(f"default_control: expected a control inside the ego box "
+                                 f"[{self._lo.tolist()}, {self._hi.tolist()}], got "
+                                 f"{default.tolist()}")
         self._default = np.clip(default, self._lo, self._hi)
         self._default.setflags(write=False)
         self._engaged = np.zeros(0, dtype=bool)
@@ -201,6 +240,10 @@ class Shield:
         self._shapes = ((self._n,), (self._nb,), (self._m,))
         self._switch, self._margin = cfg.mode == "switch", float(cfg.margin)
         return program.arrays
+
+    def describe(self) -> dict:
+        """JSON-ready record of this shield: its configuration and where it came from."""
+        return {"config": self.config.to_dict(), **self.origin}
 
     @property
     def compiled(self) -> bool:
@@ -435,7 +478,9 @@ class Shield:
             return
         nominal_value[rows[check]] = result.value
         certified = result.certified
-        passed = check[certified]
+        # a certificate promises that the fallback can take over next step: with a broken
+        # fallback the row keeps FALLBACK_ERROR and the default control
+        passed = check[certified & fb_ok[check]]
         control[rows[passed]] = nom[passed]
         reason[rows[passed]] = int(Reason.CERTIFIED)
         nonfinite = check[~certified & ~result.finite]

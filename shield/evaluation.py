@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -28,9 +28,11 @@ from games.joint import JointState
 from games.scenario import Scenario
 from games.simulate import EgoPolicy, Opponent, SimulationResult, concatenate_results, simulate
 
+from . import registry
 from .registry import make_ego, make_opponent
 
-__all__ = ["ComparisonRow", "summarize", "compare", "format_table"]
+__all__ = ["ComparisonRow", "summarize", "compare", "format_table", "library_info",
+           "wilson_interval"]
 
 
 @dataclass(frozen=True)
@@ -52,11 +54,31 @@ class ComparisonRow:
     ego_time_s: float
     planner_time_s: float = math.nan
     shield_time_s: float = math.nan
+    # what produced the row: the shield that ran (``Shield.describe()``: configuration, where it
+    # came from, the value source's artefacts and calibration; None when unshielded), the trained
+    # files the ego and the opponent loaded, and the library (version, git commit)
+    failure_ci95: tuple[float, float] = (math.nan, math.nan)  # Wilson 95 % interval
+    incompletion_ci95: tuple[float, float] = (math.nan, math.nan)
+    shield_record: dict | None = None
+    artifacts: dict = field(default_factory=dict)
+    library: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         """JSON-ready: NaN becomes None."""
         out = asdict(self)
         return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054
+                    ) -> tuple[float, float]:
+    """The Wilson score interval (default 95 %) of a binomial rate ``successes / trials``."""
+    k, n = int(successes), int(trials)
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"expected 0 <= successes <= trials and trials >= 1, got {k}, {n}")
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: str, seed: int,
@@ -68,6 +90,8 @@ def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: st
         scenario=scenario, ego=ego, opponent=opponent, trials=n, seed=seed,
         distribution=distribution,
         failure_rate=float(result.failed.mean()),
+        failure_ci95=wilson_interval(int(result.failed.sum()), n),
+        incompletion_ci95=wilson_interval(int(n - result.completed.sum()), n),
         completion_rate=float(result.completed.mean()),
         timeout_rate=float(result.timed_out.mean()),
         incompletion_rate=float(1.0 - result.completed.mean()),
@@ -88,13 +112,55 @@ def _resolve(item, scenario: Scenario, make, **options):
     return str(name), policy
 
 
-def _ego_options(item, shield_config):
-    return {"shield_config": shield_config} if isinstance(item, str) and "+" in item else {}
+def _ego_options(item, shield):
+    """``shield``: ``(shield_config, shield_overrides)`` for shielded ego names."""
+    if not (isinstance(item, str) and "+" in item):
+        return {}
+    config, overrides = shield
+    return {"shield_config": config, "shield_overrides": overrides}
 
 
-def _run_chunk(scenario, ego_item, opp_item, seed, trials, initial, record, shield_config):
+def library_info() -> dict:
+    """This library's version and, in a git checkout, the commit (``+dirty`` with local
+    changes); recorded in every result row."""
+    import subprocess
+    from importlib.metadata import PackageNotFoundError, version
+    from pathlib import Path
+
+    try:
+        lib = version("deception-shield")
+    except PackageNotFoundError:
+        lib = "unknown"
+    root = Path(__file__).resolve().parent.parent
+    commit = None
+    try:
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
+                                "--untracked-files=no"], capture_output=True, text=True,
+                               timeout=5, check=True).stdout.strip()
+        commit = out + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass  # not a git checkout (an installed wheel): the version says what ran
+    return {"version": lib, "git_commit": commit}
+
+
+def _record(item, scenario, shield, kind: str, policy=None) -> tuple[dict | None, dict]:
+    """(shield description, artifacts) of an ego or opponent item, for its rows."""
+    if not isinstance(item, str):
+        guard = getattr(policy, "shield", None)
+        return (guard.describe() if hasattr(guard, "describe") else None), {}
+    described = None
+    if kind == "ego":
+        config, overrides = shield
+        described = registry.describe_shield(item, scenario, shield_config=config,
+                                             shield_overrides=overrides)
+    return described, registry.artifacts(kind, item, scenario)
+
+
+def _run_chunk(scenario, ego_item, opp_item, seed, trials, initial, record, shield):
     """One pair on one chunk of trials (runs in a worker process when workers > 1)."""
-    _, ego = _resolve(ego_item, scenario, make_ego, **_ego_options(ego_item, shield_config))
+    _, ego = _resolve(ego_item, scenario, make_ego, **_ego_options(ego_item, shield))
     _, opp = _resolve(opp_item, scenario, make_opponent)
     return simulate(scenario, ego, opp, seed=seed, trials=trials, initial=initial, record=record)
 
@@ -103,12 +169,15 @@ def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
             opponents: Sequence[str | tuple[str, Opponent]], *, trials: int, seed: int,
             distribution: str | None = None, progress: bool = True, record: bool = False,
             keep_results: bool = False, workers: int = 1, shield_config=None,
-            trial_ids=None, initial: JointState | None = None):
+            shield_overrides: dict | None = None, trial_ids=None,
+            initial: JointState | None = None):
     """Run every (ego, opponent) pair on the same ``trials`` seeded trials.
 
     ``egos`` / ``opponents`` are registry names or ``(name, policy)`` pairs (policy objects must
     be picklable when ``workers > 1``). An ego name ``"NOMINAL+VALUE"`` is the nominal shielded
-    by the value source VALUE with ``shield_config`` (a ``ShieldConfig``). ``workers > 1``
+    by the value source VALUE with the source's own shield configuration, or ``shield_config``
+    (a whole ``ShieldConfig``) in its place, and ``shield_overrides`` (``ShieldConfig`` fields)
+    on top; each row records the shield that ran. ``workers > 1``
     splits the trials over that many processes; since a trial depends only on (seed, trial
     index), the results equal those of a single process. ``trial_ids`` / ``initial`` give the
     trials explicitly (e.g. starts kept by a filter); ``trials`` must then equal their number.
@@ -132,21 +201,22 @@ def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
                          f"{trial_ids.shape[0]} ids and {initial.physical.shape[0]} states")
     pairs = [(e, o) for e in egos for o in opponents]
     keep = record or keep_results
+    shield = (shield_config, dict(shield_overrides or {}))
+    library = library_info()
     rows, results = [], {}
     if workers > 1:
-        runner = _ParallelRunner(int(workers), scenario, seed, trial_ids, initial, keep,
-                                 shield_config)
+        runner = _ParallelRunner(int(workers), scenario, seed, trial_ids, initial, keep, shield)
     bar = _progress(len(pairs) * (scenario.max_steps if workers == 1 else workers), progress)
     try:
         for ego_item, opp_item in pairs:
             ego_name = ego_item if isinstance(ego_item, str) else str(ego_item[0])
             opp_name = opp_item if isinstance(opp_item, str) else str(opp_item[0])
             bar.set_description(f"{ego_name} vs {opp_name}")
+            ego = opp = None
             if workers > 1:
                 result = runner.run(ego_item, opp_item, on_chunk=lambda: bar.update(1))
             else:
-                _, ego = _resolve(ego_item, scenario, make_ego,
-                                  **_ego_options(ego_item, shield_config))
+                _, ego = _resolve(ego_item, scenario, make_ego, **_ego_options(ego_item, shield))
                 _, opp = _resolve(opp_item, scenario, make_opponent)
                 seen = [0]
 
@@ -157,8 +227,12 @@ def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
                 result = simulate(scenario, ego, opp, seed=seed, trials=trial_ids,
                                   initial=initial, record=keep, on_step=tick)
                 bar.update(scenario.max_steps - seen[0])
-            rows.append(summarize(result, scenario=scenario.name, ego=ego_name,
-                                  opponent=opp_name, seed=seed, distribution=dist))
+            described, ego_files = _record(ego_item, scenario, shield, "ego", ego)
+            _, opp_files = _record(opp_item, scenario, shield, "opponent", opp)
+            row = summarize(result, scenario=scenario.name, ego=ego_name, opponent=opp_name,
+                            seed=seed, distribution=dist)
+            rows.append(replace(row, shield_record=described, artifacts={**ego_files, **opp_files},
+                                library=library))
             if keep_results:
                 results[(ego_name, opp_name)] = result
     finally:
@@ -171,18 +245,18 @@ def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
 class _ParallelRunner:
     """Splits the trials into contiguous chunks and runs each chunk in a spawned process."""
 
-    def __init__(self, workers, scenario, seed, trial_ids, initial, record, shield_config):
+    def __init__(self, workers, scenario, seed, trial_ids, initial, record, shield):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
         self._chunks = [c for c in np.array_split(np.arange(trial_ids.size), workers) if c.size]
-        self._args = (scenario, seed, trial_ids, initial, record, shield_config)
+        self._args = (scenario, seed, trial_ids, initial, record, shield)
 
     def run(self, ego_item, opp_item, on_chunk):
-        scenario, seed, trial_ids, initial, record, shield_config = self._args
+        scenario, seed, trial_ids, initial, record, shield = self._args
         futures = [self._pool.submit(_run_chunk, scenario, ego_item, opp_item, seed,
-                                     trial_ids[c], initial[c], record, shield_config)
+                                     trial_ids[c], initial[c], record, shield)
                    for c in self._chunks]
         parts = []
         for f in futures:

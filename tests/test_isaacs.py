@@ -612,15 +612,51 @@ def test_registry_names_on_scenarios_without_a_checkpoint(crossing5d):
         make_ego("deception-game", crossing5d)
 
 
-def test_table2_shield_configuration():
+@pytest.mark.parametrize("command", ["table2", "compare"])
+def test_shield_flags_are_explicit_overrides_of_the_sources_configuration(command):
+    """No flag: no override (the value source's own configuration runs); each flag given
+    overrides exactly its field; a negative terminal margin switches the terminal check off."""
     from shield.cli import build_parser
-    from shield.commands import table2
+    from shield.commands.compare import shield_overrides
 
-    args = build_parser().parse_args(["table2"])
-    cfg = table2.shield_config(args.terminal_margin)
-    assert (cfg.monitor, cfg.mode, cfg.horizon, cfg.terminal_margin) == ("rollout", "switch",
-                                                                        20, 0.2)
-    assert table2.shield_config(-1.0).terminal_margin is None
+    base = [command] + (["--scenario", "crossing-18d"] if command == "compare" else [])
+    assert shield_overrides(build_parser().parse_args(base)) == {}
+    args = build_parser().parse_args(base + ["--terminal-margin", "-1", "--horizon", "12"])
+    assert shield_overrides(args) == {"terminal_margin": None, "horizon": 12}
+
+
+def test_a_value_sources_shield_is_the_one_in_its_checkpoint(tiny_artifact, crossing18d,
+                                                             tmp_path):
+    """One name, one shield: the value source built from a checkpoint carries the configuration
+    stored in its metadata; overrides apply on top and are recorded; a checkpoint without one
+    gets the documented uncalibrated default, and says so."""
+    import shutil
+
+    from shield.core import ShieldConfig
+    from shield.plugins.learned import learned_value_source, uncalibrated_config
+
+    path, _ = tiny_artifact
+    plain = learned_value_source(LearnedGame(checkpoint.load_artifact(path, crossing18d),
+                                             crossing18d))
+    assert plain.shield_config == uncalibrated_config()
+    assert "uncalibrated" in plain.origin["calibration"]
+    calibrated = tmp_path / "calibrated.safetensors"
+    shutil.copyfile(path, calibrated)
+    cfg = ShieldConfig(monitor="rollout", horizon=7, terminal_margin=0.4)
+    checkpoint.write_shield_metadata(calibrated, {"config": cfg.to_dict(),
+                                                  "calibration": {"seed": 1}})
+    source = learned_value_source(LearnedGame(checkpoint.load_artifact(calibrated, crossing18d),
+                                              crossing18d))
+    assert source.shield_config == cfg
+    guard = source.shield(crossing18d)
+    record = guard.describe()
+    assert guard.config == cfg and record["config_from"] == "value source"
+    assert record["calibration"] == {"seed": 1}
+    (art,) = record["artifacts"].values()
+    assert art["sha256"] == checkpoint.content_hash(calibrated)
+    override = source.shield(crossing18d, horizon=3)
+    assert override.config.horizon == 3 and override.config.terminal_margin == 0.4
+    assert override.describe()["overrides"] == {"horizon": 3}
 
 
 def test_table2_subsets_and_layout():
@@ -726,3 +762,39 @@ def test_outcomes_count_arrivals_within_the_progress_limit_only(crossing18d):
         safe, reached = evaluate_outcomes(sc, game, ego, [None], starts, 200, progress_steps=k)
         assert safe[0] == pytest.approx(1.0 - fail.mean())
         assert reached[0] == pytest.approx(np.mean((first >= 0) & (first < k)))
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garble-header", "empty"])
+def test_a_truncated_or_corrupt_checkpoint_gives_the_librarys_error(tiny_artifact, crossing18d,
+                                                                     tmp_path, damage):
+    path, _ = tiny_artifact
+    data = path.read_bytes()
+    bad = tmp_path / f"{damage}.safetensors"
+    if damage == "truncate":
+        bad.write_bytes(data[: len(data) // 2])
+    elif damage == "garble-header":
+        bad.write_bytes(data[:8] + b"\xff" * 64 + data[72:])
+    else:
+        bad.write_bytes(b"")
+    with pytest.raises(ValueError, match="truncated or corrupt"):
+        checkpoint.load_artifact(bad, crossing18d)
+
+
+def test_shield_metadata_is_written_without_touching_the_tensors(tiny_artifact, crossing18d,
+                                                                  tmp_path):
+    import shutil
+
+    from safetensors.torch import load_file
+
+    path, _ = tiny_artifact
+    copy_path = tmp_path / "m.safetensors"
+    shutil.copyfile(path, copy_path)
+    record = {"config": {"monitor": "rollout", "horizon": 20}, "calibration": {"seed": 1}}
+    checkpoint.write_shield_metadata(copy_path, record)
+    assert checkpoint.read_metadata(copy_path)["shield"] == record
+    before, after = load_file(str(path)), load_file(str(copy_path))
+    assert before.keys() == after.keys()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert checkpoint.content_hash(copy_path) != checkpoint.content_hash(path)
+    with pytest.raises(ValueError, match="config"):
+        checkpoint.write_shield_metadata(copy_path, {"calibration": {}})

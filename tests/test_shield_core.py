@@ -293,3 +293,41 @@ def test_single_state_fast_path_agrees_with_the_batched_filter(nominal, c, a0, t
     d = shield.filter(JointState(x, b), u)
     assert reason.name == d.reasons()[0]
     assert np.array_equal(control, d.control)
+
+
+@pytest.mark.parametrize("default, match", [
+    ((np.nan, 0.0), "finite"), ((np.inf, 0.0), "finite"), ((-7.0, 0.0), "inside the ego box"),
+    ((0.0, 0.0, 0.0), "2 values")])
+def test_a_bad_default_control_is_refused(default, match):
+    with pytest.raises(ValueError, match=match):
+        _shield(LinearQ(), default_control=default)
+
+
+def test_a_certified_nominal_with_a_broken_fallback_says_fallback_error():
+    """Blend (and latch) compute the fallback for every row; where it raises, the certificate
+    is void (it promises a fallback) and the row gets the default control, FALLBACK_ERROR."""
+    z = _states(3)
+    for kw in ({"mode": "blend"}, {"latch": True}):
+        shield = Shield(SC, fallback=Constant([-6.0, 0.0], fail=True),
+                        value_function=LinearQ(c=1.0), **kw)
+        d = shield.filter(z, np.tile([1.0, 0.0], (3, 1)))
+        assert d.reasons() == ["FALLBACK_ERROR"] * 3
+        np.testing.assert_array_equal(d.control, np.tile(BRAKE, (3, 1)))
+        np.testing.assert_allclose(d.nominal_value, 1.1)  # the monitor's value is still reported
+
+
+def test_shield_config_round_trips_through_a_dict_and_refuses_unknown_keys():
+    import json
+
+    from shield.core import ShieldConfig
+
+    cfg = ShieldConfig(mode="blend", monitor="rollout", horizon=12, terminal_margin=0.3,
+                       blend_weights=(1.0, 2.0), default_control=(-6.0, 0.0))
+    again = ShieldConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert again == cfg
+    with pytest.raises(ValueError, match="unknown keys"):
+        ShieldConfig.from_dict({"mode": "switch", "margn": 0.1})
+    with pytest.raises(ValueError, match="monitor"):
+        ShieldConfig.from_dict({"monitor": "vibes"})
+    with pytest.raises(ValueError, match="terminal_margin"):
+        ShieldConfig(terminal_margin=float("nan"))

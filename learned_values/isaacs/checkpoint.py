@@ -8,7 +8,9 @@ normalisation buffers included) and, in the safetensors header, ``format`` and `
   (epsilon per hypothesis family), ``belief_names``;
 * ``config`` (the whole ``TrainConfig``), ``seed``, ``steps`` (environment steps, critic, ego and
   opponent updates), ``versions`` (python, numpy, torch, safetensors, this library) and optional
-  ``extra`` (leaderboard selection, wall time).
+  ``extra`` (leaderboard selection, wall time);
+* optional ``shield``: the shield configuration of this value source and the calibration that
+  chose it (``write_shield_metadata``, ``dgshield calibrate-shield``).
 
 ``load_artifact(path, scenario)`` rebuilds the networks and refuses a file whose format, scenario,
 observation layout, action boxes or thresholds differ from the scenario it is loaded for, with a
@@ -39,7 +41,8 @@ from .networks import (
 )
 from .vec_env import observation_names
 
-__all__ = ["FORMAT", "Artifact", "save_artifact", "load_artifact", "expected_metadata"]
+__all__ = ["FORMAT", "Artifact", "save_artifact", "load_artifact", "expected_metadata",
+           "read_metadata", "content_hash", "write_shield_metadata"]
 
 FORMAT = "deception-shield/isaacs-v1"
 
@@ -92,6 +95,27 @@ def save_artifact(path, scenario: Scenario, cfg: TrainConfig, ego: GaussianActor
     return path
 
 
+def write_shield_metadata(path, shield: dict) -> Path:
+    """Store ``shield`` (``{"config": ShieldConfig.to_dict(), "calibration": {...}}``, written
+    by ``dgshield calibrate-shield``) in the checkpoint's metadata; the tensors are unchanged. The
+    file is replaced atomically."""
+    from safetensors.torch import load_file, save_file
+
+    path = Path(path)
+    meta = read_metadata(path)
+    if not isinstance(shield, dict) or "config" not in shield:
+        raise ValueError(f"shield metadata: expected a mapping with a 'config', got {shield!r}")
+    meta["shield"] = shield
+    try:
+        tensors = load_file(str(path))
+    except Exception as err:  # noqa: BLE001 - safetensors raises its own error types
+        raise _unreadable(path, err) from None
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    save_file(tensors, str(tmp), metadata={"format": FORMAT, "metadata": json.dumps(meta)})
+    tmp.replace(path)
+    return path
+
+
 @dataclass(frozen=True)
 class Artifact:
     """A loaded checkpoint: metadata, torch modules and their numpy twins."""
@@ -111,14 +135,43 @@ class Artifact:
         return self.metadata["game"]
 
 
+def _unreadable(path, err) -> ValueError:
+    return ValueError(f"{path}: expected a complete {FORMAT!r} safetensors checkpoint, got a "
+                      f"file that cannot be read ({type(err).__name__}: {err}); it may be "
+                      f"truncated or corrupt: regenerate it with its training command")
+
+
 def read_metadata(path) -> dict:
     from safetensors import safe_open
 
-    with safe_open(str(path), framework="pt") as fh:
-        header = fh.metadata() or {}
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            header = fh.metadata() or {}
+    except FileNotFoundError:
+        raise
+    except Exception as err:  # noqa: BLE001 - safetensors raises its own error types
+        raise _unreadable(path, err) from None
     if header.get("format") != FORMAT:
         raise ValueError(f"{path}: expected format {FORMAT!r}, got {header.get('format')!r}")
-    return json.loads(header["metadata"])
+    try:
+        meta = json.loads(header["metadata"])
+    except (KeyError, json.JSONDecodeError) as err:
+        raise _unreadable(path, err) from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: expected the metadata to be a JSON object, got "
+                         f"{type(meta).__name__}")
+    return meta
+
+
+def content_hash(path) -> str:
+    """SHA-256 of the file's bytes (what a result row records about the checkpoint it used)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _check(meta: dict, expected: dict, path) -> None:
@@ -140,7 +193,10 @@ def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artif
     want_game = meta.get("game") if game is None else game
     _check(meta, expected_metadata(scenario, want_game), path)
     cfg = config_from_dict(meta["config"])
-    tensors = load_file(str(path))
+    try:
+        tensors = load_file(str(path))
+    except Exception as err:  # noqa: BLE001 - safetensors raises its own error types
+        raise _unreadable(path, err) from None
     parts = {p: {k[len(p) + 1:]: v for k, v in tensors.items() if k.startswith(p + ".")}
              for p in ("ego", "opponent", "critic")}
     obs_dim = len(meta["observation_names"])

@@ -127,10 +127,27 @@ class LearnedGame:
         self._opp_box = (opp.control_lower, opp.control_upper)
         self._belief_index = np.array(scenario.observation_belief_index, dtype=np.int64)
         self._opp_memo = None
+        self._provenance = None
 
     @property
     def metadata(self) -> dict:
         return self.artifact.metadata
+
+    @property
+    def shield_record(self) -> dict | None:
+        """The checkpoint's calibrated shield configuration and its calibration record
+        (``{"config": ..., "calibration": ...}``, see ``checkpoint.write_shield_metadata``), or
+        None for a checkpoint that was never calibrated."""
+        return self.metadata.get("shield")
+
+    def provenance(self) -> dict:
+        """``{"path", "sha256"}`` of the checkpoint file (hashed once)."""
+        if self._provenance is None:
+            from .checkpoint import content_hash
+
+            path = self.artifact.path
+            self._provenance = {"path": str(path), "sha256": content_hash(path)}
+        return dict(self._provenance)
 
     def observation(self, z: JointState) -> np.ndarray:
         return observe(self.scenario, self.game, z)

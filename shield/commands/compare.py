@@ -25,7 +25,10 @@ def add_arguments(parser) -> None:
     kinds = describe()
     parser.add_argument("--scenario", required=True, help="scenario name (see dgshield scenarios)")
     parser.add_argument("--ego", default="lane-keep",
-                        help="comma-separated ego policies: " + ", ".join(kinds["ego"]))
+                        help="comma-separated ego policies: " + ", ".join(kinds["ego"])
+                        + "; or NOMINAL+VALUE, the nominal shielded by a value source ("
+                        + ", ".join(kinds["value"]) + ") with the source's calibrated "
+                        "shield, e.g. mpc+deception-game")
     parser.add_argument("--opponent", default="noisily-rational",
                         help="comma-separated opponents: " + ", ".join(kinds["opponent"]))
     parser.add_argument("--trials", type=int, default=1000, help="number of trials (default 1000)")
@@ -39,26 +42,47 @@ def add_arguments(parser) -> None:
                         help="write a snapshot and a belief figure of trial 0 of each pair")
     parser.add_argument("--shield", default="none",
                         help="value source shielding every ego (none = unshielded); the row's ego "
-                        "is then EGO+SHIELD. Sources: " + (", ".join(kinds["value"]) or "none yet"))
-    parser.add_argument("--shield-mode", choices=("switch", "blend"), default="switch")
-    parser.add_argument("--monitor", choices=("value", "rollout"), default="value")
-    parser.add_argument("--margin", type=float, default=0.0,
-                        help="value-monitor margin (certify when Q >= margin; default 0)")
-    parser.add_argument("--horizon", type=int, default=20,
-                        help="rollout-monitor horizon in steps (default 20)")
+                        "is then EGO+SHIELD, with the source's own calibrated shield "
+                        "configuration unless the flags below override it. Sources: "
+                        + (", ".join(kinds["value"]) or "none yet"))
+    parser.add_argument("--shield-mode", choices=("switch", "blend"), default=None,
+                        help="override the source's mode")
+    parser.add_argument("--monitor", choices=("value", "rollout"), default=None,
+                        help="override the source's monitor")
+    parser.add_argument("--margin", type=float, default=None,
+                        help="override the value-monitor margin (certify when Q >= margin)")
+    parser.add_argument("--horizon", type=int, default=None,
+                        help="override the rollout-monitor horizon in steps")
+    parser.add_argument("--terminal-margin", type=float, default=None,
+                        help="override the rollout's final value check (negative: none)")
     parser.add_argument("--workers", type=int, default=1,
                         help="processes to split the trials over (default 1; same results)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def shield_overrides(args) -> dict:
+    """The ``ShieldConfig`` fields the shield flags set explicitly (unset flags: the value
+    source's own configuration)."""
+    out = {}
+    for flag, key in (("shield_mode", "mode"), ("monitor", "monitor"), ("margin", "margin"),
+                      ("horizon", "horizon")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            out[key] = value
+    terminal = getattr(args, "terminal_margin", None)
+    if terminal is not None:
+        out["terminal_margin"] = None if terminal < 0 else float(terminal)
+    return out
+
+
 def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None,
                    json_path=None, plot_dir=None, progress=True, workers=1,
-                   shield_config=None):
+                   shield_config=None, shield_overrides=None):
     """Shared by ``compare`` and ``demo``: run, print the table, write JSON and figures."""
     rows, results = compare(scenario, egos, opponents, trials=trials, seed=seed,
                             distribution=distribution, progress=progress,
                             keep_results=plot_dir is not None, workers=workers,
-                            shield_config=shield_config)
+                            shield_config=shield_config, shield_overrides=shield_overrides)
     print(format_table(rows))
     if json_path:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
@@ -80,18 +104,13 @@ def run(args) -> int:
     if args.time_limit is not None:
         scenario = scenario.with_time_limit(args.time_limit)
     egos = _names(args.ego)
-    config = None
     if args.shield != "none":
-        from ..core import ShieldConfig
-
-        config = ShieldConfig(mode=args.shield_mode, monitor=args.monitor, margin=args.margin,
-                              horizon=args.horizon)
         egos = [f"{e}+{args.shield}" for e in egos]
     _, written = run_comparison(scenario, egos, _names(args.opponent),
                                 trials=args.trials, seed=args.seed,
                                 distribution=args.distribution, json_path=args.json,
                                 plot_dir=args.plot, progress=not args.no_progress,
-                                workers=args.workers, shield_config=config)
+                                workers=args.workers, shield_overrides=shield_overrides(args))
     if written:
         print(f"figures written to {args.plot}/ ({len(written)} files)")
     return 0

@@ -78,7 +78,6 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
     """Section 1 of the module docstring; ``([], [])`` when the exact values are missing."""
     from learned_values.grid_solve import load_or_solve
 
-    from ..core import ShieldConfig
     from ..evaluation import compare, format_table
     from ..plots import value_slice_figure, write_pair_figures
     from .table1 import draw_trials
@@ -105,8 +104,7 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
     opponents = ["belief-adversary", "noisily-rational"]
     rows, results = compare(scenario, egos, opponents, trials=len(ids), seed=args.seed,
                             progress=not args.no_progress, record=True, keep_results=True,
-                            shield_config=ShieldConfig(margin=0.2), trial_ids=ids,
-                            initial=initial)
+                            trial_ids=ids, initial=initial)
     print(format_table(rows))
     written = []
     for (ego, opp), result in results.items():
@@ -123,7 +121,7 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
         path = out / f"crossing-5d_value_slice_{opp}.png"
         fig.savefig(path, dpi=150, facecolor="white")
         written.append(path)
-    out_rows = [dict(r.as_dict(), part="shield", shield_margin=0.2) for r in rows]
+    out_rows = [dict(r.as_dict(), part="shield") for r in rows]
     return out_rows, written
 
 
@@ -131,7 +129,6 @@ def _learned_part(out: Path, args) -> tuple[list[dict], list[Path]]:
     """Section 2 of the module docstring."""
     from ..evaluation import compare, format_table
     from ..plots import write_pair_figures
-    from .table2 import shield_config
 
     scenario = make_scenario("crossing-18d")
     print("\n== crossing-18d: the MPC unshielded and shielded by the learned Deception Game value "
@@ -139,7 +136,7 @@ def _learned_part(out: Path, args) -> tuple[list[dict], list[Path]]:
     egos = ["mpc", "mpc+deception-game"]
     rows, results = compare(scenario, egos, ["belief-adversary"], trials=args.learned_trials,
                             seed=args.seed, distribution="demo", progress=not args.no_progress,
-                            record=True, keep_results=True, shield_config=shield_config(0.2))
+                            record=True, keep_results=True)
     print(format_table(rows))
     written = []
     for (ego, opp), result in results.items():

@@ -30,8 +30,8 @@ import numpy as np
 
 from games import scenario as make_scenario
 
-from ..core import ShieldConfig
 from ..evaluation import compare
+from .compare import shield_overrides
 
 NAME = "shield-table"
 HELP = "a planner unshielded vs shielded by each value (modes x monitors) on the same trials"
@@ -45,17 +45,34 @@ def _names(text: str) -> list[str]:
     return out
 
 
+def _sweep(text: str, allowed: tuple[str, ...], what: str) -> list[str | None]:
+    """``[None]`` for 'source' (the value source's own setting), else the listed names."""
+    if text.strip() == "source":
+        return [None]
+    names = _names(text)
+    bad = [n for n in names if n not in allowed]
+    if bad:
+        raise ValueError(f"--{what}: expected 'source' or a comma-separated subset of "
+                         f"{list(allowed)}, got {text!r}")
+    return names
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("--scenario", default="crossing-5d")
     parser.add_argument("--nominal", default="mpc", help="the nominal ego (default mpc)")
     parser.add_argument("--opponent", default="belief-adversary,noisily-rational")
     parser.add_argument("--shields", default="deception-game,map,contingency,robust")
-    parser.add_argument("--modes", default="switch,blend")
-    parser.add_argument("--monitors", default="value,rollout")
-    parser.add_argument("--margin", type=float, default=0.0)
-    parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument("--modes", default="source",
+                        help="comma-separated modes to sweep (switch, blend), or 'source' (the "
+                             "default): each value source's own calibrated configuration")
+    parser.add_argument("--monitors", default="source",
+                        help="comma-separated monitors to sweep (value, rollout), or 'source'")
+    parser.add_argument("--margin", type=float, default=None,
+                        help="override the sources' value-monitor margin")
+    parser.add_argument("--horizon", type=int, default=None,
+                        help="override the sources' rollout horizon")
     parser.add_argument("--terminal-margin", type=float, default=None,
-                        help="rollout monitor: also require V >= this at the end (default off)")
+                        help="override the rollout's final value check (negative: none)")
     parser.add_argument("--trials", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--accept-margin", type=float, default=0.02,
@@ -146,22 +163,27 @@ def run(args) -> int:
     print(header + "\n" + "-" * len(header))
     for r in rows:
         print(_fmt(r), flush=True)
+    fixed = shield_overrides(args)
     for value in _names(args.shields):
-        for mode in _names(args.modes):
-            for monitor in _names(args.monitors):
-                cfg = ShieldConfig(mode=mode, monitor=monitor, margin=args.margin,
-                                   horizon=args.horizon,
-                                   terminal_margin=args.terminal_margin if monitor == "rollout"
-                                   else None)
+        for mode in _sweep(args.modes, ("switch", "blend"), "modes"):
+            for monitor in _sweep(args.monitors, ("value", "rollout"), "monitors"):
+                overrides = dict(fixed)
+                if mode is not None:
+                    overrides["mode"] = mode
+                if monitor is not None:
+                    overrides["monitor"] = monitor
                 ego = f"{args.nominal}+{value}"
-                part, results = compare(scenario, [ego], opponents, shield_config=cfg, **common)
+                part, results = compare(scenario, [ego], opponents, shield_overrides=overrides,
+                                        **common)
                 for row in part:
                     out = row.as_dict()
+                    ran = row.shield_record["config"]
                     result = results[(ego, row.opponent)]
                     base = base_results[(args.nominal, row.opponent)]
                     ratio = _time_ratio(result, base)
-                    out.update(shield=value, mode=mode, monitor=monitor, margin=args.margin,
-                               horizon=args.horizon,
+                    out.update(shield=value, mode=ran["mode"], monitor=ran["monitor"],
+                               margin=ran["margin"], horizon=ran["horizon"],
+                               terminal_margin=ran["terminal_margin"],
                                time_vs_unshielded=None if math.isnan(ratio) else ratio)
                     out.update(_interventions_by_nominal_outcome(result, base))
                     rows.append(out)

@@ -2,11 +2,10 @@
 
 Ego policies (rows of the JSON, ``ego``): ``map``, ``contingency``, ``robust``, ``deception-game``
 (the learned ISAACS policies, as the paper), ``mpc`` (the MPC planner unshielded) and
-``mpc+deception-game`` (the MPC shielded by the learned Deception Game value; rollout monitor,
-20 steps, switch: the configuration that protected a nominal controller in the anchor
-measurements; the imagined game must also end with a learned value >= ``--terminal-margin``,
-default 0.2, measured in docs/isaacs.md: 17.5 % failures without the terminal check, 6.0 % at 0,
-1.0 % at 0.2, 0 % at 0.5, of 200 trials against the modelled adversary). Opponents
+``mpc+deception-game`` (the MPC shielded by the learned Deception Game value with the shield
+configuration stored in its checkpoint by ``dgshield calibrate-shield``: the same shield as
+``dgshield compare --ego mpc+deception-game``; ``--terminal-margin`` / ``--horizon`` /
+``--monitor`` override it explicitly, and every row records what ran). Opponents
 (``opponent``): ``belief-adversary`` (learned, projected onto the inferred bound: modelled),
 ``belief-adversary-unmodeled`` (the same, unprojected), ``physical-adversary`` (the learned
 non-belief adversary of the robust game) and ``noisily-rational``.
@@ -27,6 +26,7 @@ from games import scenario as make_scenario
 
 from ..evaluation import compare
 from ..registry import ego_names
+from .compare import shield_overrides
 
 NAME = "table2"
 HELP = "reproduce the paper's Table 2 on crossing-18d with the bundled learned policies"
@@ -57,9 +57,15 @@ def add_arguments(parser) -> None:
                         help="initial-state distribution (default demo, as facts 9.2)")
     parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    parser.add_argument("--terminal-margin", type=float, default=0.2,
-                        help="final learned value the shield's imagined game must reach "
-                             "(mpc+deception-game; default 0.2; negative: no terminal check)")
+    parser.add_argument("--terminal-margin", type=float, default=None,
+                        help="override the checkpoint's final value check of the rollout "
+                             "(mpc+deception-game; negative: none)")
+    parser.add_argument("--monitor", choices=("value", "rollout"), default=None,
+                        help="override the checkpoint's monitor")
+    parser.add_argument("--horizon", type=int, default=None,
+                        help="override the checkpoint's rollout horizon")
+    parser.add_argument("--margin", type=float, default=None,
+                        help="override the checkpoint's value-monitor margin")
     parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
                         help="evaluate this checkpoint in place of a bundled one, e.g. "
                              "crossing-18d/deception-game=runs/18d/model.safetensors "
@@ -96,15 +102,6 @@ def format_table2(rows, egos, opponents) -> str:
     return "\n".join(lines)
 
 
-def shield_config(terminal_margin: float):
-    """The ``mpc+deception-game`` shield: rollout monitor, 20 steps, switch, and the terminal
-    value check at ``terminal_margin`` (negative: none)."""
-    from ..core import ShieldConfig
-
-    terminal = None if terminal_margin < 0 else float(terminal_margin)
-    return ShieldConfig(mode="switch", monitor="rollout", horizon=20, terminal_margin=terminal)
-
-
 def use_checkpoints(entries: list[str]) -> dict:
     """Put the ``NAME=PATH`` entries into ``DGSHIELD_CHECKPOINTS`` (over any already there) after
     checking them; returns the overrides in force."""
@@ -133,13 +130,26 @@ def run(args) -> int:
         print(f"skipping {missing}: ego {sorted({e.split('+')[0] for e in missing})} is not "
               f"registered")
         egos = [e for e in egos if e not in missing]
-    config = shield_config(args.terminal_margin)
     rows, _ = compare(scenario, egos, opponents, trials=args.trials, seed=args.seed,
                       distribution=args.distribution, progress=not args.no_progress,
-                      workers=args.workers, shield_config=config)
+                      workers=args.workers, shield_overrides=shield_overrides(args))
+    for row in rows:
+        if row.shield_record is not None:
+            print(f"{row.ego}: shield {_short(row.shield_record)}")
+            break
     print(format_table2(rows, egos, opponents))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         with open(args.json, "w") as fh:
             json.dump([r.as_dict() for r in rows], fh, indent=2)
     return 0
+
+
+def _short(record: dict) -> str:
+    cfg = record["config"]
+    text = f"{cfg['mode']}, {cfg['monitor']} monitor"
+    if cfg["monitor"] == "rollout":
+        text += f", horizon {cfg['horizon']}, terminal margin {cfg['terminal_margin']}"
+    else:
+        text += f", margin {cfg['margin']}"
+    return f"{text} ({record.get('config_from')})"

@@ -72,12 +72,80 @@ register_opponent("targeted-adversary-unmodeled", _grid_adversary(True, False),
 
 
 # --- crossing-5d value sources for the shield: the exact grid values (shield.grid_sources).
+# Their calibrated shield configurations live next to the bundled checkpoints, one JSON file per
+# scenario (``dgshield calibrate-shield --scenario crossing-5d`` writes it), keyed by value name
+# and checked against the scenario's fingerprint.
+def grid_shield_path(scenario: Scenario):
+    from pathlib import Path
+
+    import learned_values
+
+    return Path(learned_values.__file__).resolve().parent / "data" / "grid" / (
+        f"{scenario.name}-shield.json")
+
+
+def read_grid_shield_records(scenario: Scenario) -> dict:
+    """``{value name: {"config", "calibration"}}`` stored for ``scenario`` ({} when none);
+    ValueError when the file was calibrated for other scenario parameters."""
+    import json
+
+    from learned_values.io import scenario_fingerprint
+
+    path = grid_shield_path(scenario)
+    if not path.exists():
+        return {}
+    data = json.loads(path.read_text())
+    want = json.loads(json.dumps(scenario_fingerprint(scenario)))
+    if data.get("scenario_fingerprint") != want:
+        raise ValueError(f"{path}: expected shield calibrations for the parameters of "
+                         f"{scenario.name!r}, got a file calibrated for other parameters "
+                         f"(re-run dgshield calibrate-shield --scenario {scenario.name})")
+    return dict(data.get("values", {}))
+
+
+def write_grid_shield_record(scenario: Scenario, value: str, record: dict):
+    import json
+
+    from learned_values.io import scenario_fingerprint
+
+    path = grid_shield_path(scenario)
+    records = read_grid_shield_records(scenario)
+    records[value] = record
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"scenario": scenario.name,
+                               "scenario_fingerprint": scenario_fingerprint(scenario),
+                               "values": records}, indent=2, sort_keys=True) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def uncalibrated_grid_config():
+    """The shield of a grid value without a stored calibration: value monitor, switch, margin
+    0.2 (the demo's configuration before calibration existed; docs/shield.md)."""
+    from ..core import ShieldConfig
+
+    return ShieldConfig(mode="switch", monitor="value", margin=0.2)
+
+
 def _grid_value_source(baseline: str):
     def factory(scenario, solution=None):
+        from ..core import ShieldConfig
         from ..grid_sources import GridValueSource
 
         source = GridValueSource(_grid_value_set(scenario, solution), baseline)
-        return ValueSource(value_function=source, fallback=source, adversary=source)
+        record = read_grid_shield_records(scenario).get(baseline)
+        origin = {"value_source": f"{scenario.name}/grid/{baseline}",
+                  "artifacts": {f"{scenario.name}/grid": {"path": str(solution or "default "
+                                                                  "cached solution")}}}
+        if record is None:
+            config = uncalibrated_grid_config()
+            origin["calibration"] = "uncalibrated default (dgshield calibrate-shield writes one)"
+        else:
+            config = ShieldConfig.from_dict(record["config"])
+            origin["calibration"] = record.get("calibration", {})
+        return ValueSource(value_function=source, fallback=source, adversary=source,
+                           shield_config=config, origin=origin)
     return factory
 
 

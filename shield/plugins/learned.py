@@ -22,6 +22,16 @@ def _isaacs_game(scenario: Scenario, game: str):
     return load(f"{scenario.name}/{game}")
 
 
+def _artifacts(*games: str):
+    def artifacts(scenario):
+        return {f"{scenario.name}/{g}": _isaacs_game(scenario, g).provenance() for g in games}
+    return artifacts
+
+
+_EGO_GAMES = {"map": ("deception",), "contingency": ("deception", "robust"),
+              "robust": ("robust",), "deception-game": ("deception",)}
+
+
 def _learned_ego(kind: str):
     def factory(scenario, **kw):
         from learned_values.isaacs.policies import ContingencyEgo, LearnedEgo
@@ -44,9 +54,36 @@ def _learned_opponent(game: str, projected: bool):
     return factory
 
 
+def uncalibrated_config():
+    """The shield of a checkpoint that carries no calibrated configuration (e.g. one trained by
+    a user and not yet passed through ``dgshield calibrate-shield``): the rollout monitor, 20
+    imagined steps, switch, terminal value check 0.2 (the configuration table2 used before
+    calibration existed; docs/shield.md). Rows record it as ``"uncalibrated default"``."""
+    from ..core import ShieldConfig
+
+    return ShieldConfig(mode="switch", monitor="rollout", horizon=20, terminal_margin=0.2)
+
+
+def learned_value_source(game) -> ValueSource:
+    """The value source of a loaded ``LearnedGame``: its critic, policy and adversary, and the
+    shield configuration stored in its checkpoint (else ``uncalibrated_config()``)."""
+    from ..core import ShieldConfig
+
+    record = game.shield_record
+    origin = {"value_source": f"{game.scenario.name}/{game.game}",
+              "artifacts": {f"{game.scenario.name}/{game.game}": game.provenance()}}
+    if record is None:
+        config = uncalibrated_config()
+        origin["calibration"] = "uncalibrated default (dgshield calibrate-shield writes one)"
+    else:
+        config = ShieldConfig.from_dict(record["config"])
+        origin["calibration"] = record.get("calibration", {})
+    return ValueSource(value_function=game, fallback=game, adversary=game,
+                       shield_config=config, origin=origin)
+
+
 def _learned_value_source(scenario, **kw):
-    dg = _isaacs_game(scenario, "deception")
-    return ValueSource(value_function=dg, fallback=dg, adversary=dg)
+    return learned_value_source(_isaacs_game(scenario, "deception"))
 
 
 for _name, _kind, _text in (
@@ -56,7 +93,7 @@ for _name, _kind, _text in (
         ("deception-game", "deception-game", "learned Deception Game policy"),
 ):
     register_for_scenarios("ego", _name, _ISAACS_SCENARIOS, _learned_ego(_kind),
-                          f"crossing-18d: {_text}")
+                          f"crossing-18d: {_text}", artifacts=_artifacts(*_EGO_GAMES[_kind]))
 for _name, _game, _proj, _text in (
         ("belief-adversary", "deception", True, "learned belief-space adversary, projected"),
         ("belief-adversary-unmodeled", "deception", False,
@@ -65,6 +102,7 @@ for _name, _game, _proj, _text in (
          "learned non-belief adversary on the physical state, projected"),
 ):
     register_for_scenarios("opponent", _name, _ISAACS_SCENARIOS, _learned_opponent(_game, _proj),
-                          f"crossing-18d: {_text}")
+                          f"crossing-18d: {_text}", artifacts=_artifacts(_game))
 register_for_scenarios("value source", "deception-game", _ISAACS_SCENARIOS, _learned_value_source,
-                      "crossing-18d: the learned Deception Game critic, policy and adversary")
+                      "crossing-18d: the learned Deception Game critic, policy and adversary",
+                      artifacts=_artifacts("deception"))
