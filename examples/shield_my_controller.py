@@ -6,9 +6,10 @@ import shield
 from planners import NoisilyRationalHuman
 
 scenario = games.scenario("crossing-18d")
-source = shield.make_value_source("deception-game", scenario)
-guard = shield.Shield(scenario, fallback=source.fallback, value_function=source.value_function,
-                      adversary=source.adversary, monitor="rollout", horizon=20)
+# the shield of the bundled value source, with the configuration calibrated for it (stored in its
+# checkpoint); pass ShieldConfig fields to override: shield.make_shield(..., shield_overrides={})
+guard = shield.make_shield("deception-game", scenario)
+print("shield:", guard.describe()["config"])
 
 def my_controller(x):  # full speed ahead, wheel straight
     return np.array([np.clip(20.0 - x[2], -6, 4), np.clip(-1.5 * x[4], -2.5, 2.5)])

@@ -7,8 +7,10 @@ import shield
 
 if __name__ == "__main__":  # the evaluation may spawn worker processes
     scenario = games.scenario("crossing-5d")
-    config = shield.ShieldConfig(mode="switch", monitor="rollout", horizon=20)
+    # "mpc+deception-game": the MPC shielded by the exact Deception Game value with that value
+    # source's calibrated shield configuration (each row records it)
     rows, _ = shield.compare(scenario, ["mpc", "mpc+deception-game"],
                              ["belief-adversary", "noisily-rational"], trials=200, seed=0,
-                             shield_config=config, workers=2)
+                             workers=2)
     print(shield.format_table(rows))
+    print("shield:", rows[-1].shield_record["config"])

@@ -48,6 +48,7 @@ from games.joint import JointState
 from games.scenario import Scenario
 
 from . import fast as _fast
+from .adversaries import AdversarySet, bound_adversaries
 from .monitors import MonitorResult, RolloutMonitor, ValueMonitor
 from .protocols import Adversary, FallbackPolicy, ValueFunction
 from .qp import PersistentOSQPBlend, QPStatus, closed_form_blend, qpsolvers_blend
@@ -56,6 +57,7 @@ from .reasons import Reason
 __all__ = ["Reason", "ShieldConfig", "ShieldDecision", "Shield"]
 
 _REASONS = tuple(Reason)  # by value: the codes returned by the compiled kernels
+ADVERSARY_SETS = ("source", "source+bound")
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,10 @@ class ShieldConfig:
     used when the value function has no ``q_value_and_gradient``; blend_offset: the blend aims
     this far inside the linearised condition (so that rounding does not fail the re-check);
     latch, min_hold_steps, release_hysteresis: see the module docstring; default_control: the
-    control used when nothing else can be trusted (None = full braking).
+    control used when nothing else can be trusted (None = full braking); adversaries: whom the
+    rollout monitor imagines, "source" (the value source's adversary) or "source+bound" (that
+    one and the bound strategies of ``shield.adversaries``, every one in the same batch; a row
+    is certified only when none of them breaks the imagined game).
     """
 
     mode: str = "switch"
@@ -89,8 +94,12 @@ class ShieldConfig:
     min_hold_steps: int = 0
     release_hysteresis: float = 0.0
     default_control: tuple[float, ...] | None = None
+    adversaries: str = "source"
 
     def __post_init__(self):
+        if self.adversaries not in ADVERSARY_SETS:
+            raise ValueError(f"adversaries: expected one of {ADVERSARY_SETS}, got "
+                             f"{self.adversaries!r}")
         if self.mode not in ("switch", "blend"):
             raise ValueError(f"mode: expected 'switch' or 'blend', got {self.mode!r}")
         if self.monitor not in ("value", "rollout"):
@@ -191,7 +200,10 @@ class Shield:
         if config.monitor == "value":
             self.monitor = ValueMonitor(value_function, config.margin)
         else:
-            self.monitor = RolloutMonitor(scenario, fallback, adversary, config.horizon,
+            imagined = adversary
+            if config.adversaries == "source+bound":
+                imagined = AdversarySet((adversary, *bound_adversaries(scenario)))
+            self.monitor = RolloutMonitor(scenario, fallback, imagined, config.horizon,
                                           config.project, value_function, config.terminal_margin)
         if config.default_control is None:
             default = np.zeros(ego.control_dim)

@@ -46,6 +46,21 @@ class ShieldWrapper(gymnasium.Wrapper):
             np.asarray(prior, float), "prior")
         self._z: JointState | None = None
 
+    @classmethod
+    def of_value_source(cls, env: gymnasium.Env, value: str, scenario=None,
+                        shield_overrides: dict | None = None, **kwargs) -> ShieldWrapper:
+        """Wrap ``env`` with the shield of the value source named ``value`` (its calibrated
+        configuration, ``shield_overrides`` on top); ``scenario`` defaults to the env's
+        ``scenario`` attribute. Other keywords go to the constructor."""
+        from .registry import make_shield
+
+        scenario = scenario if scenario is not None else getattr(env.unwrapped, "scenario", None)
+        if scenario is None:
+            raise ValueError("of_value_source: expected a scenario (the env has no 'scenario' "
+                             "attribute), got None")
+        return cls(env, make_shield(value, scenario, shield_overrides=shield_overrides),
+                   **kwargs)
+
     def _state_from(self, obs, info, previous: JointState | None) -> JointState:
         if not self.track_belief:
             return self.scenario.from_observation(obs)

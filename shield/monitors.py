@@ -9,6 +9,8 @@
   check as safe) and, when ``terminal_margin`` is set, ends with ``V >= terminal_margin``.
   A check of one state runs compiled (``shield.fast.rollout_single``) when the fallback, the
   adversary and the value function are one trained game and the scenario's joint step compiles.
+  With an ``AdversarySet`` as the adversary every member plays its own imagined game (one batch)
+  and a row is certified only when all of them are; its value is the smallest over the members.
 
 Both return a ``MonitorResult``: ``certified (N,)``, ``value (N,)`` (Q for the value monitor; the
 smallest failure margin along the imagined game for the rollout monitor) and ``finite (N,)``
@@ -26,6 +28,7 @@ from games.joint import JointState
 from games.scenario import Scenario
 
 from . import fast as _fast
+from .adversaries import AdversarySet
 from .protocols import Adversary, FallbackPolicy, ValueFunction
 
 __all__ = ["MonitorResult", "ValueMonitor", "RolloutMonitor", "MonitorError"]
@@ -138,7 +141,6 @@ class RolloutMonitor:
         return u
 
     def check(self, z: JointState, ego_control: np.ndarray) -> MonitorResult:
-        game, margins = self.scenario.game, self.scenario.margins
         n = ego_control.shape[0]
         sc = self.scenario
         shapes = ((n, sc.dynamics.state_dim), (n, sc.hypotheses.belief_dim),
@@ -149,6 +151,20 @@ class RolloutMonitor:
                              f"{np.shape(z.belief)}, {np.shape(ego_control)}")
         if n == 1 and self._compiled is not None:  # shapes checked: the kernel does not
             return self._check_compiled(z, ego_control)
+        k = len(self.adversary) if isinstance(self.adversary, AdversarySet) else 1
+        if k > 1:  # K imagined games per row, one batch: block j is member j's game
+            z = JointState(np.tile(z.physical, (k, 1)), np.tile(z.belief, (k, 1)))
+            ego_control = np.tile(ego_control, (k, 1))
+        result = self._rollout(z, ego_control)
+        if k == 1:
+            return result
+        return MonitorResult(certified=result.certified.reshape(k, n).all(axis=0),
+                             value=result.value.reshape(k, n).min(axis=0),
+                             finite=result.finite.reshape(k, n).all(axis=0))
+
+    def _rollout(self, z: JointState, ego_control: np.ndarray) -> MonitorResult:
+        game, margins = self.scenario.game, self.scenario.margins
+        n = ego_control.shape[0]
         alive = np.ones(n, dtype=bool)  # still being checked
         failed = np.zeros(n, dtype=bool)
         worst = np.full(n, np.inf)

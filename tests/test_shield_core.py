@@ -331,3 +331,38 @@ def test_shield_config_round_trips_through_a_dict_and_refuses_unknown_keys():
         ShieldConfig.from_dict({"monitor": "vibes"})
     with pytest.raises(ValueError, match="terminal_margin"):
         ShieldConfig(terminal_margin=float("nan"))
+
+
+def test_an_adversary_set_certifies_only_what_every_member_cannot_break():
+    """Brute force: the set's rollout equals the AND (certified) and the min (value) of the
+    rollouts against each member alone, row by row."""
+    from shield.adversaries import AdversarySet, ConstantAdversary, bound_adversaries
+
+    rng = np.random.default_rng(4)
+    z = _states(12)
+    x = z.physical.copy()  # close to the crossing line, fast, near the human: some cannot stop
+    x[:, 0] = rng.uniform(60.0, 85.0, 12)
+    x[:, 2] = rng.uniform(8.0, 20.0, 12)
+    z = JointState(x, z.belief)
+    u = rng.uniform(LO, HI, size=(12, 2))
+    members = (Constant([0.0]), *bound_adversaries(SC))
+    assert any(isinstance(m, ConstantAdversary) for m in members)
+    together = RolloutMonitor(SC, Constant(BRAKE), AdversarySet(members), 15).check(z, u)
+    alone = [RolloutMonitor(SC, Constant(BRAKE), m, 15).check(z, u) for m in members]
+    np.testing.assert_array_equal(together.certified,
+                                  np.all([a.certified for a in alone], axis=0))
+    np.testing.assert_allclose(together.value, np.min([a.value for a in alone], axis=0))
+    assert not together.certified.all() and together.certified.any()  # the check can fail
+    assert together.certified.sum() < min(a.certified.sum() for a in alone[:1])  # set is stricter
+
+
+def test_shield_config_source_plus_bound_imagines_the_set():
+    from shield.adversaries import AdversarySet
+
+    guard = Shield(SC, fallback=Constant([-6.0, 0.0]), adversary=Constant([0.0]),
+                   monitor="rollout", adversaries="source+bound")
+    assert isinstance(guard.monitor.adversary, AdversarySet)
+    assert len(guard.monitor.adversary) == 1 + 2 + 1  # source, the two vy corners, intercept
+    with pytest.raises(ValueError, match="adversaries"):
+        Shield(SC, fallback=Constant([-6.0, 0.0]), adversary=Constant([0.0]),
+               monitor="rollout", adversaries="everyone")

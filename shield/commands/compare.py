@@ -53,6 +53,9 @@ def add_arguments(parser) -> None:
                         help="override the value-monitor margin (certify when Q >= margin)")
     parser.add_argument("--horizon", type=int, default=None,
                         help="override the rollout-monitor horizon in steps")
+    parser.add_argument("--adversaries", choices=("source", "source+bound"), default=None,
+                        help="override whom the rollout monitor imagines (source: the value "
+                             "source's adversary; source+bound: also the bound strategies)")
     parser.add_argument("--terminal-margin", type=float, default=None,
                         help="override the rollout's final value check (negative: none)")
     parser.add_argument("--workers", type=int, default=1,
@@ -65,7 +68,7 @@ def shield_overrides(args) -> dict:
     source's own configuration)."""
     out = {}
     for flag, key in (("shield_mode", "mode"), ("monitor", "monitor"), ("margin", "margin"),
-                      ("horizon", "horizon")):
+                      ("horizon", "horizon"), ("adversaries", "adversaries")):
         value = getattr(args, flag, None)
         if value is not None:
             out[key] = value

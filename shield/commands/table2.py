@@ -57,6 +57,9 @@ def add_arguments(parser) -> None:
                         help="initial-state distribution (default demo, as facts 9.2)")
     parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    parser.add_argument("--adversaries", choices=("source", "source+bound"), default=None,
+                        help="override whom the rollout monitor imagines (source: the value "
+                             "source's adversary; source+bound: also the bound strategies)")
     parser.add_argument("--terminal-margin", type=float, default=None,
                         help="override the checkpoint's final value check of the rollout "
                              "(mpc+deception-game; negative: none)")
