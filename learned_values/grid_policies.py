@@ -147,7 +147,9 @@ class GridEgoPolicy:
 
     ``nominal`` (least-restrictive form only) is any ego policy, e.g. a lane keeper.
     ``outside``: the rule outside the policy's own reach-avoid set (``OUTSIDE_RULES``).
-    ``ControlDecision.intervened`` marks the trials that did not get the nominal control.
+    ``ControlDecision.intervened`` marks the trials that did not get the nominal control. A
+    trial whose state has left the grid (no value-optimal control there) gets full braking, that
+    trial alone.
     """
 
     def __init__(self, values: ValueSet, baseline: str, form: str = "least-restrictive", *,
@@ -211,6 +213,12 @@ class GridEgoPolicy:
             if rows.size:
                 out[rows], intervened[rows] = self._rule(
                     z[rows], None if u_nom is None else u_nom[rows], avoid)
+        lost = ~np.all(np.isfinite(out), axis=1)  # the values have no control there (off grid)
+        if np.any(lost):
+            ego = self.values.scenario.dynamics.ego
+            out[lost] = np.clip(np.zeros(ego.control_dim), ego.control_lower, ego.control_upper)
+            out[lost, 0] = ego.control_lower[0]  # full braking, that row only
+            intervened[lost] = True
         if self.form == "value-optimal":
             return out
         return ControlDecision(out, intervened)
@@ -243,4 +251,6 @@ class GridAdversary:
 
     def act(self, z: JointState, ego_control: np.ndarray, step: int) -> np.ndarray:
         mask = inferred_mask(self._space, z, self._speeds)
-        return self.values.opponent_control(self.target, z, ego_control, mask)
+        u = self.values.opponent_control(self.target, z, ego_control, mask)
+        # off the grid the values give no minimiser: that row's human stands still
+        return np.where(np.isfinite(u), u, 0.0)

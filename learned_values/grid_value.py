@@ -176,27 +176,26 @@ class GridValue:
         return self.q_value(zz, u, mask).reshape(n, e)
 
     def ego_control(self, z: JointState) -> np.ndarray:
-        """The value-optimal ego control ``(N, 2)``; RuntimeError where every candidate is NaN
-        (z off the grid)."""
+        """The value-optimal ego control ``(N, 2)``; a row of NaN where every candidate's value
+        is NaN (z off the grid): the row is unusable, the others are unaffected."""
         q = self.q_values_all(z)
         bad = np.all(np.isnan(q), axis=-1)
-        if np.any(bad):
-            raise RuntimeError(f"{self.variant} value: state off the grid for "
-                               f"{int(bad.sum())} of {bad.size} trials, no optimal control")
-        best = np.nanargmax(q, axis=-1)
-        return self._cache["ego"][best]
+        best = np.nanargmax(np.where(bad[:, None], 0.0, q), axis=-1)
+        out = self._cache["ego"][best].astype(np.float64)
+        out[bad] = np.nan
+        return out
 
     def opponent_control(self, z: JointState, ego_control: np.ndarray,
                          mask: np.ndarray | None = None) -> np.ndarray:
-        """The opponent's minimiser ``(N, 1)`` of the next value over ``mask``."""
+        """The opponent's minimiser ``(N, 1)`` of the next value over ``mask``; NaN on the rows
+        where no admissible action keeps the opponent on the grid."""
         mask = self.opponent_mask(z) if mask is None else mask
         nv = self.next_values(z, ego_control)
         nv = np.where(mask, np.where(np.isnan(nv), np.inf, nv), np.inf)
         bad = np.all(np.isinf(nv), axis=-1)
-        if np.any(bad):
-            raise RuntimeError(f"{self.variant} value: no admissible opponent action stays on "
-                               f"the grid for {int(bad.sum())} of {bad.size} trials")
-        return self._cache["speeds"][np.argmin(nv, axis=-1)][:, None]
+        out = self._cache["speeds"][np.argmin(nv, axis=-1)][:, None].astype(np.float64)
+        out[bad] = np.nan
+        return out
 
     # --- the shield's protocols (shield.protocols): value function, fallback, adversary -------
     def control(self, z: JointState) -> np.ndarray:

@@ -56,6 +56,12 @@ from .reasons import Reason
 
 __all__ = ["Reason", "ShieldConfig", "ShieldDecision", "Shield"]
 
+
+def _unchecked(n: int) -> MonitorResult:
+    """A monitor result for rows whose check did not run: not certified, no value."""
+    return MonitorResult(certified=np.zeros(n, dtype=bool), value=np.full(n, np.nan),
+                         finite=np.ones(n, dtype=bool))
+
 _REASONS = tuple(Reason)  # by value: the codes returned by the compiled kernels
 ADVERSARY_SETS = ("source", "source+bound")
 
@@ -426,12 +432,10 @@ class Shield:
         check = np.flatnonzero(nom_ok)
         if check.size:
             result, ran = self._check(zs[check], nom[check])
-            if ran:
-                nominal_value[rows[check]] = result.value
-                certified[check] = result.certified
-                nonfinite[check] = ~result.certified & ~result.finite
-            else:
-                monitor_error[check] = True
+            nominal_value[rows[check]] = result.value
+            certified[check] = result.certified & ran
+            nonfinite[check] = ran & ~result.certified & ~result.finite
+            monitor_error[check] = ~ran
         passed = np.flatnonzero(certified)
         control[rows[passed]] = nom[passed]
         reason[rows[passed]] = int(Reason.CERTIFIED)
@@ -460,46 +464,74 @@ class Shield:
         return ok
 
     def _fallback_rows(self, z: JointState):
+        """``(controls (N, m), ok (N,))``: the fallback's controls, the default control on the
+        rows where it failed (raised, non-finite, outside the box). When the batched call
+        raises, each row is asked alone (one row's failure never decides another's)."""
         n = z.physical.shape[0]
-        try:
-            u = np.asarray(self.fallback.control(z), dtype=np.float64)
-        except Exception:  # noqa: BLE001 - a failing fallback means the default control
-            return np.tile(self.default_control, (n, 1)), np.zeros(n, dtype=bool)
-        if u.shape != (n, self._lo.size):
+        u = self._fallback_batch(z, n)
+        if u is None and n > 1:
+            u = np.full((n, self._m), np.nan)
+            for i in range(n):
+                one = self._fallback_batch(z[i:i + 1], 1)
+                if one is not None:
+                    u[i] = one[0]
+        if u is None:
             return np.tile(self.default_control, (n, 1)), np.zeros(n, dtype=bool)
         ok = self._in_box(u)
         return np.where(ok[:, None], np.clip(u, self._lo, self._hi), self.default_control), ok
+
+    def _fallback_batch(self, z: JointState, n: int):
+        try:
+            u = np.asarray(self.fallback.control(z), dtype=np.float64)
+        except Exception:  # noqa: BLE001 - a failing fallback means the default control
+            return None
+        return u if u.shape == (n, self._m) else None
 
     def _in_box(self, u: np.ndarray) -> np.ndarray:
         """``(N,)``: rows of ``u`` that are finite and inside the ego control box (to rounding)."""
         return np.all(np.isfinite(u), axis=1) & np.all(
             (u >= self._lo - 1e-9) & (u <= self._hi + 1e-9), axis=1)
 
-    def _check(self, z: JointState, u: np.ndarray) -> tuple[MonitorResult | None, bool]:
+    def _check(self, z: JointState, u: np.ndarray) -> tuple[MonitorResult, np.ndarray]:
+        """The monitor on every row, and ``ran (N,)``: False on the rows where it raised. When
+        a batched check raises, each row is checked alone, so that one row's failure (e.g. a
+        state off a grid) cannot change another row's decision."""
+        n = u.shape[0]
         try:
-            return self.monitor.check(z, u), True
+            return self.monitor.check(z, u), np.ones(n, dtype=bool)
         except Exception:  # noqa: BLE001 - any failure of value/fallback/adversary: not certified
-            return None, False
+            if n == 1:
+                return _unchecked(1), np.zeros(1, dtype=bool)
+        out = _unchecked(n)
+        ran = np.zeros(n, dtype=bool)
+        for i in range(n):
+            try:
+                one = self.monitor.check(z[i:i + 1], u[i:i + 1])
+            except Exception:  # noqa: BLE001 - this row alone: not certified
+                continue
+            out.certified[i], out.value[i], out.finite[i] = (one.certified[0], one.value[0],
+                                                              one.finite[0])
+            ran[i] = True
+        return out, ran
 
     def _decide(self, zs, nom, u_fb, fb_ok, check, rows, control, reason, nominal_value):
         zc = zs[check]
         result, ran = self._check(zc, nom[check])
-        if not ran:
-            reason[rows[check]] = np.where(fb_ok[check], int(Reason.MONITOR_ERROR),
-                                           int(Reason.FALLBACK_ERROR))
-            return
+        failed = check[~ran]
+        reason[rows[failed]] = np.where(fb_ok[failed], int(Reason.MONITOR_ERROR),
+                                        int(Reason.FALLBACK_ERROR))
         nominal_value[rows[check]] = result.value
-        certified = result.certified
+        certified = result.certified & ran
         # a certificate promises that the fallback can take over next step: with a broken
         # fallback the row keeps FALLBACK_ERROR and the default control
         passed = check[certified & fb_ok[check]]
         control[rows[passed]] = nom[passed]
         reason[rows[passed]] = int(Reason.CERTIFIED)
-        nonfinite = check[~certified & ~result.finite]
+        nonfinite = check[ran & ~certified & ~result.finite]
         reason[rows[nonfinite]] = np.where(fb_ok[nonfinite], int(Reason.NONFINITE_VALUE),
                                            int(Reason.FALLBACK_ERROR))
         if self.config.mode == "blend":
-            todo = check[~certified & result.finite & fb_ok[check]]
+            todo = check[ran & ~certified & result.finite & fb_ok[check]]
             if todo.size:
                 self._blend(zs[todo], nom[todo], u_fb[todo], rows[todo], control, reason)
 
@@ -565,7 +597,7 @@ class Shield:
         if not idx.size:
             return
         recheck, ran = self._check(z[idx], blended)
-        good = recheck.certified if ran else np.zeros(idx.size, dtype=bool)
+        good = recheck.certified & ran
         control[out_rows[idx[good]]] = blended[good]
         reason[out_rows[idx[good]]] = int(Reason.BLENDED)
         reason[out_rows[idx[~good]]] = int(Reason.BLEND_RECHECK_FAILED)

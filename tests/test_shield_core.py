@@ -156,7 +156,9 @@ def test_switch_path_equals_the_general_path(value, fallback_fails):
     np.testing.assert_array_equal(a.control, b.control)
     np.testing.assert_array_equal(a.nominal_value, b.nominal_value)
     uncertified = sum(r not in ("CERTIFIED", "BAD_STATE") for r in a.reasons())
-    assert sum(calls) == uncertified  # the fallback ran on exactly those rows
+    assert calls[0] == uncertified  # the fallback ran on exactly those rows
+    # a raising batched fallback is asked again row by row (one row cannot spoil the others)
+    assert calls[1:] == ([1] * uncertified if fallback_fails and uncertified > 1 else [])
 
 
 def test_bad_state_rows_get_the_default_control_and_others_are_unaffected():
@@ -366,3 +368,67 @@ def test_shield_config_source_plus_bound_imagines_the_set():
     with pytest.raises(ValueError, match="adversaries"):
         Shield(SC, fallback=Constant([-6.0, 0.0]), adversary=Constant([0.0]),
                monitor="rollout", adversaries="everyone")
+
+
+class _Poisoned:
+    """Value, fallback and adversary that raise for the whole batch when any row is poisoned
+    (x > 200: like a grid value asked about a state off its grid) and return NaN for rows with
+    y > 50 (a per-row unusable answer); otherwise LinearQ-like answers that depend on the row."""
+
+    def _guard(self, z):
+        if np.any(z.physical[:, 0] > 200.0):
+            raise RuntimeError("state off the grid")
+
+    def value(self, z):
+        self._guard(z)
+        v = 80.0 - z.physical[:, 0]
+        return np.where(z.physical[:, 1] > 50.0, np.nan, v)
+
+    def q_value(self, z, u):
+        return self.value(z) + 0.5 * u[:, 0]
+
+    def control(self, z):
+        self._guard(z)
+        u = np.tile([-6.0, 0.0], (z.physical.shape[0], 1))
+        u[z.physical[:, 1] > 50.0] = np.nan
+        return u
+
+    def action(self, z, u):
+        self._guard(z)
+        return np.tile([-1.0], (z.physical.shape[0], 1))
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.sampled_from(["ok", "poison", "nan", "bad_state", "bad_nominal"]),
+                min_size=1, max_size=7),
+       st.sampled_from([("switch", "value"), ("blend", "value"), ("switch", "rollout")]),
+       st.integers(0, 10_000))
+def test_a_batched_decision_equals_its_rows_taken_one_at_a_time(kinds, setup, seed):
+    """One row's failure never changes another row's decision: the batch and the rows alone
+    give the same controls and reasons, whatever mix of poisoned rows the batch holds."""
+    mode, monitor = setup
+    rng = np.random.default_rng(seed)
+    n = len(kinds)
+    z = _states(n)
+    x, b = z.physical.copy(), z.belief.copy()
+    x[:, 0] = rng.uniform(40.0, 95.0, n)
+    u = rng.uniform(LO, HI, size=(n, 2))
+    for i, kind in enumerate(kinds):
+        if kind == "poison":
+            x[i, 0] = 250.0
+        elif kind == "nan":
+            x[i, 1] = 60.0
+        elif kind == "bad_state":
+            b[i] = [0.9, 0.9]
+        elif kind == "bad_nominal":
+            u[i, 0] = np.nan
+    z = JointState(x, b)
+    src = _Poisoned()
+    guard = Shield(SC, fallback=src, value_function=src, adversary=src, mode=mode,
+                   monitor=monitor, horizon=5)
+    together = guard.filter(z, u)
+    alone = [guard.filter(z[i:i + 1], u[i:i + 1]) for i in range(n)]
+    assert together.reasons() == [a.reasons()[0] for a in alone]
+    np.testing.assert_array_equal(together.control, np.concatenate([a.control for a in alone]))
+    assert np.all(np.isfinite(together.control))
+    assert np.all((together.control >= LO) & (together.control <= HI))
