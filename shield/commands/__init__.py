@@ -1,5 +1,17 @@
 """Subcommands of ``dgshield``; add a module here to add a subcommand."""
 
-from . import bench, compare, demo, scenarios, shield_table, solve_grid, table1, table2, train
+from . import (
+    bench,
+    calibrate_shield,
+    compare,
+    demo,
+    scenarios,
+    shield_table,
+    solve_grid,
+    table1,
+    table2,
+    train,
+)
 
-COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table)
+COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table,
+            calibrate_shield)
