@@ -243,7 +243,9 @@ class LearnedGame:
 
 
 @functools.lru_cache(maxsize=16)
-def _load_cached(path: str, scenario_name: str, game: str) -> LearnedGame:
+def _load_cached(path: str, scenario_name: str, game: str, stamp: tuple) -> LearnedGame:
+    """``stamp``: the file's (mtime_ns, size), so that a rewritten file (e.g. a calibration
+    stored in its metadata) is loaded again."""
     import games
 
     scenario = games.scenario(scenario_name)
@@ -267,7 +269,8 @@ def load(name: str, scenario: Scenario | None = None) -> LearnedGame:
         if scenario.name != scen:
             raise ValueError(f"scenario: expected {scen!r}, got {scenario.name!r}")
         return LearnedGame(load_artifact(file, scenario, game=game), scenario)
-    return _load_cached(str(file), scen, game)
+    stat = file.stat()
+    return _load_cached(str(file), scen, game, (stat.st_mtime_ns, stat.st_size))
 
 
 # --- modified beliefs (facts section 5) ----------------------------------------------------------
