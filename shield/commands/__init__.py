@@ -5,6 +5,7 @@ from . import (
     calibrate_shield,
     compare,
     demo,
+    exploit,
     scenarios,
     shield_table,
     solve_grid,
@@ -14,4 +15,4 @@ from . import (
 )
 
 COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table,
-            calibrate_shield)
+            calibrate_shield, exploit)

@@ -1,0 +1,229 @@
+r"""A fresh best-response adversary against a frozen ego of any kind (``dgshield exploit``).
+
+The values a shield is built on were trained with one adversary; a low failure rate against that
+adversary says little about an opponent the values never met. ``train_best_response`` trains a new
+opponent (soft actor-critic, the opponent side of ISAACS, from scratch, its own seed) against a
+frozen ego given as any batched ``games.simulate.EgoPolicy`` (a learned policy, the MPC, the MPC
+behind a shield), and ``ActorOpponent`` plays the result in ``games.simulate``.
+
+The opponent's critic estimates the safety value of the frozen ego's closed loop::
+
+    Q(z, u_e, u_o) = (1 - gamma) g(z') + gamma min{ g(z'), max_i Qbar_i(z', u_e', a_o') }
+
+where ``u_e'`` is the control the frozen ego *actually* applied at ``z'`` (stored with the
+transition: the ego is deterministic given its state, so no ego network is needed) and
+``a_o' ~ pi_o(z')``; the twins' maximum is the clipped double-Q estimate of a minimising learner
+(pessimistic for it, as SAC's minimum is for a maximiser); failure and completion are terminal (``y = g'``), time-outs are bootstrapped.
+The actor minimises ``E[alpha log pi_o + max_i Q_i(z, u_e, a_o)]``. The raw action is projected
+onto the inferred bound of the live belief by the joint dynamics when ``projected`` (a *modelled*
+opponent: the inference hypothesis holds) and used as it is otherwise (unmodelled).
+
+Episodes run in lock-step batches of ``num_envs`` trials from the scenario's starts (the ego is
+reset once per batch, as ``games.simulate`` does), each for at most ``episode_steps`` steps.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from games.joint import JointState
+from games.scenario import Scenario
+from games.simulate import ControlDecision
+
+from .networks import GaussianActor, Normalizer, TwinCritic, numpy_actor
+from .vec_env import observe, sample_starts
+
+__all__ = ["BestResponseConfig", "train_best_response", "ActorOpponent"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class BestResponseConfig:
+    env_steps: int = 1_000_000
+    num_envs: int = 64
+    episode_steps: int = 100  # the tables' 10 s limit
+    warmup_steps: int = 20_000  # uniformly random raw actions first
+    steps_per_round: int = 2000
+    updates_per_round: int = 200
+    batch_size: int = 256
+    gamma: float = 0.99
+    tau: float = 0.005
+    lr: float = 3e-4
+    alpha: float = 0.005  # fixed entropy temperature
+    hidden: tuple[int, ...] = (256, 256)
+    replay_capacity: int = 300_000
+    projected: bool = True
+    distribution: str = "demo"
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("env_steps", "num_envs", "episode_steps", "steps_per_round",
+                     "updates_per_round", "batch_size", "replay_capacity"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if int(self.warmup_steps) < 0:
+            raise ValueError(f"warmup_steps: expected >= 0, got {self.warmup_steps}")
+        if not 0.0 < self.gamma < 1.0 or not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"gamma, tau: expected 0 < gamma < 1 and 0 < tau <= 1, got "
+                             f"{self.gamma}, {self.tau}")
+        if not (self.lr > 0 and self.alpha >= 0):
+            raise ValueError(f"lr, alpha: expected lr > 0 and alpha >= 0, got {self.lr}, "
+                             f"{self.alpha}")
+
+
+class _Replay:
+    def __init__(self, capacity, obs_dim, ego_dim, opp_dim):
+        self.capacity, self.size, self.pos = int(capacity), 0, 0
+        self.a = {"obs": np.zeros((capacity, obs_dim), np.float32),
+                  "u_e": np.zeros((capacity, ego_dim), np.float32),
+                  "u_o": np.zeros((capacity, opp_dim), np.float32),
+                  "g": np.zeros(capacity, np.float32),
+                  "obs2": np.zeros((capacity, obs_dim), np.float32),
+                  "u_e2": np.zeros((capacity, ego_dim), np.float32),
+                  "done": np.zeros(capacity, np.float32)}
+
+    def add(self, **rows):
+        k = rows["obs"].shape[0]
+        idx = (self.pos + np.arange(k)) % self.capacity
+        for key, value in rows.items():
+            self.a[key][idx] = value
+        self.pos = int((self.pos + k) % self.capacity)
+        self.size = min(self.size + k, self.capacity)
+
+    def sample(self, rng, n):
+        idx = rng.integers(0, self.size, n)
+        return {k: torch.from_numpy(v[idx]) for k, v in self.a.items()}
+
+
+def _ego_control(ego, z: JointState, step: int) -> np.ndarray:
+    u = ego.act(z, step)
+    return np.asarray(u.control if isinstance(u, ControlDecision) else u, dtype=np.float64)
+
+
+def train_best_response(scenario: Scenario, ego, cfg: BestResponseConfig, *,
+                        on_round=None) -> tuple[GaussianActor, dict]:
+    """Train the adversary of the module docstring against the frozen ``ego``; returns the
+    actor and a summary (steps, wall time, the training failure rate of the last rounds)."""
+    torch.manual_seed(int(cfg.seed))
+    rng = np.random.default_rng([int(cfg.seed), 23])
+    opp = scenario.dynamics.opponent
+    obs_dim = len(scenario.observation_names)
+    probe = sample_starts(scenario, ((cfg.distribution, 1.0),), rng, 4096)
+    sample = observe(scenario, "deception", probe)
+    norm = Normalizer(sample.mean(axis=0), np.maximum(sample.std(axis=0), 1e-3))
+    ego_box = (scenario.dynamics.ego.control_lower, scenario.dynamics.ego.control_upper)
+    box = (opp.control_lower, opp.control_upper)
+    actor = GaussianActor(obs_dim, *box, cfg.hidden, norm, (-10.0, 1.0))
+    critic = TwinCritic(obs_dim, ego_box, box, cfg.hidden, norm,
+                        generator=torch.Generator().manual_seed(int(cfg.seed) + 99))
+    target = copy.deepcopy(critic)
+    for p in target.parameters():
+        p.requires_grad_(False)
+    actor_opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
+    critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.lr)
+    replay = _Replay(cfg.replay_capacity, obs_dim, ego_box[0].size, opp.control_dim)
+    n, steps, rounds, since = int(cfg.num_envs), 0, 0, 0
+    outcomes: list[float] = []
+    start = time.perf_counter()
+    while steps < cfg.env_steps:
+        z = sample_starts(scenario, ((cfg.distribution, 1.0),), rng, n)
+        trials = np.arange(n) + steps  # distinct ids per batch for the ego's own seeding
+        ego.reset(scenario, z, trials, int(cfg.seed))
+        alive = np.ones(n, bool)
+        failed = np.zeros(n, bool)
+        pending = None  # (rows, obs, u_e, u_o, g, obs2, done) awaiting the ego's next control
+        for t in range(int(cfg.episode_steps)):
+            obs = observe(scenario, "deception", z)
+            u_e = _ego_control(ego, z, t)
+            if pending is not None:
+                rows, *rest = pending
+                replay.add(obs=rest[0], u_e=rest[1], u_o=rest[2], g=rest[3], obs2=rest[4],
+                           u_e2=u_e[rows], done=rest[5])
+                pending = None
+            if steps < cfg.warmup_steps:
+                u_o = rng.uniform(box[0], box[1], size=(n, opp.control_dim))
+            else:
+                with torch.no_grad():
+                    a, _ = actor.sample(torch.from_numpy(obs.astype(np.float32)))
+                u_o = a.numpy().astype(np.float64)
+            z2, _ = scenario.game.step_unchecked(z, u_e, u_o, project=cfg.projected)
+            g = scenario.margins.failure(z2.physical)
+            hit = alive & (g < 0)
+            arrived = alive & ~hit & (scenario.margins.target(z2.physical) >= 0)
+            done = hit | arrived
+            rows = np.flatnonzero(alive)
+            obs2 = observe(scenario, "deception", z2)
+            pending = (rows, obs[rows], u_e[rows], u_o[rows], g[rows], obs2[rows],
+                       done[rows].astype(np.float32))
+            steps += rows.size
+            since += rows.size
+            failed |= hit
+            alive &= ~done
+            z2.physical[~alive] = z.physical[~alive]  # finished rows stay where they ended
+            z2.belief[~alive] = z.belief[~alive]
+            z = z2
+            if not alive.any():
+                break
+        if pending is not None:  # the last step: no next control needed where done; the rest
+            rows, *rest = pending  # timed out and are bootstrapped with the ego's last control
+            replay.add(obs=rest[0], u_e=rest[1], u_o=rest[2], g=rest[3], obs2=rest[4],
+                       u_e2=rest[1], done=rest[5])
+        outcomes.append(float(failed.mean()))
+        if replay.size >= max(cfg.batch_size, min(cfg.warmup_steps, cfg.replay_capacity)) and \
+                since >= cfg.steps_per_round:
+            updates = int(cfg.updates_per_round * since / cfg.steps_per_round)
+            since = 0
+            for _ in range(updates):
+                b = replay.sample(rng, cfg.batch_size)
+                with torch.no_grad():
+                    a2, _ = actor.sample(b["obs2"])
+                    # the twins' max: the pessimistic estimate for the minimiser (the min would
+                    # compound the actor's exploitation of critic errors downwards)
+                    q2 = target(b["obs2"], b["u_e2"], a2).max(dim=0).values
+                    boot = (1 - cfg.gamma) * b["g"] + cfg.gamma * torch.minimum(b["g"], q2)
+                    y = torch.where(b["done"] > 0.5, b["g"], boot)
+                q = critic(b["obs"], b["u_e"], b["u_o"])
+                loss = ((q - y) ** 2).mean(dim=1).sum()
+                critic_opt.zero_grad(set_to_none=True)
+                loss.backward()
+                critic_opt.step()
+                a, logp = actor.sample(b["obs"])
+                a_loss = (cfg.alpha * logp + critic(b["obs"], b["u_e"], a).max(dim=0).values
+                          ).mean()
+                actor_opt.zero_grad(set_to_none=True)
+                a_loss.backward()
+                actor_opt.step()
+                with torch.no_grad():
+                    torch._foreach_lerp_(list(target.parameters()), list(critic.parameters()),
+                                         cfg.tau)
+            rounds += 1
+            if on_round is not None:
+                on_round({"env_steps": steps, "rounds": rounds,
+                          "train_failure_rate": float(np.mean(outcomes[-10:])),
+                          "critic_loss": float(loss.detach()),
+                          "wall_time_s": time.perf_counter() - start})
+    actor.eval()
+    summary = {"env_steps": int(steps), "rounds": rounds,
+               "wall_time_s": round(time.perf_counter() - start, 1),
+               "train_failure_rate_last_batches": float(np.mean(outcomes[-10:]))
+               if outcomes else math.nan}
+    return actor, summary
+
+
+class ActorOpponent:
+    """A trained adversary actor as a ``games.simulate.Opponent`` (deterministic mean; numpy
+    inference). ``projected`` as the adversary was trained."""
+
+    def __init__(self, actor: GaussianActor, scenario: Scenario, projected: bool):
+        self._actor, self.scenario, self.projected = numpy_actor(actor), scenario, bool(projected)
+
+    def reset(self, scenario, initial, trials, seed) -> None:
+        pass
+
+    def act(self, z: JointState, ego_control: np.ndarray, step: int) -> np.ndarray:
+        return self._actor(observe(self.scenario, "deception", z))
