@@ -33,7 +33,8 @@ from .wrappers import ShieldedPolicy, shielded
 __all__ = [
     "Reason", "Shield", "ShieldConfig", "ShieldDecision", "ShieldWrapper", "ShieldedPolicy",
     "shielded", "ComparisonRow", "compare", "format_table", "summarize", "describe", "ego_names",
-    "make_ego", "make_opponent", "make_shield", "opponent_names", "register_ego", "register_opponent",
+    "make_ego", "make_opponent", "make_shield", "opponent_names", "register_ego",
+    "register_opponent",
     "ValueSource", "make_value_source", "register_value_source", "value_source_names",
     "ENV_IDS", "CrossingEnv", "CrossingVectorEnv",
 ]

@@ -1,4 +1,4 @@
-"""``dgshield calibrate-shield``: the stated rule, the refused evaluation seed, the stored record."""
+"""``dgshield calibrate-shield``: the stated rule, the refused evaluation seed, the record."""
 
 import json
 

@@ -96,7 +96,8 @@ def test_wilson_interval_against_known_values_and_the_exact_binomial_tail():
     lo, hi = wilson_interval(0, 1000)
     assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(0.003827, abs=2e-6)
     lo, hi = wilson_interval(10, 1000)
-    assert (lo, hi) == (pytest.approx(0.005441, abs=2e-6), pytest.approx(0.018309, abs=2e-6))  # by hand
+    # by hand: centre 0.011875, half-width 0.006434
+    assert (lo, hi) == (pytest.approx(0.005441, abs=2e-6), pytest.approx(0.018309, abs=2e-6))
     n, p = 200, 0.03
     pmf = [comb(n, k) * p ** k * (1 - p) ** (n - k) for k in range(n + 1)]
     covered = sum(pmf[k] for k in range(n + 1)

@@ -13,10 +13,11 @@ The opponent's critic estimates the safety value of the frozen ego's closed loop
 where ``u_e'`` is the control the frozen ego *actually* applied at ``z'`` (stored with the
 transition: the ego is deterministic given its state, so no ego network is needed) and
 ``a_o' ~ pi_o(z')``; the twins' maximum is the clipped double-Q estimate of a minimising learner
-(pessimistic for it, as SAC's minimum is for a maximiser); failure and completion are terminal (``y = g'``), time-outs are bootstrapped.
-The actor minimises ``E[alpha log pi_o + max_i Q_i(z, u_e, a_o)]``. The raw action is projected
-onto the inferred bound of the live belief by the joint dynamics when ``projected`` (a *modelled*
-opponent: the inference hypothesis holds) and used as it is otherwise (unmodelled).
+(pessimistic for it, as SAC's minimum is for a maximiser); failure and completion are terminal
+(``y = g'``), time-outs are bootstrapped. The actor minimises
+``E[alpha log pi_o + max_i Q_i(z, u_e, a_o)]``. The raw action is projected onto the inferred
+bound of the live belief by the joint dynamics when ``projected`` (a *modelled* opponent: the
+inference hypothesis holds) and used as it is otherwise (unmodelled).
 
 Episodes run in lock-step batches of ``num_envs`` trials from the scenario's starts (the ego is
 reset once per batch, as ``games.simulate`` does), each for at most ``episode_steps`` steps.
