@@ -232,6 +232,24 @@ def run(quick: bool = False) -> list[dict]:
                  "p99": res["p99"], "compiled": monitor.compiled, "target": "p50 <= 1000",
                  **_tail(res), **env})
 
+    # the same check imagining the bound strategies too (shield.adversaries): what the
+    # "source+bound" certificate costs against the single learned adversary, same run
+    from shield.adversaries import AdversarySet, bound_adversaries
+
+    members = (game, *bound_adversaries(sc))
+    bound_monitor = RolloutMonitor(sc, game, AdversarySet(members), horizon=20)
+
+    def rollout_bound():
+        k = m[0] % 200
+        m[0] += 1
+        bound_monitor.check(z[k:k + 1], u_nom[k:k + 1])
+
+    res_b = latency(rollout_bound, repeat=max(repeat // 5, 50), warmup=10)
+    rows.append({"name": "rollout-monitor-h20-bound-set", "unit": "us", "p50": res_b["p50"],
+                 "p99": res_b["p99"], "members": len(members),
+                 "baseline": "rollout-monitor-h20 (this run)", "baseline_p50": res["p50"],
+                 "ratio": res_b["p50"] / res["p50"], **_tail(res_b), **env})
+
     from learned_values.isaacs.policies import LearnedOpponent
     from planners import LaneKeeper
 
