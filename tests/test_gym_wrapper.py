@@ -60,3 +60,26 @@ def test_tracked_belief_equals_the_environment_belief():
 def test_step_before_reset_is_an_error():
     with pytest.raises(RuntimeError, match="before reset"):
         _wrapped().step(np.zeros(2))
+
+
+def test_the_wrapper_of_a_value_source_uses_the_sources_shield():
+    from shield.core import ShieldConfig
+    from shield.registry import ValueSource, register_value_source
+
+    def source(scenario):
+        return ValueSource(ThresholdQ(1.0), Brake(), None,
+                           shield_config=ShieldConfig(margin=0.7), origin={"value_source": "t"})
+
+    register_value_source("stub-gym", source, "test stub", replace=True)
+    env = ShieldWrapper.of_value_source(CrossingEnv("crossing-5d", opponent="noisily-rational"),
+                                        "stub-gym")
+    assert env.shield.config.margin == 0.7 and env.shield.describe()["config_from"] == \
+        "value source"
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.5, 0.0]))  # Q = 0.5 < 0.7: the source's margin
+    assert info["shield"]["reason"] == "SWITCHED"
+    over = ShieldWrapper.of_value_source(CrossingEnv("crossing-5d", opponent="noisily-rational"),
+                                         "stub-gym", shield_overrides={"margin": 0.0})
+    over.reset(seed=0)
+    _, _, _, _, info = over.step(np.array([0.5, 0.0]))
+    assert info["shield"]["reason"] == "CERTIFIED"
