@@ -713,20 +713,26 @@ def test_floor_anchor_only_keeps_collisions_below_safe_stops(crossing5d):
 
 
 def test_safe_progress_rule_ranks_admissible_egos_by_progress():
-    """Among egos inside the failure tolerance the one that reaches the target more often wins;
-    an ego outside it ranks below every admissible one, whatever its progress; the "safe" rule
-    (every earlier run's) prefers the ego that never fails, however rarely it arrives."""
+    """Among egos within the failure tolerance of the safest one, the one that reaches the
+    target more often wins; an ego outside it ranks below every admissible one, whatever its
+    progress; the "safe" rule (every earlier run's) prefers the ego that never fails, however
+    rarely it arrives."""
     staller = (1.0, 1.0, 0.1, 0.2)      # worst / mean safe, worst / mean reached
     passer = (0.98, 0.99, 0.8, 0.9)     # 2 % worst-case failures
     gambler = (0.90, 0.95, 0.95, 0.97)  # 10 %
+    egos = [staller, passer, gambler]
+    best = max(e[0] for e in egos)
     rule = config.LeaderboardConfig(ego_rule="safe-progress", max_failure=0.03)
-    ranked = sorted([staller, passer, gambler], key=lambda e: rule.ego_key(*e), reverse=True)
+    ranked = sorted(egos, key=lambda e: rule.ego_key(*e, best), reverse=True)
     assert ranked == [passer, staller, gambler]
     safe = config.LeaderboardConfig()
-    assert max([staller, passer, gambler], key=lambda e: safe.ego_key(*e)) == staller
-    # nothing admissible: the safest first
+    assert max(egos, key=lambda e: safe.ego_key(*e, best)) == staller
+    # the tolerance is relative to the safest ego compared: without the staller, the gambler is
+    # within 0.1 of the passer's worst case and wins on progress
+    loose = config.LeaderboardConfig(ego_rule="safe-progress", max_failure=0.1)
+    assert max([passer, gambler], key=lambda e: loose.ego_key(*e, 0.98)) == gambler
     strict = config.LeaderboardConfig(ego_rule="safe-progress", max_failure=0.0)
-    assert max([passer, gambler], key=lambda e: strict.ego_key(*e)) == passer
+    assert max([passer, gambler], key=lambda e: strict.ego_key(*e, 0.98)) == passer
 
 
 def test_preset_selection_counts_progress_within_the_tables_time_limit():

@@ -197,9 +197,10 @@ class LeaderboardConfig:
     keep_egos: int = 10  # stored egos (ranked by ``ego_rule``)
     # how egos are ranked (kept during the joint phase, and chosen at the end): "safe" (worst-case,
     # then mean, safe rate: what every run before this field used; a time-out counts as safe) or
-    # "safe-progress" (egos whose worst-case failure rate is at most ``max_failure`` first, ranked
-    # by their worst-case, then mean, rate of reaching the target within ``progress_steps``; the
-    # others after them, by worst-case safe rate). See docs/isaacs.md, "Selection".
+    # "safe-progress" (egos whose worst-case failure rate is at most ``max_failure`` above the
+    # best worst-case failure rate among the egos compared first, ranked by their worst-case,
+    # then mean, rate of reaching the target within ``progress_steps``; the others after them,
+    # by worst-case safe rate). See docs/isaacs.md, "Selection".
     ego_rule: str = "safe"
     max_failure: float = 0.03
     progress_steps: int | None = None  # None: eval_steps
@@ -220,11 +221,13 @@ class LeaderboardConfig:
                              f"({self.eval_steps}), got {self.progress_steps}")
 
     def ego_key(self, worst_safe: float, mean_safe: float, worst_reached: float,
-                mean_reached: float) -> tuple:
-        """Sort key of an ego under ``ego_rule`` (larger is better)."""
+                mean_reached: float, best_worst_safe: float | None = None) -> tuple:
+        """Sort key of an ego under ``ego_rule`` (larger is better); ``best_worst_safe``: the
+        best worst-case safe rate among the egos being compared (default: this ego's)."""
         if self.ego_rule == "safe":
             return (worst_safe, mean_safe)
-        if 1.0 - worst_safe <= self.max_failure + 1e-12:
+        best = worst_safe if best_worst_safe is None else best_worst_safe
+        if worst_safe >= best - self.max_failure - 1e-12:
             return (1, worst_reached, mean_reached, worst_safe)
         return (0, worst_safe, mean_safe, worst_reached)
 

@@ -61,8 +61,8 @@ opponent and the current one, all in one batch. Opponents are scored by the curr
 against them (lower is stronger); the current opponent replaces the weakest stored one when it is
 stronger (or the board is not full). Egos are ranked by ``LeaderboardConfig.ego_rule``: "safe",
 their worst-case (then mean) safe rate, or "safe-progress", the egos whose worst-case failure
-rate is at most ``max_failure`` first, by how often they reach the target in time (a time-out is
-safe, so "safe" alone prefers an ego that stops); the best ``keep_egos`` are kept with the critic
+rate is within ``max_failure`` of the best one's first, by how often they reach the target in
+time (a time-out is safe, so "safe" alone prefers an ego that stops); the best ``keep_egos`` are kept with the critic
 of their time. At the end every stored ego plays every stored opponent; the bundled opponent is
 the one with the lowest mean safe rate, the bundled ego the best under the same rule (the authors
 shipped the last iterate).
@@ -504,7 +504,8 @@ class Trainer:
                            "mean": float(safe.mean()), "reached_worst": float(reached.min()),
                            "reached_mean": float(reached.mean())})
         board.next_id += 1
-        board.egos.sort(key=lambda e: (*self._ego_key(e), e["step"]), reverse=True)
+        best = max(e["worst"] for e in board.egos)
+        board.egos.sort(key=lambda e: (*self._ego_key(e, best), e["step"]), reverse=True)
         del board.egos[lb.keep_egos:]
         strongest = min(board.opponents, key=lambda o: o["safe_rate"])
         self.collector.load_state_dict(strongest["state"])
@@ -514,11 +515,11 @@ class Trainer:
                               "reached": reached.tolist()})
         return result
 
-    def _ego_key(self, entry: dict) -> tuple:
+    def _ego_key(self, entry: dict, best_worst_safe: float) -> tuple:
         # entries stored by a run before the progress fields read as never reaching the target
         return self.cfg.leaderboard.ego_key(entry["worst"], entry["mean"],
                                             entry.get("reached_worst", 0.0),
-                                            entry.get("reached_mean", 0.0))
+                                            entry.get("reached_mean", 0.0), best_worst_safe)
 
     def _select(self) -> dict:
         """Every stored ego (and the current one) against every stored opponent (and the
@@ -543,8 +544,8 @@ class Trainer:
         strongest = int(np.argmin(matrix[:, 1:].mean(axis=0)))
         worst, mean = matrix.min(axis=1), matrix.mean(axis=1)
         r_worst, r_mean = reach.min(axis=1), reach.mean(axis=1)
-        keys = [lb.ego_key(float(worst[i]), float(mean[i]), float(r_worst[i]), float(r_mean[i]))
-                for i in range(len(egos))]
+        keys = [lb.ego_key(float(worst[i]), float(mean[i]), float(r_worst[i]), float(r_mean[i]),
+                           float(worst.max())) for i in range(len(egos))]
         best = max(range(len(egos)), key=lambda i: (keys[i], i))  # ties: the latest, as before
         chosen = egos[best]
         lrn.ego.load_state_dict(chosen["ego"])
