@@ -21,7 +21,7 @@ __all__ = [
     "register_ego", "register_opponent", "make_ego", "make_opponent", "ego_names",
     "opponent_names", "describe", "ValueSource", "register_value_source", "make_value_source",
     "value_source_names", "make_shielded_ego", "make_shield", "describe_shield",
-    "register_for_scenarios", "artifacts",
+    "register_for_scenarios", "artifacts", "shield_config_from_record",
 ]
 
 
@@ -68,6 +68,16 @@ class ValueSource:
                   "overrides": {k: _jsonable(v) for k, v in overrides.items()}}
         return Shield(scenario, fallback=self.fallback, value_function=self.value_function,
                       adversary=self.adversary, config=cfg, origin=origin)
+
+
+def shield_config_from_record(record: dict | None, default) -> tuple[object, object]:
+    """``(config, calibration)`` of a stored shield record (``{"config", "calibration"}``), or
+    ``(default, "uncalibrated default ...")`` when there is none."""
+    from .core import ShieldConfig
+
+    if record is None:
+        return default, "uncalibrated default (dgshield calibrate-shield writes one)"
+    return ShieldConfig.from_dict(record["config"]), record.get("calibration", {})
 
 
 def _jsonable(value):

@@ -62,10 +62,10 @@ against them (lower is stronger); the current opponent replaces the weakest stor
 stronger (or the board is not full). Egos are ranked by ``LeaderboardConfig.ego_rule``: "safe",
 their worst-case (then mean) safe rate, or "safe-progress", the egos whose worst-case failure
 rate is within ``max_failure`` of the best one's first, by how often they reach the target in
-time (a time-out is safe, so "safe" alone prefers an ego that stops); the best ``keep_egos`` are kept with the critic
-of their time. At the end every stored ego plays every stored opponent; the bundled opponent is
-the one with the lowest mean safe rate, the bundled ego the best under the same rule (the authors
-shipped the last iterate).
+time (a time-out is safe, so "safe" alone prefers an ego that stops); the best ``keep_egos``
+are kept with the critic of their time. At the end every stored ego plays every stored
+opponent; the bundled opponent is the one with the lowest mean safe rate, the bundled ego the
+best under the same rule (the authors shipped the last iterate).
 
 Subnormal floats: ``Trainer.run`` trains with ``torch.set_flush_denormal(True)`` (and restores the
 caller's setting). Adam's second moments of weights whose gradient is zero (dead ReLU units)

@@ -45,6 +45,14 @@ def add_arguments(parser) -> None:
                         "is then EGO+SHIELD, with the source's own calibrated shield "
                         "configuration unless the flags below override it. Sources: "
                         + (", ".join(kinds["value"]) or "none yet"))
+    add_shield_override_arguments(parser)
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes to split the trials over (default 1; same results)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def add_shield_override_arguments(parser) -> None:
+    """The flags that override a value source's shield configuration (unset: the source's)."""
     parser.add_argument("--shield-mode", choices=("switch", "blend"), default=None,
                         help="override the source's mode")
     parser.add_argument("--monitor", choices=("value", "rollout"), default=None,
@@ -58,9 +66,6 @@ def add_arguments(parser) -> None:
                              "source's adversary; source+bound: also the bound strategies)")
     parser.add_argument("--terminal-margin", type=float, default=None,
                         help="override the rollout's final value check (negative: none)")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="processes to split the trials over (default 1; same results)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def shield_overrides(args) -> dict:

@@ -26,7 +26,7 @@ from games import scenario as make_scenario
 
 from ..evaluation import compare
 from ..registry import ego_names
-from .compare import shield_overrides
+from .compare import add_shield_override_arguments, shield_overrides
 
 NAME = "table2"
 HELP = "reproduce the paper's Table 2 on crossing-18d with the bundled learned policies"
@@ -57,18 +57,7 @@ def add_arguments(parser) -> None:
                         help="initial-state distribution (default demo, as facts 9.2)")
     parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    parser.add_argument("--adversaries", choices=("source", "source+bound"), default=None,
-                        help="override whom the rollout monitor imagines (source: the value "
-                             "source's adversary; source+bound: also the bound strategies)")
-    parser.add_argument("--terminal-margin", type=float, default=None,
-                        help="override the checkpoint's final value check of the rollout "
-                             "(mpc+deception-game; negative: none)")
-    parser.add_argument("--monitor", choices=("value", "rollout"), default=None,
-                        help="override the checkpoint's monitor")
-    parser.add_argument("--horizon", type=int, default=None,
-                        help="override the checkpoint's rollout horizon")
-    parser.add_argument("--margin", type=float, default=None,
-                        help="override the checkpoint's value-monitor margin")
+    add_shield_override_arguments(parser)  # mpc+deception-game: the checkpoint's shield
     parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
                         help="evaluate this checkpoint in place of a bundled one, e.g. "
                              "crossing-18d/deception-game=runs/18d/model.safetensors "

@@ -5,7 +5,13 @@ from __future__ import annotations
 from games.scenario import Scenario
 from planners import LaneKeeper
 
-from ..registry import ValueSource, register_ego, register_for_scenarios, register_opponent
+from ..registry import (
+    ValueSource,
+    register_ego,
+    register_for_scenarios,
+    register_opponent,
+    shield_config_from_record,
+)
 
 # --- crossing-5d exact grid values (learned_values.grid_*); they read the cached solution that
 # `dgshield solve-grid` writes, and fail with a ValueError on scenarios without one.
@@ -130,20 +136,15 @@ def uncalibrated_grid_config():
 
 def _grid_value_source(baseline: str):
     def factory(scenario, solution=None):
-        from ..core import ShieldConfig
         from ..grid_sources import GridValueSource
 
         source = GridValueSource(_grid_value_set(scenario, solution), baseline)
-        record = read_grid_shield_records(scenario).get(baseline)
+        config, calibration = shield_config_from_record(
+            read_grid_shield_records(scenario).get(baseline), uncalibrated_grid_config())
         origin = {"value_source": f"{scenario.name}/grid/{baseline}",
                   "artifacts": {f"{scenario.name}/grid": {"path": str(solution or "default "
-                                                                  "cached solution")}}}
-        if record is None:
-            config = uncalibrated_grid_config()
-            origin["calibration"] = "uncalibrated default (dgshield calibrate-shield writes one)"
-        else:
-            config = ShieldConfig.from_dict(record["config"])
-            origin["calibration"] = record.get("calibration", {})
+                                                                  "cached solution")}},
+                  "calibration": calibration}
         return ValueSource(value_function=source, fallback=source, adversary=source,
                            shield_config=config, origin=origin)
     return factory

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from games.scenario import Scenario
 
-from ..registry import ValueSource, register_for_scenarios
+from ..registry import ValueSource, register_for_scenarios, shield_config_from_record
 
 # --- learned ISAACS policies on crossing-18d (learned_values.isaacs; bundled checkpoints). The
 # factories dispatch on the scenario: crossing-18d uses the bundled checkpoints; a name registered
@@ -67,17 +67,10 @@ def uncalibrated_config():
 def learned_value_source(game) -> ValueSource:
     """The value source of a loaded ``LearnedGame``: its critic, policy and adversary, and the
     shield configuration stored in its checkpoint (else ``uncalibrated_config()``)."""
-    from ..core import ShieldConfig
-
-    record = game.shield_record
+    config, calibration = shield_config_from_record(game.shield_record, uncalibrated_config())
     origin = {"value_source": f"{game.scenario.name}/{game.game}",
-              "artifacts": {f"{game.scenario.name}/{game.game}": game.provenance()}}
-    if record is None:
-        config = uncalibrated_config()
-        origin["calibration"] = "uncalibrated default (dgshield calibrate-shield writes one)"
-    else:
-        config = ShieldConfig.from_dict(record["config"])
-        origin["calibration"] = record.get("calibration", {})
+              "artifacts": {f"{game.scenario.name}/{game.game}": game.provenance()},
+              "calibration": calibration}
     return ValueSource(value_function=game, fallback=game, adversary=game,
                        shield_config=config, origin=origin)
 
