@@ -1,7 +1,8 @@
 """``dgshield demo``: the end-to-end run that best shows the library today.
 
 1. The shield: on crossing-5d, the MPC unshielded and shielded by the exact Deception Game value
-   (value monitor, switch, margin 0.2: 0 failures in docs/shield.md), against the modelled
+   with that value's calibrated shield (value monitor, switch, margin 0.2, chosen by
+   ``dgshield calibrate-shield`` on seed 1; docs/shield.md), against the modelled
    belief adversary and the noisily rational human, on the kept starts of the Table 1 protocol
    (``--shield-trials``, default 200); prints the table and writes, for trial 0 of each pair,
    the snapshot and belief figures and a value slice with both ego paths
@@ -9,8 +10,9 @@
    (``dgshield solve-grid``, about 9 minutes once on 2 cores): without them this part is
    skipped with a message (``--solve-grid`` solves them first).
 2. The same on crossing-18d with the bundled learned values: the MPC unshielded and shielded by
-   the learned Deception Game value (rollout monitor, 20 steps, terminal value >= 0.2, the
-   configuration of ``dgshield table2``) against the learned belief adversary, on
+   the learned Deception Game value with the shield stored in its checkpoint (the same as
+   ``dgshield table2`` and ``compare``; every row records it) against the learned belief
+   adversary, on
    ``--learned-trials`` (default 100) demo starts; table and snapshot/belief figures.
 3. The lane keeper against the three built-in opponents on both scenarios (``--trials``, default
    1000 seeded trials each): table and figures (snapshot and belief over time of trial 0 of
