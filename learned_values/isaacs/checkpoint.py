@@ -110,8 +110,11 @@ def write_shield_metadata(path, shield: dict) -> Path:
         tensors = load_file(str(path))
     except Exception as err:  # noqa: BLE001 - safetensors raises its own error types
         raise _unreadable(path, err) from None
+    import shutil
+
     tmp = path.with_suffix(path.suffix + ".tmp")
     save_file(tensors, str(tmp), metadata={"format": FORMAT, "metadata": json.dumps(meta)})
+    shutil.copymode(path, tmp)  # the file keeps its permissions
     tmp.replace(path)
     return path
 
