@@ -146,12 +146,14 @@ def library_info() -> dict:
 
 
 def _record(item, scenario, shield, kind: str, policy=None) -> tuple[dict | None, dict]:
-    """(shield description, artifacts) of an ego or opponent item, for its rows."""
+    """(shield description, artifacts) of an ego or opponent item, for its rows; the built
+    policy's own shield when there is one (a worker-built ego is described from its name)."""
+    guard = getattr(policy, "shield", None)
+    built = guard.describe() if hasattr(guard, "describe") else None
     if not isinstance(item, str):
-        guard = getattr(policy, "shield", None)
-        return (guard.describe() if hasattr(guard, "describe") else None), {}
-    described = None
-    if kind == "ego":
+        return built, {}
+    described = built
+    if kind == "ego" and policy is None:
         config, overrides = shield
         described = registry.describe_shield(item, scenario, shield_config=config,
                                              shield_overrides=overrides)
