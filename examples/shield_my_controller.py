@@ -1,14 +1,14 @@
 """Shield your own controller in a plain loop (crossing-18d, bundled learned value)."""
 import numpy as np
 
+import dgshield
 import games
-import shield
 from planners import NoisilyRationalHuman
 
 scenario = games.scenario("crossing-18d")
 # the shield of the bundled value source, with the configuration calibrated for it (stored in its
-# checkpoint); pass ShieldConfig fields to override: shield.make_shield(..., shield_overrides={})
-guard = shield.make_shield("deception-game", scenario)
+# checkpoint); pass ShieldConfig fields to override: dgshield.make_shield(..., shield_overrides={})
+guard = dgshield.make_shield("deception-game", scenario)
 print("shield:", guard.describe()["config"])
 
 def my_controller(x):  # full speed ahead, wheel straight

@@ -4,6 +4,7 @@ the batched simulator. Pure numpy; imports nothing else of the library.
 Sign convention: margins and values >= 0 are safe. Arrays are batch-first ``(..., n)``.
 """
 
+from . import simulate  # the batched simulator: games.simulate.simulate(...)
 from .belief import BayesianUpdater, BeliefUpdater
 from .dynamics import Bicycle5D, CrossingDynamics, CrossingHuman1D, Human2D, PointMass3D
 from .hypotheses import (
@@ -24,5 +25,5 @@ __all__ = [
     "Human2D", "PointMass3D", "BoxSet", "GoalBandSet", "Hypothesis", "HypothesisFamily",
     "HypothesisSpace", "InferredBound", "project_onto_union", "JointDynamics", "JointState",
     "InitialDistribution", "Scenario", "describe_scenarios", "register_scenario", "scenario",
-    "scenario_names",
+    "scenario_names", "simulate",
 ]

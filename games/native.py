@@ -9,7 +9,7 @@ go to a temporary name and are renamed into place, so processes that build the s
 same time never see a half-written library.
 
 Returns None when no compiler is available or the build fails; callers keep a slower path and
-say so. Used by ``planners.codegen`` (CasADi-generated C) and ``learned_values.isaacs.compiled``
+say so. Used by ``planners.codegen`` (CasADi-generated C) and ``shield.fast_networks``
 (the dense-layer kernel).
 """
 

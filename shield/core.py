@@ -40,14 +40,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from games.joint import JointState
 from games.scenario import Scenario
 
-from . import fast as _fast
 from .adversaries import AdversarySet, bound_adversaries
 from .monitors import MonitorResult, RolloutMonitor, ValueMonitor
 from .protocols import Adversary, FallbackPolicy, ValueFunction
@@ -163,7 +162,6 @@ class ShieldDecision:
     reason: np.ndarray
     nominal_value: np.ndarray
     time_s: float
-    extras: dict = field(default_factory=dict)
 
     def reasons(self) -> list[str]:
         return [Reason(int(r)).name for r in np.atleast_1d(self.reason)]
@@ -240,16 +238,21 @@ class Shield:
     def _compiled_program(self):
         """The compiled batch-1 program (``shield.fast``) when this configuration has a kernel:
         value monitor, no latch, switch or closed-form blend (m <= 2), and one trained game as
-        value function and fallback that offers ``compiled_program()``; else None."""
+        value function and fallback that describes its networks (``network_description()``,
+        ``shield.protocols.NetworkGame``); else None. ``shield.fast`` (numba) is imported here, only
+        for such a value function."""
         cfg, vf = self.config, self.value_function
-        if not (_fast.AVAILABLE and cfg.monitor == "value" and not cfg.latch
-                and vf is not None and vf is self.fallback and hasattr(vf, "compiled_program")):
+        if not (cfg.monitor == "value" and not cfg.latch and vf is not None
+                and vf is self.fallback and hasattr(vf, "network_description")):
             return None
         if cfg.mode == "blend" and not (cfg.qp_backend == "closed-form" and self._m <= 2):
             return None
-        program = vf.compiled_program()
+        from . import fast
+
+        program = fast.program_of(vf)
         if program is None:
             return None
+        self._fast = fast
         weights = (np.ones(self._m) if cfg.blend_weights is None
                    else np.asarray(cfg.blend_weights, dtype=np.float64))
         if weights.shape != (self._m,) or np.any(weights <= 0):
@@ -281,6 +284,13 @@ class Shield:
         self._engaged = np.zeros(n, dtype=bool)
         self._held = np.zeros(n, dtype=np.int64)
 
+    def reset_rows(self, rows) -> None:
+        """Clear the latches of some rows only (a boolean mask or indices over the batch; e.g.
+        the sub-environments of a vector environment that started a new episode)."""
+        if self._engaged.size:
+            self._engaged[rows] = False
+            self._held[rows] = 0
+
     def _latch_arrays(self, n: int):
         if self._engaged.shape != (n,):
             self.reset(n)
@@ -301,10 +311,9 @@ class Shield:
         elapsed = time.perf_counter() - start
         if unbatched:
             return ShieldDecision(decision.control[0], decision.intervened[0],
-                                  decision.reason[0], decision.nominal_value[0], elapsed,
-                                  decision.extras)
+                                  decision.reason[0], decision.nominal_value[0], elapsed)
         return ShieldDecision(decision.control, decision.intervened, decision.reason,
-                              decision.nominal_value, elapsed, decision.extras)
+                              decision.nominal_value, elapsed)
 
     __call__ = filter
 
@@ -356,10 +365,10 @@ class Shield:
                              f"got {x.shape}, {b.shape}, {u.shape}")
         out = np.empty(shape_u)
         if self._switch:
-            code, q = _fast.switch_single(self._program, x, b, u, self._margin,
+            code, q = self._fast.switch_single(self._program, x, b, u, self._margin,
                                           self._family_starts, self._box, out)
         else:
-            code, q = _fast.blend_single(self._program, x, b, u, self._margin,
+            code, q = self._fast.blend_single(self._program, x, b, u, self._margin,
                                          self.config.blend_offset, self._family_starts,
                                          self._box, out)
         return out, _REASONS[code], q

@@ -2,7 +2,7 @@
 
 ``Shield.filter_single`` (and ``Shield.filter`` on one unbatched state) use these kernels when the
 value function and the fallback are one trained game that offers a compiled program
-(``LearnedGame.compiled_program``, see ``learned_values.isaacs.compiled``), the monitor is the
+(``network_description()``, packed by ``shield.fast_networks``), the monitor is the
 value monitor, no latch is configured, and the mode is switch or blend with the closed-form QP.
 Everything else takes the general path of ``shield.core``. ``RolloutMonitor.check`` on one state
 uses ``rollout_single`` when the fallback, the adversary and the value function are one trained
@@ -33,14 +33,15 @@ import math
 import numpy as np
 
 from games import compiled as _step
-from learned_values.isaacs import compiled as _nets
 
+from . import fast_networks as _nets
 from .reasons import Reason
 
 __all__ = ["switch_single", "blend_single", "closed_form_single", "rollout_single", "state_ok",
-           "AVAILABLE"]
+           "AVAILABLE", "program_of"]
 
 AVAILABLE = _nets.AVAILABLE
+program_of = _nets.program_of
 njit = _nets.njit
 
 _CERTIFIED = int(Reason.CERTIFIED)

@@ -23,15 +23,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from games.compiled import joint_program
 from games.joint import JointState
 from games.scenario import Scenario
 
-from . import fast as _fast
 from .adversaries import AdversarySet
 from .protocols import Adversary, FallbackPolicy, ValueFunction
 
 __all__ = ["MonitorResult", "ValueMonitor", "RolloutMonitor", "MonitorError"]
+
+
+def _fast():
+    """``shield.fast`` (numba), imported on first use by a compiled monitor."""
+    from . import fast
+
+    return fast
 
 
 class MonitorError(RuntimeError):
@@ -82,7 +87,7 @@ class RolloutMonitor:
         object.__setattr__(self, "_compiled", self._compiled_programs())
         if self._compiled is not None:  # compile (or load from numba's cache) now
             space, ego = self.scenario.hypotheses, self.scenario.dynamics.ego
-            _fast.rollout_single(*self._compiled, np.zeros(self.scenario.dynamics.state_dim),
+            _fast().rollout_single(*self._compiled, np.zeros(self.scenario.dynamics.state_dim),
                                  space.uniform_belief(), np.zeros(ego.control_dim), 0,
                                  bool(self.project), self.terminal_margin is not None, 0.0)
 
@@ -91,10 +96,14 @@ class RolloutMonitor:
         when fallback, adversary and (with a terminal check) value function are one trained game
         with a compiled program and the scenario's joint step compiles; else None."""
         game = self.fallback
-        if not (_fast.AVAILABLE and self.adversary is game and hasattr(game, "compiled_program")
+        if not (self.adversary is game and hasattr(game, "network_description")
                 and (self.terminal_margin is None or self.value_function is game)):
             return None
-        program = game.compiled_program()
+        from games.compiled import joint_program
+
+        from . import fast
+
+        program = fast.program_of(game)
         if program is None:
             return None
         try:
@@ -112,13 +121,14 @@ class RolloutMonitor:
         nets, joint = self._compiled
         x = np.ascontiguousarray(z.physical[0], dtype=np.float64)
         b = np.ascontiguousarray(z.belief[0], dtype=np.float64)
-        status, certified, finite, worst = _fast.rollout_single(
+        fast = _fast()
+        status, certified, finite, worst = fast.rollout_single(
             nets, joint, x, b, np.ascontiguousarray(u[0], dtype=np.float64), int(self.horizon),
             bool(self.project), self.terminal_margin is not None,
             0.0 if self.terminal_margin is None else float(self.terminal_margin))
-        if status == _fast.ROLLOUT_BAD_FALLBACK:
+        if status == fast.ROLLOUT_BAD_FALLBACK:
             raise MonitorError("fallback returned a non-finite control")
-        if status == _fast.ROLLOUT_BAD_ADVERSARY:
+        if status == fast.ROLLOUT_BAD_ADVERSARY:
             raise MonitorError("adversary returned a non-finite action")
         return MonitorResult(certified=np.array([certified]), value=np.array([worst]),
                              finite=np.array([finite]))

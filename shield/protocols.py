@@ -11,6 +11,10 @@ Sign convention: values are >= 0 when safe (inside the reach-avoid set). All met
   shield falls back to central finite differences of ``q_value`` when a value function lacks it).
 * ``FallbackPolicy.control(z) -> (N, m_e)``: the safety (Deception Game) policy.
 * ``Adversary.action(z, u_e) -> (N, m_o)``: the imagined opponent answering ``u_e``.
+* ``NetworkGame.network_description()``: optional, for the compiled batch-1 path
+  (``shield.fast_networks``): a value function that is also the fallback and the imagined
+  adversary, given by three ReLU networks (opponent actor, twin critic, ego actor), describes them
+  as plain arrays (see ``NetworkGame``); the shield packs and runs them compiled.
 
 The exact grid solution (``learned_values``) and the learned networks implement these; so can a
 user's own value function.
@@ -24,7 +28,7 @@ import numpy as np
 
 from games.joint import JointState
 
-__all__ = ["ValueFunction", "DifferentiableValue", "FallbackPolicy", "Adversary"]
+__all__ = ["ValueFunction", "DifferentiableValue", "FallbackPolicy", "Adversary", "NetworkGame"]
 
 
 @runtime_checkable
@@ -48,3 +52,21 @@ class FallbackPolicy(Protocol):
 @runtime_checkable
 class Adversary(Protocol):
     def action(self, z: JointState, ego_control: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class NetworkGame(Protocol):
+    """A value function, fallback and adversary given by ReLU networks.
+
+    ``network_description()`` returns an object with: ``opponent_layers``, ``ego_layers`` (lists
+    of ``(W (in, out), b (out,))`` float32 layers of the actors' mean heads, input normalisation
+    folded into the first layer; the action is ``mid + half_range * tanh(output)`` clipped to
+    ``[lower, upper]``), ``critic_layers`` (two such lists, weights ``(2, in, out)`` sliced per
+    twin, on the input ``[observation, u_ego, u_opponent]``; Q is the twins' minimum),
+    ``state_dim``, ``observation_index`` (the observation is the physical state followed by
+    ``belief[observation_index]``), ``ego_mid``, ``ego_half_range``, ``ego_lower``,
+    ``ego_upper`` and the same four for the opponent. ``learned_values.isaacs.LearnedGame``
+    implements it.
+    """
+
+    def network_description(self): ...

@@ -68,7 +68,7 @@ class ShieldedPolicy:
             reason = decision.reason.copy()
             reason[reason == int(Reason.BAD_NOMINAL)] = int(Reason.PLANNER_ERROR)
             decision = ShieldDecision(decision.control, decision.intervened, reason,
-                                      decision.nominal_value, decision.time_s, decision.extras)
+                                      decision.nominal_value, decision.time_s)
         self.last_decision = decision
         return ControlDecision(decision.control, decision.intervened)
 
@@ -86,7 +86,7 @@ def shielded(controller, shield: Shield):
         if failed and decision.reason == int(Reason.BAD_NOMINAL):
             decision = ShieldDecision(decision.control, decision.intervened,
                                       np.int64(Reason.PLANNER_ERROR), decision.nominal_value,
-                                      decision.time_s, decision.extras)
+                                      decision.time_s)
         return decision.control, decision
 
     return guarded

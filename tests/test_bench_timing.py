@@ -8,8 +8,8 @@ import os
 
 import pytest
 
-from benchmarks._timing import cpu_times, latency, steal_fraction
-from shield.commands import bench
+from dgshield.bench._timing import cpu_times, latency, steal_fraction
+from dgshield.commands import bench
 
 
 def test_cpu_times_reads_total_and_steal_from_a_proc_stat_line(tmp_path):
@@ -71,7 +71,7 @@ def test_pin_cpu_restricts_the_calling_thread_only():
 def test_adamw_row_times_the_configured_kernel_against_foreach():
     """The trainer bench's ``adamw-actor-step`` row: both kernels timed in the same run, and the
     row names which kernel each number is (no timing assertion: the ratio is for the reader)."""
-    from benchmarks.trainer import _adamw_row
+    from dgshield.bench.trainer import _adamw_row
     from learned_values.isaacs.config import SACConfig
 
     row = _adamw_row(5, SACConfig())
@@ -83,7 +83,7 @@ def test_adamw_row_times_the_configured_kernel_against_foreach():
 def test_subnormal_row_times_flushed_against_unflushed_and_leaves_flushing_off():
     """The ``adamw-subnormal-state`` row times the flushed and the unflushed step in the same run
     and hands the thread back without flushing (the process default)."""
-    from benchmarks.trainer import _subnormal_row
+    from dgshield.bench.trainer import _subnormal_row
     from learned_values.isaacs.config import SACConfig
     from learned_values.isaacs.trainer import flush_denormal_enabled
 
@@ -101,7 +101,7 @@ def test_two_threads_row_is_skipped_on_one_cpu_and_leaves_one_thread():
 
     import torch
 
-    from benchmarks.trainer import _two_threads_row
+    from dgshield.bench.trainer import _two_threads_row
 
     calls = []
     seen = {}

@@ -61,7 +61,7 @@ def test_the_adversary_plays_inside_its_box_and_respects_the_projection_flag(tra
 def test_the_exploit_command_reports_rows_with_the_training_summary(tmp_path):
     import json
 
-    from shield.cli import main
+    from dgshield.cli import main
 
     out = tmp_path / "rows.json"
     assert main(["exploit", "--ego", "lane-keep", "--steps", "600", "--num-envs", "8",

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from shield.cli import main
-from shield.commands.calibrate_shield import candidates, choose
+from dgshield.cli import main
+from dgshield.commands.calibrate_shield import candidates, choose
 
 
 def _cell(upper, completion):
@@ -46,9 +46,9 @@ def test_a_calibration_is_stored_in_the_checkpoint_and_used_by_name(tmp_path, mo
     import shutil
 
     import games
+    from dgshield.registry import make_shield
     from learned_values.isaacs.checkpoint import read_metadata
     from learned_values.isaacs.policies import CHECKPOINTS_ENV, bundled_path
-    from shield.registry import make_shield
 
     copy = tmp_path / "dg.safetensors"
     shutil.copyfile(bundled_path("crossing-18d", "deception"), copy)

@@ -16,16 +16,16 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
+import dgshield
 import games
-import shield
+from dgshield.envs import CrossingEnv, CrossingVectorEnv
 from games.joint import JointState
 from games.simulate import Outcome, simulate
 from planners import LaneKeeper, NoisilyRationalHuman
-from shield.envs import CrossingEnv, CrossingVectorEnv
 
-IDS = tuple(shield.ENV_IDS)
+IDS = tuple(dgshield.ENV_IDS)
 SCENARIOS = ("crossing-18d", "crossing-5d")
-# check_env warnings that follow from documented choices (see shield/envs.py): positions are
+# check_env warnings that follow from documented choices (see dgshield/envs.py): positions are
 # unbounded, and the action box is in physical units.
 EXPECTED_WARNINGS = (
     "A Box observation space minimum value is -infinity",
@@ -79,7 +79,7 @@ def test_check_env_passes_with_only_the_documented_warnings(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_make_and_make_vec_build_the_registered_environments(env_id):
-    scenario_name = shield.ENV_IDS[env_id]
+    scenario_name = dgshield.ENV_IDS[env_id]
     env = gymnasium.make(env_id)
     assert isinstance(env.unwrapped, CrossingEnv)
     assert env.unwrapped.scenario.name == scenario_name
@@ -137,7 +137,7 @@ def test_set_state_restores_a_state_and_its_clock(name, scenarios):
 def test_lane_keeper_episode_equals_the_simulator_trial(name, opponent, scenarios):
     sc = scenarios[name]
     seed, trial = 7, 3
-    result = simulate(sc, LaneKeeper(), shield.make_opponent(opponent, sc), seed=seed,
+    result = simulate(sc, LaneKeeper(), dgshield.make_opponent(opponent, sc), seed=seed,
                       trials=np.arange(5))
     env = CrossingEnv(sc, opponent)
     obs, info = env.reset(seed=seed, options={"trial": trial})

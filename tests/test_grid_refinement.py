@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 import games
+from dgshield.commands.solve_grid import config_for
 from games.joint import JointState
 from learned_values.grid_crossing import build_game
 from learned_values.grid_game import SolverSettings, solve
 from learned_values.grid_value import GridValue
-from shield.commands.solve_grid import config_for
 
 pytestmark = pytest.mark.slow
 

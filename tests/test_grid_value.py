@@ -261,7 +261,7 @@ def test_grid_value_source_reads_the_avoid_value_outside_the_set(values, tiny, b
     """The shield's value source applies the policies' outside rule: where the reach-avoid value
     is < 0 and the avoid value >= 0 it reports the avoid value minus the offset, falls back to
     the avoid argmax and imagines the avoid value's minimiser; elsewhere the reach-avoid ones."""
-    from shield.grid_sources import GridValueSource
+    from dgshield.plugins.grid_sources import GridValueSource
 
     vs = ValueSet(values)
     z = _mixed_states(np.random.default_rng(7), tiny)
@@ -334,7 +334,7 @@ def test_policy_validation(values):
 
 
 def test_registry_factories_refuse_scenarios_without_a_grid(crossing18d):
-    from shield.registry import make_ego, make_opponent
+    from dgshield.registry import make_ego, make_opponent
 
     with pytest.raises(ValueError, match="crossing-5d"):
         make_ego("grid-deception-game", crossing18d)
@@ -353,14 +353,14 @@ def test_registry_factories_refuse_scenarios_without_a_grid(crossing18d):
     (["demo", "--learned-trials", "0"], "learned-trials"),
 ])
 def test_cli_rejects_bad_arguments(argv, match, capsys):
-    from shield.cli import main
+    from dgshield.cli import main
 
     assert main(argv) == 2
     assert match in capsys.readouterr().err
 
 
 def test_refined_config_splits_every_cell():
-    from shield.commands.solve_grid import config_for
+    from dgshield.commands.solve_grid import config_for
 
     base, fine = config_for(1), config_for(2)
     assert base == CrossingGridConfig()
@@ -382,7 +382,7 @@ def test_grid_value_meets_the_shield_protocols(values, tiny):
 def test_value_slice_figure(values, tiny, tmp_path):
     """The demo's value slice: a figure with the zero level set and one line per path; bad
     shapes are refused."""
-    from shield.plots import value_slice_figure
+    from dgshield.plots import value_slice_figure
 
     x0, b0 = np.array([86.0, 3.0, 8.0, 3.0]), np.array([0.5, 0.5])
     paths = {"a": np.array([[86.0, 3.0], [88.0, 3.2], [90.0, 3.4]]),

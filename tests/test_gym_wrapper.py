@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 import games
+from dgshield.envs import CrossingEnv, CrossingVectorEnv
 from shield.core import Shield
-from shield.envs import CrossingEnv
-from shield.gym_wrapper import ShieldWrapper
+from shield.gym_wrapper import ShieldVectorWrapper, ShieldWrapper
 
 SC = games.scenario("crossing-5d")
 
@@ -63,23 +63,79 @@ def test_step_before_reset_is_an_error():
 
 
 def test_the_wrapper_of_a_value_source_uses_the_sources_shield():
+    from dgshield.registry import ValueSource, make_shield, register_value_source
     from shield.core import ShieldConfig
-    from shield.registry import ValueSource, register_value_source
 
     def source(scenario):
         return ValueSource(ThresholdQ(1.0), Brake(), None,
                            shield_config=ShieldConfig(margin=0.7), origin={"value_source": "t"})
 
     register_value_source("stub-gym", source, "test stub", replace=True)
-    env = ShieldWrapper.of_value_source(CrossingEnv("crossing-5d", opponent="noisily-rational"),
-                                        "stub-gym")
+    env = ShieldWrapper(CrossingEnv("crossing-5d", opponent="noisily-rational"),
+                        make_shield("stub-gym", SC))
     assert env.shield.config.margin == 0.7 and env.shield.describe()["config_from"] == \
         "value source"
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([0.5, 0.0]))  # Q = 0.5 < 0.7: the source's margin
     assert info["shield"]["reason"] == "SWITCHED"
-    over = ShieldWrapper.of_value_source(CrossingEnv("crossing-5d", opponent="noisily-rational"),
-                                         "stub-gym", shield_overrides={"margin": 0.0})
+    over = ShieldWrapper(CrossingEnv("crossing-5d", opponent="noisily-rational"),
+                         make_shield("stub-gym", SC, shield_overrides={"margin": 0.0}))
     over.reset(seed=0)
     _, _, _, _, info = over.step(np.array([0.5, 0.0]))
     assert info["shield"]["reason"] == "CERTIFIED"
+
+
+class RowQ:
+    """Q = c_k - u_0 with c_k read from the state (x position): rows get different answers."""
+
+    def value(self, z):
+        return np.ones(z.physical.shape[0])
+
+    def q_value(self, z, u):
+        return 1.0 + 0.1 * np.tanh(z.physical[:, 0]) - u[:, 0]
+
+
+def _vector(n=6, track_belief=False):
+    env = CrossingVectorEnv(n, "crossing-5d", opponent="noisily-rational")
+    shield = Shield(SC, fallback=Brake(), value_function=RowQ())
+    return ShieldVectorWrapper(env, shield, track_belief=track_belief)
+
+
+def test_the_vector_wrapper_decides_every_row_as_a_shield_alone_would():
+    env = _vector(6)
+    env.reset(seed=4)
+    alone = Shield(SC, fallback=Brake(), value_function=RowQ())
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        z = env.joint_state
+        actions = rng.uniform([-6.0, -2.5], [4.0, 2.5], size=(6, 2))
+        actions[2] = np.nan  # a broken row: its fallback, nobody else's
+        _, _, _, _, infos = env.step(actions)
+        for k in range(6):
+            d = alone.filter(z[k], actions[k])
+            assert infos["shield"]["reason"][k] == d.reasons()[0]
+            assert np.allclose(infos["shield"]["control"][k], d.control)
+        assert infos["shield"]["reason"][2] == "BAD_NOMINAL"
+
+
+def test_the_vector_wrapper_restarts_the_belief_of_a_reset_sub_environment():
+    """Next-step autoreset: a row that ended at step t shows a new episode's first observation at
+    t + 1, and its tracked belief restarts from the prior there; every other row is updated once
+    with the opponent's action of that step."""
+    env = _vector(4, track_belief=True)
+    env.reset(seed=1)
+    prior = SC.hypotheses.uniform_belief()
+    ended_before, restarts = np.zeros(4, dtype=bool), 0
+    for _ in range(SC.max_steps + 5):
+        before = env.joint_state
+        _, _, terminated, truncated, infos = env.step(np.tile([4.0, 0.0], (4, 1)))
+        after = env.joint_state
+        applied = np.asarray(infos.get("opponent_action", np.zeros((4, 1))), float)
+        expected = SC.updater.update(before.belief, before.physical, applied)
+        expected[ended_before] = prior
+        assert np.allclose(after.belief, expected, atol=1e-12)
+        restarts += int(ended_before.sum())
+        ended_before = np.asarray(terminated) | np.asarray(truncated)
+        if restarts >= 2:
+            break
+    assert restarts >= 2

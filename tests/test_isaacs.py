@@ -451,9 +451,9 @@ def test_checkpoint_override_replaces_the_bundled_file_by_name(tiny_artifact, cr
     metadata is checked for the name's game."""
     import os
 
+    from dgshield import registry
+    from dgshield.commands import table2
     from learned_values.isaacs import policies
-    from shield import registry
-    from shield.commands import table2
 
     path, lrn = tiny_artifact
     monkeypatch.delenv(policies.CHECKPOINTS_ENV, raising=False)
@@ -604,7 +604,7 @@ def test_contingency_ego_switches_between_belief_and_robust(tiny_artifact, cross
 
 
 def test_registry_names_on_scenarios_without_a_checkpoint(crossing5d):
-    from shield.registry import make_ego, make_opponent
+    from dgshield.registry import make_ego, make_opponent
 
     with pytest.raises(ValueError, match="bundled ISAACS"):
         make_opponent("physical-adversary", crossing5d)
@@ -616,8 +616,8 @@ def test_registry_names_on_scenarios_without_a_checkpoint(crossing5d):
 def test_shield_flags_are_explicit_overrides_of_the_sources_configuration(command):
     """No flag: no override (the value source's own configuration runs); each flag given
     overrides exactly its field; a negative terminal margin switches the terminal check off."""
-    from shield.cli import build_parser
-    from shield.commands.compare import shield_overrides
+    from dgshield.cli import build_parser
+    from dgshield.commands.compare import shield_overrides
 
     base = [command] + (["--scenario", "crossing-18d"] if command == "compare" else [])
     assert shield_overrides(build_parser().parse_args(base)) == {}
@@ -632,8 +632,8 @@ def test_a_value_sources_shield_is_the_one_in_its_checkpoint(tiny_artifact, cros
     gets the documented uncalibrated default, and says so."""
     import shutil
 
+    from dgshield.plugins.learned import learned_value_source, uncalibrated_config
     from shield.core import ShieldConfig
-    from shield.plugins.learned import learned_value_source, uncalibrated_config
 
     path, _ = tiny_artifact
     plain = learned_value_source(LearnedGame(checkpoint.load_artifact(path, crossing18d),
@@ -660,8 +660,8 @@ def test_a_value_sources_shield_is_the_one_in_its_checkpoint(tiny_artifact, cros
 
 
 def test_table2_subsets_and_layout():
-    from shield.commands import table2
-    from shield.evaluation import ComparisonRow
+    from dgshield.commands import table2
+    from dgshield.evaluation import ComparisonRow
 
     assert table2._subset(None, table2.EGOS, "egos") == list(table2.EGOS)
     assert table2._subset("map, robust", table2.EGOS, "egos") == ["map", "robust"]

@@ -198,7 +198,7 @@ def test_snapshot_writes_the_current_networks_of_a_stopped_run(scenario, tmp_pat
 
 
 def test_snapshot_command_needs_a_run(tmp_path, capsys):
-    from shield.cli import main
+    from dgshield.cli import main
 
     assert main(["train", "--scenario", "crossing-18d", "--out", str(tmp_path / "none"),
                  "--snapshot", str(tmp_path / "s.safetensors")]) == 2

@@ -1,12 +1,14 @@
-"""Layering (DESIGN.md section 1), read from the source with ``ast``.
+"""Layering (docs/architecture.md), read from the source with ``ast``.
 
-* ``games`` imports nothing of ours;
+* ``games`` (the model) imports nothing of ours;
 * ``planners`` and ``learned_values`` import ``games`` only, never each other;
-* nothing of the library below ``shield`` (games, planners, learned_values) imports ``shield``.
+* ``shield`` (the filter) imports ``games`` only;
+* ``dgshield`` (the application: CLI, registry and plug-ins, evaluation, environments, figures,
+  benchmark suites) may import everything, and nothing of the library imports it.
 
-Every import statement counts, including those inside functions (lazy imports). ``examples/``,
-``tests/`` and ``benchmarks/`` are users of the library and are not constrained here (a future
-``shield`` benchmark suite has to import ``shield``).
+Every import statement counts, including those inside functions (lazy imports). ``examples/``
+and ``tests/`` are users of the library and are not constrained here. A second check runs
+``import shield`` in a fresh interpreter and lists the modules it pulled in (what, not how long).
 """
 
 from __future__ import annotations
@@ -17,11 +19,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-OURS = {"games", "planners", "learned_values", "shield", "benchmarks"}
+OURS = {"games", "planners", "learned_values", "shield", "dgshield"}
 ALLOWED = {
     "games": set(),
     "planners": {"games"},
     "learned_values": {"games"},
+    "shield": {"games"},
+    "dgshield": {"games", "planners", "learned_values", "shield"},
 }
 
 
@@ -75,9 +79,49 @@ def test_lower_layers_import_only_what_they_may(package):
                     f"{bad}"
 
 
-def test_shield_imports_the_lower_layers():
-    """The scan is not vacuous: the top layer does import the layers below it."""
+def test_the_application_imports_the_layers_below_it():
+    """The scan is not vacuous: the top layer does import every layer below it."""
     seen = set()
-    for path, module in package_modules("shield"):
+    for path, module in package_modules("dgshield"):
         seen |= imported_packages(path.read_text(), module)
-    assert {"games", "planners"} <= seen
+    assert {"games", "planners", "learned_values", "shield"} <= seen
+
+
+def test_nothing_outside_the_application_sits_at_the_top_level():
+    """Every package of ours is layered above; no stray top-level package (e.g. a
+    ``benchmarks`` that would collide with a user's own folder) is installed."""
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    include = config["tool"]["setuptools"]["packages"]["find"]["include"]
+    assert {name.rstrip("*") for name in include} == set(ALLOWED)
+
+
+HEAVY = ("torch", "numba", "casadi", "matplotlib", "gymnasium", "llvmlite", "safetensors")
+
+
+def _modules_after(statement: str) -> set[str]:
+    import subprocess
+    import sys
+
+    code = f"import sys\n{statement}\nprint('\\n'.join(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=ROOT).stdout
+    return {line.split(".")[0] for line in out.split()}
+
+
+def test_import_shield_pulls_in_only_the_model_and_light_dependencies():
+    loaded = _modules_after("import shield")
+    assert "shield" in loaded and "games" in loaded
+    assert not loaded & set(HEAVY), sorted(loaded & set(HEAVY))
+    assert not loaded & {"planners", "learned_values", "dgshield"}
+
+
+def test_the_gymnasium_wrappers_load_on_first_use():
+    loaded = _modules_after("import shield\nshield.ShieldVectorWrapper")
+    assert "gymnasium" in loaded and not loaded & {"torch", "numba", "casadi"}
+
+
+def test_import_games_gives_the_simulator():
+    loaded = _modules_after("import games\nassert callable(games.simulate.simulate)")
+    assert not loaded & set(HEAVY)

@@ -1,4 +1,4 @@
-"""Figures of a trial (shield.plots): files, their content against the recorded trajectories."""
+"""Figures of a trial (dgshield.plots): files, their content against the recorded trajectories."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import pytest
 from matplotlib.colors import to_rgba
 
 import games
+from dgshield import plots
 from games.simulate import Outcome, simulate
 from planners import LaneKeeper, NoisilyRationalHuman
-from shield import plots
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 TRIALS = 3

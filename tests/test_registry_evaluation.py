@@ -8,9 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from games.simulate import Outcome
-from shield.evaluation import compare, format_table
-from shield.registry import (
+from dgshield.evaluation import compare, format_table
+from dgshield.registry import (
     ego_names,
     make_ego,
     make_opponent,
@@ -18,6 +17,7 @@ from shield.registry import (
     register_ego,
     register_opponent,
 )
+from games.simulate import Outcome
 
 REQUIRED_KEYS = {"failure_rate", "completion_rate", "incompletion_rate", "completion_time_mean",
                  "completion_time_std", "intervention_rate", "scenario", "ego", "opponent",

@@ -1,4 +1,4 @@
-"""The compiled batch-1 path (learned_values.isaacs.compiled, shield.fast) against the numpy
+"""The compiled batch-1 path (shield.fast_networks, shield.fast) against the numpy
 networks and the general (batched) shield: same values to float32 rounding, same decisions."""
 
 import numpy as np
@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from games.joint import JointState
-from learned_values.isaacs import compiled
 from learned_values.isaacs.policies import load
+from shield import fast_networks as compiled
 from shield.core import Reason, Shield
 from shield.fast import closed_form_single
 from shield.qp import QPStatus, closed_form_blend
@@ -34,7 +34,7 @@ def _states(game, n=300, seed=3):
 
 def test_kernels_match_the_numpy_networks(game):
     z, u = _states(game)
-    arrays = game.compiled_program().arrays
+    arrays = compiled.program_of(game).arrays
     q_ref = game.q_value(z, u)
     u_ref = game.control(z)
     q_fb_ref, g_ref = game.q_value_and_gradient(z, u)
@@ -53,7 +53,7 @@ def test_gradient_is_the_derivative_of_the_compiled_value(game):
     """Central differences of the compiled Q itself (independent of the numpy back-propagation);
     float32 rounding limits the step, so only states away from ReLU kinks are compared."""
     z, u = _states(game, n=40, seed=5)
-    arrays = game.compiled_program().arrays
+    arrays = compiled.program_of(game).arrays
     grad, h = np.empty(2), 1e-2
     agree = 0
     for k in range(len(u)):

@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from shield.commands.shield_table import _interventions_by_nominal_outcome
+from dgshield.commands.shield_table import _interventions_by_nominal_outcome
 
 
 def _result(failed=None, steps=None, hits=None):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 import games
+from dgshield.evaluation import compare
+from dgshield.registry import ValueSource, make_ego, register_value_source
 from shield.core import ShieldConfig
-from shield.evaluation import compare
-from shield.registry import ValueSource, make_ego, register_value_source
 
 SC = games.scenario("crossing-5d")
 
@@ -91,7 +91,7 @@ def test_wilson_interval_against_known_values_and_the_exact_binomial_tail():
     summed exactly over the binomial distribution."""
     from math import comb
 
-    from shield.evaluation import wilson_interval
+    from dgshield.evaluation import wilson_interval
 
     lo, hi = wilson_interval(0, 1000)
     assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(0.003827, abs=2e-6)

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 
+import dgshield
 import games
 import shield
 
@@ -31,13 +32,13 @@ def main():
     p.add_argument("--json")
     args = p.parse_args()
     sc = games.scenario("crossing-18d")
-    guard = shield.make_shield("deception-game", sc)
+    guard = dgshield.make_shield("deception-game", sc)
     egos = [("example-controller", FullSpeed()),
             ("example-controller+deception-game", shield.ShieldedPolicy(FullSpeed(), guard))]
-    rows, _ = shield.compare(sc, egos, ["belief-adversary", "noisily-rational"],
+    rows, _ = dgshield.compare(sc, egos, ["belief-adversary", "noisily-rational"],
                              trials=args.trials, seed=args.seed, distribution="demo",
                              progress=False)
-    print(shield.format_table(rows))
+    print(dgshield.format_table(rows))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump([r.as_dict() for r in rows], fh, indent=2)

@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.planners import _ours
+from dgshield.bench.planners import _ours
 from games import scenario as make_scenario
 from planners import MPCConfig, MPCPlanner, crossing_problem
 

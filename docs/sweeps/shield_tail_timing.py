@@ -1,6 +1,6 @@
 """Where the p99 of the compiled batch-1 value decision comes from (docs/shield.md, issue 5).
 
-Times 20 000 calls of the compiled networks alone (``benchmarks.shield._compiled_forward``: Q of
+Times 20 000 calls of the compiled networks alone (``dgshield.bench.shield._compiled_forward``: Q of
 an accelerating nominal, the fallback action where it is rejected; the bundled crossing-18d
 networks, 200 demo states in turn) and prints p50 / p99, the share of calls slower than 2x the
 p50, how those slow calls are spaced in time and clustered, and whether they belong to
@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from benchmarks.shield import _bundled, _compiled_forward
+from dgshield.bench.shield import _bundled, _compiled_forward
 from shield.core import Shield
 
 

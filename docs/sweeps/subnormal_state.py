@@ -16,8 +16,8 @@ import numpy as np
 import torch
 
 import games
-from benchmarks._timing import latency
-from benchmarks.trainer import _batch
+from dgshield.bench._timing import latency
+from dgshield.bench.trainer import _batch
 from learned_values.isaacs.config import config_from_dict
 from learned_values.isaacs.replay import Batch
 from learned_values.isaacs.trainer import Learner, normalizer_from_starts

@@ -9,8 +9,8 @@ import sys
 import time
 
 import games
+from dgshield.evaluation import compare
 from shield.core import ShieldConfig
-from shield.evaluation import compare
 
 CONFIGS = {
     "rollout": ShieldConfig(monitor="rollout", horizon=20),

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 import games
-from benchmarks.trainer import _batch
+from dgshield.bench.trainer import _batch
 from learned_values.isaacs import preset
 from learned_values.isaacs.replay import Batch
 from learned_values.isaacs.trainer import Learner, normalizer_from_starts

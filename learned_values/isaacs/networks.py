@@ -22,6 +22,7 @@ request; inputs and outputs are float64); ``NumpyActor`` and
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -160,12 +161,22 @@ class NumpyActor:
     mid: np.ndarray
     half_range: np.ndarray
 
-    def __post_init__(self):
-        # batch-1 path: the input normalisation folded into the first layer, float32 throughout
+    @functools.cached_property
+    def folded_layers(self) -> tuple:
+        """The batch-1 layers: the input normalisation folded into the first layer, float32."""
         w0 = self.weights[0].astype(np.float64)
-        object.__setattr__(self, "_folded", _folded_layers(
-            w0 / self.scale[:, None], self.biases[0] - (self.centre / self.scale) @ w0,
-            self.weights, self.biases))
+        return _folded_layers(w0 / self.scale[:, None],
+                              self.biases[0] - (self.centre / self.scale) @ w0,
+                              self.weights, self.biases)
+
+    def mean_layers(self) -> list:
+        """``folded_layers`` with the output layer cut to the mean (the deterministic action
+        needs ``mu`` only, not ``log sigma``)."""
+        layers = list(self.folded_layers)
+        w, b = layers[-1]
+        m = self.mid.size
+        layers[-1] = (w[:, :m], b[:m])
+        return layers
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         h = ((obs - self.centre) / self.scale).astype(self.weights[0].dtype)
@@ -180,7 +191,7 @@ class NumpyActor:
     def single(self, obs: np.ndarray) -> np.ndarray:
         """``self(obs[None])[0]`` for one observation ``(n,)``, without the batch overhead
         (normalisation folded into the first layer; equal to float32 rounding)."""
-        h = _relu_layers(np.asarray(obs, dtype=np.float32), self._folded)
+        h = _relu_layers(np.asarray(obs, dtype=np.float32), self.folded_layers)
         m = self.mid.size
         return self.mid + self.half_range * np.tanh(h[:m].astype(np.float64))
 
@@ -211,16 +222,16 @@ class NumpyCritic:
                 np.maximum(h, 0.0, out=h)
         return h[..., 0].astype(np.float64)
 
-    def __post_init__(self):
-        # batch-1 path: both normalisations folded into the first layer, float32 throughout
+    @functools.cached_property
+    def folded_layers(self) -> tuple:
+        """The batch-1 layers of both twins, ``(2, in, out)``: both normalisations folded into
+        the first layer, float32."""
         w0 = self.weights[0].astype(np.float64)  # (2, d + m, out)
-        d = self.centre.size
         scale_in = np.concatenate([self.scale, self.act_half])
         shift_in = np.concatenate([self.centre / self.scale, self.act_mid / self.act_half])
         first_b = self.biases[0][:, 0, :] - np.einsum("i,kio->ko", shift_in, w0)
-        object.__setattr__(self, "_folded", _folded_layers(
-            w0 / scale_in[None, :, None], first_b[:, None, :], self.weights, self.biases))
-        object.__setattr__(self, "_obs_dim", d)
+        return _folded_layers(w0 / scale_in[None, :, None], first_b[:, None, :], self.weights,
+                              self.biases)
 
     def q(self, obs, u_ego, u_opponent) -> np.ndarray:
         return self.twins(obs, u_ego, u_opponent).min(axis=0)
@@ -230,7 +241,7 @@ class NumpyCritic:
         overhead (equal to float32 rounding)."""
         x = np.concatenate([obs, u_ego, u_opponent]).astype(np.float32)
         # (1, 1, in) against (2, in, out): both twins in one call per layer
-        h = _relu_layers(x[None, None, :], self._folded)
+        h = _relu_layers(x[None, None, :], self.folded_layers)
         return float(min(h[0, 0, 0], h[1, 0, 0]))
 
     def q_and_input_gradient(self, obs, u_ego, u_opponent):

@@ -114,6 +114,29 @@ def available() -> tuple[str, ...]:
     return tuple(out)
 
 
+@dataclass(frozen=True)
+class NetworkDescription:
+    """A trained game's networks as plain arrays: each network a list of ``(W (in, out), b)``
+    layers with ReLU between them and the input normalisation folded into the first; the actors'
+    output layers cut to the mean, squashed as ``mid + half_range * tanh``; the critic twins'
+    input is ``[observation, u_ego, u_opponent]``; the observation is the physical state followed
+    by ``belief[observation_index]``."""
+
+    opponent_layers: list
+    critic_layers: tuple
+    ego_layers: list
+    state_dim: int
+    observation_index: np.ndarray
+    ego_mid: np.ndarray
+    ego_half_range: np.ndarray
+    ego_lower: np.ndarray
+    ego_upper: np.ndarray
+    opponent_mid: np.ndarray
+    opponent_half_range: np.ndarray
+    opponent_lower: np.ndarray
+    opponent_upper: np.ndarray
+
+
 class LearnedGame:
     """A trained game's networks on one scenario (see the module docstring)."""
 
@@ -223,18 +246,20 @@ class LearnedGame:
         u = self._ego.single(self._obs_single(physical, belief))
         return np.minimum(np.maximum(u, self._ego_box[0]), self._ego_box[1])
 
-    def compiled_program(self):
-        """The networks packed for the compiled batch-1 kernels
-        (``learned_values.isaacs.compiled``; a new scratch per call), or None where they cannot
-        run (no numba, no C compiler, or a network shape they do not cover)."""
-        from . import compiled
-
-        if not compiled.AVAILABLE:
-            return None
-        try:
-            return compiled.program_from_game(self)
-        except NotImplementedError:  # a network shape the kernels do not cover
-            return None
+    def network_description(self) -> NetworkDescription:
+        """The three networks as folded float32 layers, for compiled evaluators (the shield's
+        batch-1 kernels, ``shield.protocols.NetworkGame``)."""
+        twins = tuple([(w[k], b[k].ravel()) for w, b in self._critic.folded_layers]
+                      for k in range(2))
+        obs_index = (self._belief_index if self.game == "deception"
+                     else np.zeros(0, dtype=np.int64))
+        ego, opp = self._ego, self._opp
+        return NetworkDescription(
+            opponent_layers=opp.mean_layers(), critic_layers=twins, ego_layers=ego.mean_layers(),
+            state_dim=self.scenario.dynamics.state_dim, observation_index=obs_index,
+            ego_mid=ego.mid, ego_half_range=ego.half_range, ego_lower=self._ego_box[0],
+            ego_upper=self._ego_box[1], opponent_mid=opp.mid, opponent_half_range=opp.half_range,
+            opponent_lower=self._opp_box[0], opponent_upper=self._opp_box[1])
 
     def q_value_and_gradient(self, z: JointState, ego_control: np.ndarray):
         obs = self._obs(z)

@@ -1,38 +1,40 @@
-"""Compiled batch-1 inference of a trained game (numba): the shield's 100 Hz path.
+"""Compiled batch-1 inference of a network game (numba): the networks of the shield's 100 Hz path.
 
 At batch 1 numpy spends most of its time between layers (about 1-2 us per call, a dozen calls
-per network), not in them. ``Program`` packs the three networks of a ``LearnedGame`` (opponent
-actor, twin critic, ego actor; input normalisation folded into each first layer; float32, as the
-numpy batch-1 path) into one flat parameter array and a layer table, and the kernels below
+per network), not in them. A value function that wants the compiled path describes its networks
+(``network_description()``, the ``shield.protocols.NetworkGame`` protocol: an opponent actor, a
+twin critic and an ego actor, input normalisation folded into each first layer, float32);
+``pack`` lays them out in one flat parameter array and a layer table, and the kernels below
 evaluate a whole query in one compiled call:
 
 * ``forward``: one MLP on one input, ReLU between layers. Each layer is one call of the C kernel
   ``dgs_dense`` (``dense.c``, built once per machine with ``-march=native`` through
   ``games.native``, loaded into numba as an external function): the rows of ``W`` whose input is
   zero are skipped (after a ReLU about half are) and the outputs are accumulated in vector
-  registers (`dgshield bench shield`, row ``dense-256x256``: 1.2 us against numpy's 5.0 us). In
-  a scratch measurement (not committed) numba's own loops took about 1.8x the kernel's time:
-  LLVM does not keep the output block in registers across rows, because it cannot prove that the
-  output and the weights do not alias.
+  registers (``dgshield bench shield``, row ``dense-256x256``; docs/shield.md has the numbers
+  and why the kernel is C rather than numba loops).
 * ``q_value(P, x, b, u)``: ``min_i Q_i(o, u, pi_o(o))`` with ``o`` the observation of the
-  physical state ``x`` and belief ``b`` (``LearnedGame.q_value``).
-* ``control(P, x, b, out)``: the ego actor's deterministic action clipped to the box
-  (``LearnedGame.control``).
+  physical state ``x`` and belief ``b``.
+* ``control(P, x, b, out)``: the ego actor's deterministic action clipped to the box.
 * ``q_and_gradient(P, x, b, u, grad)``: ``q_value`` and its gradient with respect to ``u`` (of the
-  smaller twin; ``LearnedGame.q_value_and_gradient``), by back-propagation through the ReLUs.
-* ``opponent_action(P, x, b, out)`` (``LearnedGame.action``) and ``value(P, x, b)``
-  (``LearnedGame.value``), for the rollout monitor's imagined game.
+  smaller twin), by back-propagation through the ReLUs.
+* ``opponent_action(P, x, b, out)`` and ``value(P, x, b)``, for the rollout monitor's imagined
+  game.
 
 ``P`` is the tuple ``Program.arrays`` (parameters, layer table, network table, dimensions,
-observation index, action constants, scratch). The kernels agree with the numpy paths to float32
-rounding (tested). A ``Program`` owns its scratch arrays: use one per thread.
+observation index, action constants, scratch). The kernels agree with the numpy paths of
+``learned_values.isaacs.LearnedGame`` to float32 rounding (tested). A ``Program`` owns its scratch
+arrays: use one per thread.
 
 The arithmetic kernels use numba's fast-math flags *without* ``nnan``/``ninf`` (reassociation and
 contraction only) and the C kernel is built without ``-ffast-math``, so NaN and infinity
 propagate and are caught by the callers' checks. ``AVAILABLE`` is False without numba or without a
-C compiler (a RuntimeWarning says which); then ``LearnedGame.compiled_program()`` returns None
-and the shield keeps the numpy path. The kernels do not check shapes or dtypes (numba does not
-bound-check): their callers (``Shield``, ``RolloutMonitor``) validate every input first.
+C compiler (a RuntimeWarning says so, once); then ``program_of`` returns None and the shield keeps
+the numpy path. The kernels do not check shapes or dtypes (numba does not bound-check): their
+callers (``Shield``, ``RolloutMonitor``) validate every input first.
+
+This module imports numba and builds the C kernel when it is first imported; ``shield.core`` and
+``shield.monitors`` import it only when a value function offers a network description.
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ def _load_dense_kernel() -> bool:
             return True
     import warnings
 
-    warnings.warn("learned_values.isaacs.compiled: the C dense-layer kernel could not be built "
+    warnings.warn("shield.fast_networks: the C dense-layer kernel could not be built "
                   "(no C compiler?); one-state shield decisions use the slower numpy path",
                   RuntimeWarning, stacklevel=2)
     return False
@@ -85,7 +87,7 @@ if HAVE_NUMBA:
         types.intp, types.intp, types.intp, types.intp, types.int64, types.int64, types.int64,
         types.intp))
 
-__all__ = ["Program", "program_from_game", "AVAILABLE", "HAVE_NUMBA", "unpack", "forward",
+__all__ = ["Program", "pack", "program_of", "AVAILABLE", "HAVE_NUMBA", "unpack", "forward",
            "q_value", "control", "q_and_gradient", "opponent_action", "value", "q_given",
            "q_and_gradient_given", "ego_dim", "opponent_dim"]
 
@@ -176,27 +178,17 @@ def _pack(networks: list[list[tuple[np.ndarray, np.ndarray]]]):
     return params, np.array(layers, dtype=np.int64), np.array(nets, dtype=np.int64)
 
 
-def _mean_head(actor) -> list:
-    """The actor's folded layers with the output layer cut to the mean (the deterministic action
-    needs ``mu`` only, not ``log sigma``)."""
-    layers = list(actor._folded)
-    w, b = layers[-1]
-    m = actor.mid.size
-    layers[-1] = (w[:, :m], b[:m])
-    return layers
-
-
-def program_from_game(game) -> Program:
-    """The ``Program`` of a ``LearnedGame`` (its numpy networks' folded float32 layers)."""
-    ego, opp, critic = game._ego, game._opp, game._critic
-    twins = [[(w[k], b[k].ravel()) for w, b in critic._folded] for k in range(2)]
-    params, layers, nets = _pack([_mean_head(opp), twins[0], twins[1], _mean_head(ego)])
-    sc = game.scenario
-    n = sc.dynamics.state_dim
-    obs_index = (np.asarray(game._belief_index, dtype=np.int64) if game.game == "deception"
-                 else np.zeros(0, dtype=np.int64))
+def pack(networks) -> Program:
+    """The ``Program`` of a network game description (``shield.protocols.NetworkGame``: the
+    folded float32 layers of the opponent actor's and the ego actor's mean heads, the two critic
+    twins, the action boxes and centres, the state dimension and the observation index)."""
+    d_ = networks
+    params, layers, nets = _pack([list(d_.opponent_layers), list(d_.critic_layers[0]),
+                                  list(d_.critic_layers[1]), list(d_.ego_layers)])
+    n = int(d_.state_dim)
+    obs_index = np.asarray(d_.observation_index, dtype=np.int64).ravel()
     d = n + obs_index.size
-    m_e, m_o = game._ego_box[0].size, game._opp_box[0].size
+    m_e, m_o = np.size(d_.ego_lower), np.size(d_.opponent_lower)
     if layers[nets[_CRITIC_1, 0], 1] != d + m_e + m_o or layers[nets[_OPP, 0], 1] != d:
         raise ValueError(f"networks: expected an observation of width {d} and a critic input of "
                          f"width {d + m_e + m_o}, got {layers[nets[_OPP, 0], 1]} and "
@@ -207,16 +199,30 @@ def program_from_game(game) -> Program:
             raise NotImplementedError("compiled networks: the critic needs at least one hidden "
                                       "layer, each of at least 16 units")
     consts = np.zeros((8, max(m_e, m_o)))
-    for row, values in ((_EGO_MID, ego.mid), (_EGO_HALF, ego.half_range),
-                        (_EGO_LO, game._ego_box[0]), (_EGO_HI, game._ego_box[1]),
-                        (_OPP_MID, opp.mid), (_OPP_HALF, opp.half_range),
-                        (_OPP_LO, game._opp_box[0]), (_OPP_HI, game._opp_box[1])):
-        values = np.asarray(values, dtype=np.float64)
+    for row, values in ((_EGO_MID, d_.ego_mid), (_EGO_HALF, d_.ego_half_range),
+                        (_EGO_LO, d_.ego_lower), (_EGO_HI, d_.ego_upper),
+                        (_OPP_MID, d_.opponent_mid), (_OPP_HALF, d_.opponent_half_range),
+                        (_OPP_LO, d_.opponent_lower), (_OPP_HI, d_.opponent_upper)):
+        values = np.asarray(values, dtype=np.float64).ravel()
         consts[row, :values.size] = values
     width = _pad(int(max(layers[:, 1].max(), layers[:, 2].max())))
     rows = 1 + 2 * int(nets[:, 1].max())  # the input row, then one row per layer of two twins
     table = _table(layers, nets, np.array([n, d, m_e, m_o], dtype=np.int64), obs_index, width)
     return Program(params, table, consts, _aligned_zeros((rows, width), np.float32))
+
+
+def program_of(value_function) -> Program | None:
+    """The compiled program of a value function that describes its networks
+    (``network_description()``, ``shield.protocols.NetworkGame``), or None where the kernels
+    cannot run it (no numba, no C compiler, no description, or a network shape they do not
+    cover)."""
+    describe = getattr(value_function, "network_description", None)
+    if not AVAILABLE or describe is None:
+        return None
+    try:
+        return pack(describe())
+    except NotImplementedError:
+        return None
 
 
 # --- kernels -----------------------------------------------------------------------------------

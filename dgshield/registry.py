@@ -1,10 +1,18 @@
-"""Names on the command line -> ego policies and opponents.
+"""Names on the command line -> ego policies, opponents and value sources.
 
-Each entry is a factory ``factory(scenario, **options) -> policy``. Later parts of the library (the
-MPC and iLQR planners, learned policies, learned adversaries) plug in with ``register_ego`` /
-``register_opponent`` at import time of their module; the built-in names are below.
+Each entry is a factory ``factory(scenario, **options) -> policy``. Ego policies implement
+``games.simulate.EgoPolicy``; opponents ``games.simulate.Opponent``; value sources return a
+``ValueSource``.
 
-Ego policies implement ``games.simulate.EgoPolicy``; opponents ``games.simulate.Opponent``.
+Plug-ins. A plug-in is a module with a function ``register()`` that calls ``register_ego``,
+``register_opponent``, ``register_value_source`` or ``register_for_scenarios``. The tables are
+filled on first use, in this order: the built-in plug-ins (``BUILTIN_PLUGINS``: the lane keeper
+and scripted humans, the exact crossing-5d grid values, the learned crossing-18d networks, the
+planners), then every entry point of the group ``dgshield.plugins`` (a module with ``register()``
+or a callable), then whatever ``load_plugin(name)`` (the CLI's ``--plugin NAME``) loads. Order
+matters only where names are shared: ``register_for_scenarios`` wraps an earlier factory of the
+same name for its own scenarios. Importing this module registers nothing; each plug-in imports
+its heavy dependencies only when one of its factories is called.
 """
 
 from __future__ import annotations
@@ -15,14 +23,19 @@ from dataclasses import dataclass, field
 
 from games.scenario import Scenario
 from games.simulate import EgoPolicy, Opponent
-from planners import LaneKeeper, NoisilyRationalHuman, RandomInBound, ScriptedDeceptiveHuman
 
 __all__ = [
     "register_ego", "register_opponent", "make_ego", "make_opponent", "ego_names",
     "opponent_names", "describe", "ValueSource", "register_value_source", "make_value_source",
     "value_source_names", "make_shielded_ego", "make_shield", "describe_shield",
-    "register_for_scenarios", "artifacts", "shield_config_from_record",
+    "register_for_scenarios", "artifacts", "shield_config_from_record", "load_plugin", "plugins",
+    "BUILTIN_PLUGINS", "ENTRY_POINT_GROUP",
 ]
+
+
+BUILTIN_PLUGINS = ("dgshield.plugins.builtin", "dgshield.plugins.grid",
+                   "dgshield.plugins.learned", "dgshield.plugins.planners")
+ENTRY_POINT_GROUP = "dgshield.plugins"
 
 
 @dataclass(frozen=True)
@@ -36,6 +49,60 @@ class _Entry:
 _EGOS: dict[str, _Entry] = {}
 _OPPONENTS: dict[str, _Entry] = {}
 _VALUES: dict[str, _Entry] = {}
+_PLUGINS: list[str] = []  # loaded plug-ins, in order
+_state = {"builtins": "unloaded"}
+
+
+def _ensure_plugins() -> None:
+    """Load the built-in plug-ins and the entry points once (see the module docstring)."""
+    if _state["builtins"] != "unloaded":
+        return
+    _state["builtins"] = "loading"
+    try:
+        for name in BUILTIN_PLUGINS:
+            _load(name)
+        from importlib.metadata import entry_points
+
+        for ep in entry_points(group=ENTRY_POINT_GROUP):
+            _call_register(ep.load(), f"entry point {ep.name!r} ({ep.value})")
+            _PLUGINS.append(f"entry point {ep.name}")
+    finally:
+        _state["builtins"] = "loaded"
+
+
+def _call_register(obj, what: str) -> None:
+    register = obj if callable(obj) and not hasattr(obj, "register") else getattr(
+        obj, "register", None)
+    if not callable(register):
+        raise ValueError(f"plug-in {what}: expected a module with a register() function or a "
+                         f"callable, got {type(obj).__name__}")
+    register()
+
+
+def _load(name: str) -> None:
+    import importlib
+
+    if name in _PLUGINS:
+        return
+    try:
+        module = importlib.import_module(name)
+    except ImportError as exc:
+        raise ValueError(f"plug-in {name!r}: cannot import it ({exc})") from exc
+    _call_register(module, repr(name))
+    _PLUGINS.append(name)
+
+
+def load_plugin(name: str) -> None:
+    """Import the module ``name`` and call its ``register()`` (after the built-in plug-ins; a
+    module already loaded is not loaded twice)."""
+    _ensure_plugins()
+    _load(name)
+
+
+def plugins() -> tuple[str, ...]:
+    """The plug-ins loaded so far, in order."""
+    _ensure_plugins()
+    return tuple(_PLUGINS)
 
 
 @dataclass(frozen=True)
@@ -58,7 +125,7 @@ class ValueSource:
     def shield(self, scenario: Scenario, config=None, **overrides):
         """The shield of this source: its own configuration (or ``config``), with ``overrides``
         (``ShieldConfig`` fields) applied on top; the shield's ``describe()`` says which."""
-        from .core import Shield, ShieldConfig
+        from shield.core import Shield, ShieldConfig
 
         base = config if config is not None else self.shield_config
         chosen = "explicit" if config is not None else (
@@ -73,7 +140,7 @@ class ValueSource:
 def shield_config_from_record(record: dict | None, default) -> tuple[object, object]:
     """``(config, calibration)`` of a stored shield record (``{"config", "calibration"}``), or
     ``(default, "uncalibrated default ...")`` when there is none."""
-    from .core import ShieldConfig
+    from shield.core import ShieldConfig
 
     if record is None:
         return default, "uncalibrated default (dgshield calibrate-shield writes one)"
@@ -86,6 +153,7 @@ def _jsonable(value):
 
 def _register(table: dict[str, _Entry], kind: str, name: str, factory, description: str,
               replace: bool, artifacts=None) -> None:
+    _ensure_plugins()
     if not name or any(c in name for c in ", +"):
         raise ValueError(f"{kind} name: expected a non-empty name without commas, spaces or "
                          f"'+', got {name!r}")
@@ -105,6 +173,7 @@ def register_opponent(name: str, factory: Callable[..., Opponent], description: 
 
 
 def _make(table: dict[str, _Entry], kind: str, name: str, scenario: Scenario, options):
+    _ensure_plugins()
     if name not in table:
         raise ValueError(f"unknown {kind} {name!r}: expected one of {sorted(table)}")
     return table[name].factory(scenario, **options)
@@ -121,6 +190,7 @@ def make_value_source(name: str, scenario: Scenario, **options) -> ValueSource:
 
 
 def value_source_names() -> tuple[str, ...]:
+    _ensure_plugins()
     return tuple(_VALUES)
 
 
@@ -129,6 +199,7 @@ def register_for_scenarios(kind: str, name: str, scenarios: tuple[str, ...], fac
     """Register ``factory`` under ``name`` for ``scenarios``; an earlier factory of that name
     keeps serving every other scenario (so several sources can share a name). ``artifacts``:
     optional ``artifacts(scenario) -> {name: {"path", "sha256"}}`` of the files it loads."""
+    _ensure_plugins()
     table = {"ego": _EGOS, "opponent": _OPPONENTS, "value source": _VALUES}[kind]
     previous = table.get(name)
 
@@ -154,6 +225,7 @@ def artifacts(kind: str, name: str, scenario: Scenario) -> dict:
     if kind == "ego" and "+" in name:
         nominal, value = _split_shielded(name)
         return {**artifacts("ego", nominal, scenario), **artifacts("value source", value, scenario)}
+    _ensure_plugins()
     table = {"ego": _EGOS, "opponent": _OPPONENTS, "value source": _VALUES}[kind]
     entry = table.get(name)
     if entry is None or entry.artifacts is None:
@@ -191,7 +263,7 @@ def make_shield(value_name: str, scenario: Scenario, *, shield_config=None,
 
 def make_shielded_ego(name: str, scenario: Scenario, *, shield_config=None,
                       shield_overrides: dict | None = None, **options):
-    from .wrappers import ShieldedPolicy
+    from shield.wrappers import ShieldedPolicy
 
     nominal_name, value_name = _split_shielded(name)
     nominal = _make(_EGOS, "ego", nominal_name, scenario, options)
@@ -216,31 +288,17 @@ def make_opponent(name: str, scenario: Scenario, **options) -> Opponent:
 
 
 def ego_names() -> tuple[str, ...]:
+    _ensure_plugins()
     return tuple(_EGOS)
 
 
 def opponent_names() -> tuple[str, ...]:
+    _ensure_plugins()
     return tuple(_OPPONENTS)
 
 
 def describe() -> dict[str, dict[str, str]]:
+    _ensure_plugins()
     return {"ego": {k: v.description for k, v in _EGOS.items()},
             "opponent": {k: v.description for k, v in _OPPONENTS.items()},
             "value": {k: v.description for k, v in _VALUES.items()}}
-
-
-register_ego("lane-keep", lambda scenario, **kw: LaneKeeper(**kw),
-             "proportional lane keeping at the scenario's target speed")
-register_opponent("noisily-rational", lambda scenario, **kw: NoisilyRationalHuman(**kw),
-                  "LQR walk to a hidden goal with bounded noise, inside its hidden type's box")
-register_opponent("random", lambda scenario, **kw: RandomInBound(**kw),
-                  "uniform within the inferred control bound")
-register_opponent("deceptive", lambda scenario, **kw: ScriptedDeceptiveHuman(**kw),
-                  "heads for the ego, alternating type-typical actions (projected)")
-
-# Plug-ins of the other packages (planners, exact grid values, learned ISAACS networks); each
-# imports its heavy dependencies only when a factory is called. Order matters where names are
-# shared: a later registration wraps the earlier one for its own scenarios.
-from .plugins import grid as _grid  # noqa: E402,F401
-from .plugins import learned as _learned  # noqa: E402,F401
-from .plugins import planners as _planners  # noqa: E402,F401

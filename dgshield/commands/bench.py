@@ -1,6 +1,6 @@
-"""``dgshield bench SUITE``: run a benchmark suite of ``benchmarks/`` and print JSON rows.
+"""``dgshield bench SUITE``: run a benchmark suite of ``dgshield.bench`` and print JSON rows.
 
-Each suite is a module ``benchmarks.<suite>`` with ``run(quick: bool) -> list[dict]``. A row has
+Each suite is a module ``dgshield.bench.<suite>`` with ``run(quick: bool) -> list[dict]``. A row has
 ``name``, ``unit`` and either ``p50``/``p99`` (latencies) or ``value``, plus ``baseline`` and
 ``ratio_to_baseline`` where a same-run baseline exists and ``failures`` where solves can fail.
 """
@@ -14,14 +14,14 @@ import pkgutil
 from pathlib import Path
 
 NAME = "bench"
-HELP = "run a benchmark suite (benchmarks/<suite>.py) and print machine-readable rows"
+HELP = "run a benchmark suite (dgshield/bench/<suite>.py) and print machine-readable rows"
 DESCRIPTION = __doc__
 
 
 def suites() -> list[str]:
-    import benchmarks
+    from .. import bench
 
-    return sorted(m.name for m in pkgutil.iter_modules(benchmarks.__path__)
+    return sorted(m.name for m in pkgutil.iter_modules(bench.__path__)
                   if not m.name.startswith("_"))
 
 
@@ -51,7 +51,7 @@ def run(args) -> int:
         raise ValueError(f"unknown suite {args.suite!r}: expected one of {suites()}")
     if args.cpu is not None:
         pin_cpu(args.cpu)
-    module = importlib.import_module(f"benchmarks.{args.suite}")
+    module = importlib.import_module(f"dgshield.bench.{args.suite}")
     rows = module.run(quick=args.quick)
     text = json.dumps(rows, indent=2)
     print(text)

@@ -1,2 +1,2 @@
 """Registrations of the other packages' egos, opponents and value sources (see
-``shield.registry``)."""
+``dgshield.registry``)."""

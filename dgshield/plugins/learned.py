@@ -59,7 +59,7 @@ def uncalibrated_config():
     a user and not yet passed through ``dgshield calibrate-shield``): the rollout monitor, 20
     imagined steps, switch, terminal value check 0.2 (the configuration table2 used before
     calibration existed; docs/shield.md). Rows record it as ``"uncalibrated default"``."""
-    from ..core import ShieldConfig
+    from shield.core import ShieldConfig
 
     return ShieldConfig(mode="switch", monitor="rollout", horizon=20, terminal_margin=0.2)
 
@@ -79,23 +79,26 @@ def _learned_value_source(scenario, **kw):
     return learned_value_source(_isaacs_game(scenario, "deception"))
 
 
-for _name, _kind, _text in (
-        ("map", "map", "learned belief policy on the one-hot MAP belief"),
-        ("contingency", "contingency", "learned belief policy on the pruned belief, else robust"),
-        ("robust", "robust", "learned belief-less robust policy (full opponent box)"),
-        ("deception-game", "deception-game", "learned Deception Game policy"),
-):
-    register_for_scenarios("ego", _name, _ISAACS_SCENARIOS, _learned_ego(_kind),
-                          f"crossing-18d: {_text}", artifacts=_artifacts(*_EGO_GAMES[_kind]))
-for _name, _game, _proj, _text in (
-        ("belief-adversary", "deception", True, "learned belief-space adversary, projected"),
-        ("belief-adversary-unmodeled", "deception", False,
-         "learned belief-space adversary, not projected (unmodelled)"),
-        ("physical-adversary", "robust", True,
-         "learned non-belief adversary on the physical state, projected"),
-):
-    register_for_scenarios("opponent", _name, _ISAACS_SCENARIOS, _learned_opponent(_game, _proj),
-                          f"crossing-18d: {_text}", artifacts=_artifacts(_game))
-register_for_scenarios("value source", "deception-game", _ISAACS_SCENARIOS, _learned_value_source,
-                      "crossing-18d: the learned Deception Game critic, policy and adversary",
-                      artifacts=_artifacts("deception"))
+_EGOS = (("map", "map", "learned belief policy on the one-hot MAP belief"),
+         ("contingency", "contingency", "learned belief policy on the pruned belief, else robust"),
+         ("robust", "robust", "learned belief-less robust policy (full opponent box)"),
+         ("deception-game", "deception-game", "learned Deception Game policy"))
+_OPPONENTS = (("belief-adversary", "deception", True, "learned belief-space adversary, projected"),
+              ("belief-adversary-unmodeled", "deception", False,
+               "learned belief-space adversary, not projected (unmodelled)"),
+              ("physical-adversary", "robust", True,
+               "learned non-belief adversary on the physical state, projected"))
+
+
+def register() -> None:
+    """Register the learned crossing-18d egos, opponents and value source (plug-in entry)."""
+    scenarios = _ISAACS_SCENARIOS
+    for name, kind, text in _EGOS:
+        register_for_scenarios("ego", name, scenarios, _learned_ego(kind), f"crossing-18d: {text}",
+                               artifacts=_artifacts(*_EGO_GAMES[kind]))
+    for name, game, projected, text in _OPPONENTS:
+        register_for_scenarios("opponent", name, scenarios, _learned_opponent(game, projected),
+                               f"crossing-18d: {text}", artifacts=_artifacts(game))
+    register_for_scenarios("value source", "deception-game", scenarios, _learned_value_source,
+                           "crossing-18d: the learned Deception Game critic, policy and "
+                           "adversary", artifacts=_artifacts("deception"))

@@ -42,7 +42,7 @@ EVALUATION_SEEDS = (0,)  # the seed of table1, table2, shield-table and the READ
 
 
 def candidates(scenario_name: str) -> list:
-    from ..core import ShieldConfig
+    from shield.core import ShieldConfig
 
     if scenario_name == "crossing-5d":
         return [ShieldConfig(mode="switch", monitor="value", margin=m)

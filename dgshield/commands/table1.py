@@ -65,6 +65,7 @@ from learned_values.io import load_values
 from planners import LaneKeeper
 
 from ..evaluation import summarize
+from ..plugins.grid import grid_adversary
 
 NAME = "table1"
 HELP = "the paper's Table 1 on crossing-5d from the exact grid values"
@@ -72,7 +73,6 @@ DESCRIPTION = __doc__
 
 OPPONENTS = ("belief-adversary", "belief-adversary-unmodeled", "targeted-adversary",
              "targeted-adversary-unmodeled")
-UNMODELED_THRESHOLD = 0.05
 
 
 def add_arguments(parser) -> None:
@@ -144,10 +144,7 @@ def draw_trials(scenario, dg_value, *, trials: int, seed: int, accept_margin: fl
 
 
 def make_opponent(values: ValueSet, name: str, ego_baseline: str) -> GridAdversary:
-    modelled = not name.endswith("-unmodeled")
-    threshold = values.threshold if modelled else UNMODELED_THRESHOLD
-    target = "deception-game" if name.startswith("belief") else ego_baseline
-    return GridAdversary(values, target, threshold=threshold, projected=modelled)
+    return grid_adversary(values, name, ego_baseline)
 
 
 def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponents, seed,

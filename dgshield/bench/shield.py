@@ -71,12 +71,12 @@ def _bare_forward(game, obs, u_nom):
 
 
 def _compiled_forward(game, shield, z, u_nom):
-    """The compiled networks alone (``learned_values.isaacs.compiled``: Q of the nominal, and the
+    """The compiled networks alone (``shield.fast_networks``: Q of the nominal, and the
     fallback action where the shield rejects it), without the shield's checks: the floor of the
     compiled decision. None without numba."""
-    from learned_values.isaacs import compiled
+    from shield import fast_networks as compiled
 
-    program = game.compiled_program()
+    program = compiled.program_of(game)
     if program is None:
         return None
     arrays, out, margin = program.arrays, np.empty(u_nom.shape[1]), shield.config.margin
@@ -97,9 +97,9 @@ def _dense_row(game, repeat: int, env: dict) -> dict:
     and ReLU on the same weights and input (one call per sample), same run."""
     from numba import njit
 
-    from learned_values.isaacs import compiled
+    from shield import fast_networks as compiled
 
-    program = game.compiled_program()
+    program = compiled.program_of(game)
     if program is None:
         return {"name": "dense-256x256", "unit": "us", "skipped": "no compiled kernels", **env}
     params, layers, nets = compiled.unpack(program.arrays)[:3]

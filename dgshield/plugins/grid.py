@@ -48,36 +48,33 @@ def _grid_ego(baseline: str):
     return factory
 
 
-def _grid_adversary(targeted: bool, modelled: bool):
-    def factory(scenario, target="map", solution=None):
-        from learned_values.grid_policies import GridAdversary
+UNMODELED_THRESHOLD = 0.05  # the unmodelled adversaries use every type with belief >= this
 
-        values = _grid_value_set(scenario, solution)
-        return GridAdversary(values, target if targeted else "deception-game",
-                             threshold=values.threshold if modelled else 0.05,
-                             projected=modelled)
+
+def grid_adversary(values, name: str, target: str = "map"):
+    """The grid adversary ``name`` (``belief-adversary``, ``targeted-adversary``, each with an
+    optional ``-unmodeled`` suffix) on the value set ``values``: the minimiser of the Deception
+    Game value (belief) or of ``target``'s value (targeted), inside the modelled inferred bound
+    (projected) or using every type with belief >= ``UNMODELED_THRESHOLD`` (not projected)."""
+    from learned_values.grid_policies import GridAdversary
+
+    base, _, suffix = name.partition("-adversary")
+    if base not in ("belief", "targeted") or suffix not in ("", "-unmodeled"):
+        raise ValueError(f"grid adversary: expected belief-adversary or targeted-adversary, "
+                         f"optionally with -unmodeled, got {name!r}")
+    modelled = suffix == ""
+    return GridAdversary(values, "deception-game" if base == "belief" else target,
+                         threshold=values.threshold if modelled else UNMODELED_THRESHOLD,
+                         projected=modelled)
+
+
+def _grid_adversary(name: str):
+    def factory(scenario, target="map", solution=None):
+        return grid_adversary(_grid_value_set(scenario, solution), name, target)
     return factory
 
 
-for _baseline, _text in (("map", "MAP type's belief-less value"),
-                         ("contingency", "contingency (plausible types now) value"),
-                         ("robust", "robust (all types) value"),
-                         ("deception-game", "Deception Game belief-space value")):
-    register_ego(f"grid-{_baseline}", _grid_ego(_baseline),
-                 f"crossing-5d: lane keeper through a switch on the {_text} (form= value-optimal "
-                 f"for the argmax policy)")
-register_opponent("belief-adversary", _grid_adversary(False, True),
-                  "crossing-5d: minimiser of the Deception Game value in the 0.2 bound (modelled)")
-register_opponent("belief-adversary-unmodeled", _grid_adversary(False, False),
-                  "crossing-5d: the same using every type with belief >= 0.05 (unmodelled)")
-register_opponent("targeted-adversary", _grid_adversary(True, True),
-                  "crossing-5d: minimiser of a policy's own value (target=, default map) in the "
-                  "0.2 bound")
-register_opponent("targeted-adversary-unmodeled", _grid_adversary(True, False),
-                  "crossing-5d: the targeted adversary using every type with belief >= 0.05")
-
-
-# --- crossing-5d value sources for the shield: the exact grid values (shield.grid_sources).
+# --- crossing-5d value sources for the shield: the exact grid values (grid_sources).
 # Their calibrated shield configurations live next to the bundled checkpoints, one JSON file per
 # scenario (``dgshield calibrate-shield --scenario crossing-5d`` writes it), keyed by value name
 # and checked against the scenario's fingerprint.
@@ -129,14 +126,14 @@ def write_grid_shield_record(scenario: Scenario, value: str, record: dict):
 def uncalibrated_grid_config():
     """The shield of a grid value without a stored calibration: value monitor, switch, margin
     0.2 (the demo's configuration before calibration existed; docs/shield.md)."""
-    from ..core import ShieldConfig
+    from shield.core import ShieldConfig
 
     return ShieldConfig(mode="switch", monitor="value", margin=0.2)
 
 
 def _grid_value_source(baseline: str):
     def factory(scenario, solution=None):
-        from ..grid_sources import GridValueSource
+        from .grid_sources import GridValueSource
 
         source = GridValueSource(_grid_value_set(scenario, solution), baseline)
         config, calibration = shield_config_from_record(
@@ -150,8 +147,29 @@ def _grid_value_source(baseline: str):
     return factory
 
 
-for _baseline in ("map", "contingency", "robust", "deception-game"):
-    register_for_scenarios("value source", _baseline, ("crossing-5d",),
-                           _grid_value_source(_baseline),
-                           f"crossing-5d: the exact grid {_baseline} value, its optimal control "
-                           f"and its minimising adversary")
+_BASELINES = (("map", "MAP type's belief-less value"),
+              ("contingency", "contingency (plausible types now) value"),
+              ("robust", "robust (all types) value"),
+              ("deception-game", "Deception Game belief-space value"))
+_ADVERSARIES = (
+    ("belief-adversary", "minimiser of the Deception Game value in the 0.2 bound (modelled)"),
+    ("belief-adversary-unmodeled", "the same using every type with belief >= 0.05 (unmodelled)"),
+    ("targeted-adversary",
+     "minimiser of a policy's own value (target=, default map) in the 0.2 bound"),
+    ("targeted-adversary-unmodeled",
+     "the targeted adversary using every type with belief >= 0.05"))
+
+
+def register() -> None:
+    """Register the crossing-5d grid policies, adversaries and value sources (plug-in entry)."""
+    for baseline, text in _BASELINES:
+        register_ego(f"grid-{baseline}", _grid_ego(baseline),
+                     f"crossing-5d: lane keeper through a switch on the {text} (form= "
+                     f"value-optimal for the argmax policy)")
+    for name, text in _ADVERSARIES:
+        register_opponent(name, _grid_adversary(name), f"crossing-5d: {text}")
+    for baseline, _ in _BASELINES:
+        register_for_scenarios("value source", baseline, ("crossing-5d",),
+                               _grid_value_source(baseline),
+                               f"crossing-5d: the exact grid {baseline} value, its optimal "
+                               f"control and its minimising adversary")

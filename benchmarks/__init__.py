@@ -1,1 +1,0 @@
-"""Benchmark suites run by ``dgshield bench SUITE``; see ``benchmarks/README.md``."""

@@ -1,0 +1,1 @@
+"""Benchmark suites run by ``dgshield bench SUITE``; see docs/benchmarks.md."""
