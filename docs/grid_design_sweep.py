@@ -19,9 +19,9 @@ import time
 import numpy as np
 
 import games
-from learned_values.grid_crossing import CrossingGridConfig
-from learned_values.grid_game import SolverSettings
-from learned_values.grid_solve import solve_variants
+from learned_values.grid.crossing import CrossingGridConfig
+from learned_values.grid.game import SolverSettings
+from learned_values.grid.solve import solve_variants
 
 
 def main(w: float, r: float, top: float) -> dict:

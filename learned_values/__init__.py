@@ -1,10 +1,22 @@
-"""Value functions and policies: the exact grid DP and the ISAACS trainer (later issues)."""
+"""Value functions and policies, one subpackage per concept:
 
-from .grid import Grid
-from .grid_crossing import CrossingGridConfig
-from .grid_game import LineGame, SolverSettings, SolveStatus, solve
-from .grid_value import GridValue
-from .io import load_values, save_values
+* ``learned_values.grid``: the exact crossing-5d grid game, its solver, values and policies
+  (numpy);
+* ``learned_values.isaacs``: the ISAACS trainer, its networks, checkpoints and loaded policies
+  (torch, imported on first use).
+"""
+
+from .grid import (
+    CrossingGridConfig,
+    Grid,
+    GridValue,
+    LineGame,
+    SolverSettings,
+    SolveStatus,
+    load_values,
+    save_values,
+    solve,
+)
 
 __all__: list[str] = [
     "load", "Grid", "CrossingGridConfig", "LineGame", "SolverSettings", "SolveStatus", "solve",
@@ -18,7 +30,7 @@ def grid_values(scenario=None, *, path=None, solve_if_missing: bool = False):
     ValueError when there is none (or solve it first with ``solve_if_missing=True``)."""
     import games
 
-    from .grid_solve import load_or_solve
+    from .grid.solve import load_or_solve
 
     scenario = games.scenario("crossing-5d") if scenario is None else scenario
     return load_or_solve(scenario, path=path, solve_if_missing=solve_if_missing)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from learned_values.grid import Grid, cell_weights
+from learned_values.grid.lattice import Grid, cell_weights
 
 GRID = Grid((np.array([0.0, 1.0, 3.0]), np.array([-1.0, 0.0, 0.5, 2.0]), np.array([5.0, 6.0])),
             ("a", "b", "c"))

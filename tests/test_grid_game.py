@@ -19,8 +19,8 @@ from games.hypotheses import BoxSet, Hypothesis, HypothesisFamily, HypothesisSpa
 from games.joint import JointDynamics
 from games.scenarios.crossing5d import ClampedLogOddsUpdater
 from learned_values.grid import Grid
-from learned_values.grid_crossing import CrossingGridConfig, build_game
-from learned_values.grid_game import AXES, LineGame, SolverSettings, SolveStatus, solve
+from learned_values.grid.crossing import CrossingGridConfig, build_game
+from learned_values.grid.game import AXES, LineGame, SolverSettings, SolveStatus, solve
 
 TINY_SIGMA = math.sqrt(8.0 / math.log(4.0))
 TINY = CrossingGridConfig(opponent_y=(1.0, 4.0), speed_nodes=3,

@@ -18,9 +18,9 @@ import pytest
 import games
 from dgshield.commands.solve_grid import config_for
 from games.joint import JointState
-from learned_values.grid_crossing import build_game
-from learned_values.grid_game import SolverSettings, solve
-from learned_values.grid_value import GridValue
+from learned_values.grid.crossing import build_game
+from learned_values.grid.game import SolverSettings, solve
+from learned_values.grid.value import GridValue
 
 pytestmark = pytest.mark.slow
 

@@ -13,11 +13,11 @@ import pytest
 
 import games
 from games.joint import JointState
-from learned_values.grid_crossing import ALL_VARIANTS, VARIANTS, CrossingGridConfig, build_game
-from learned_values.grid_game import SolverSettings, solve
-from learned_values.grid_policies import GridAdversary, GridEgoPolicy, ValueSet
-from learned_values.grid_value import GridValue
-from learned_values.io import load_values, save_values
+from learned_values.grid.crossing import ALL_VARIANTS, VARIANTS, CrossingGridConfig, build_game
+from learned_values.grid.game import SolverSettings, solve
+from learned_values.grid.io import load_values, save_values
+from learned_values.grid.policies import GridAdversary, GridEgoPolicy, ValueSet
+from learned_values.grid.value import GridValue
 
 SIGMA = math.sqrt(8.0 / math.log(4.0))
 CONFIG = CrossingGridConfig(opponent_y=(1.6, 4.4), ego_y=(0.9, 5.1), speed_nodes=3,

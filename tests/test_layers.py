@@ -125,3 +125,10 @@ def test_the_gymnasium_wrappers_load_on_first_use():
 def test_import_games_gives_the_simulator():
     loaded = _modules_after("import games\nassert callable(games.simulate.simulate)")
     assert not loaded & set(HEAVY)
+
+
+def test_the_value_packages_import_torch_only_with_the_networks():
+    loaded = _modules_after("import learned_values\nimport learned_values.grid\n"
+                            "import learned_values.isaacs\nlearned_values.isaacs.TrainConfig")
+    assert not loaded & {"torch", "numba", "casadi", "matplotlib"}
+    assert "torch" in _modules_after("import learned_values.isaacs\nlearned_values.isaacs.Trainer")

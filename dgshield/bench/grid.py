@@ -29,9 +29,9 @@ import time
 import numpy as np
 
 from games import scenario as make_scenario
-from learned_values.grid_crossing import CrossingGridConfig, build_game
-from learned_values.grid_game import SolverSettings
-from learned_values.io import default_solution_path, read_metadata
+from learned_values.grid.crossing import CrossingGridConfig, build_game
+from learned_values.grid.game import SolverSettings
+from learned_values.grid.io import default_solution_path, read_metadata
 
 from ._timing import environment
 

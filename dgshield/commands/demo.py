@@ -78,7 +78,7 @@ def run(args) -> int:
 
 def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
     """Section 1 of the module docstring; ``([], [])`` when the exact values are missing."""
-    from learned_values.grid_solve import load_or_solve
+    from learned_values.grid.solve import load_or_solve
 
     from ..evaluation import compare, format_table
     from ..plots import value_slice_figure, write_pair_figures

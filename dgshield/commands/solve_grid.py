@@ -2,8 +2,8 @@
 
 Solves the seven variants (the reach-avoid ``deception-game``, ``pedestrian``, ``segway``,
 ``robust`` and the avoid-only ``pedestrian-avoid``, ``segway-avoid``, ``robust-avoid``; see
-``learned_values.grid_crossing``) by value iteration, writes them to ``--out`` (default: the
-cache file that ``dgshield table1`` reads, ``learned_values.io.default_solution_path``) and a
+``learned_values.grid.crossing``) by value iteration, writes them to ``--out`` (default: the
+cache file that ``dgshield table1`` reads, ``learned_values.grid.io.default_solution_path``) and a
 JSON summary (iterations, residual, status, grid size, wall time per variant) to ``--json``.
 A progress bar per variant (tqdm, on stderr; iterations against the cap, with the residual and the
 tolerance) shows where the solve is; a log line goes to stdout every ``--log-every`` iterations
@@ -29,10 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from games import scenario as make_scenario
-from learned_values.grid_crossing import ALL_VARIANTS, CrossingGridConfig
-from learned_values.grid_game import SolverSettings
-from learned_values.grid_solve import DEFAULT_SETTINGS, solve_variants
-from learned_values.io import default_solution_path, save_values
+from learned_values.grid.crossing import ALL_VARIANTS, CrossingGridConfig
+from learned_values.grid.game import SolverSettings
+from learned_values.grid.io import default_solution_path, save_values
+from learned_values.grid.solve import DEFAULT_SETTINGS, solve_variants
 
 NAME = "solve-grid"
 HELP = "solve the exact belief-space grid values of crossing-5d and save them"

@@ -1,7 +1,7 @@
 """``dgshield table1``: the paper's Table 1 on crossing-5d from the exact grid values.
 
 Ego policies: ``map``, ``contingency``, ``robust``, ``deception-game``, each in two forms
-(``learned_values.grid_policies``): ``least-restrictive`` (the main rows: a lane keeper at the
+(``learned_values.grid.policies``): ``least-restrictive`` (the main rows: a lane keeper at the
 scenario's target speed passed through a value switch at ``--margin``) and ``value-optimal``.
 
 Opponents (all inside an inferred bound, playing the minimiser of a grid value given the ego's
@@ -23,7 +23,7 @@ margin of 0 turns that drift into failures (measured: 2.7 % at 0, 0.2 % at 0.05,
 Outside its own reach-avoid set each policy follows ``--outside`` (default ``avoid``: the same
 rule on an avoid-only value with the switch margin ``--avoid-margin``, i.e. stay safe and wait;
 ``argmax``: keep the reach-avoid argmax, which there prefers a near-miss approach that fails to a
-stop; see ``learned_values.grid_policies``). The avoid margin (default 1.0) covers the avoid
+stop; see ``learned_values.grid.policies``). The avoid margin (default 1.0) covers the avoid
 value's interpolation drift along a braking manoeuvre (measured in docs/grid_dp.md: the robust
 policy fails 57.5 / 33.0 / 0.5 / 0.0 % of 200 trials at 0.25 / 0.5 / 0.75 / 1.0). Time-outs (no
 completion within the scenario's 10 s) are reported beside the failures.
@@ -50,8 +50,9 @@ import numpy as np
 from games import scenario as make_scenario
 from games.joint import JointState
 from games.simulate import simulate
-from learned_values.grid_crossing import AVOID_VARIANTS, VARIANTS
-from learned_values.grid_policies import (
+from learned_values.grid.crossing import AVOID_VARIANTS, VARIANTS
+from learned_values.grid.io import load_values
+from learned_values.grid.policies import (
     BASELINES,
     DEFAULT_AVOID_MARGIN,
     FORMS,
@@ -60,8 +61,7 @@ from learned_values.grid_policies import (
     GridEgoPolicy,
     ValueSet,
 )
-from learned_values.grid_solve import load_or_solve
-from learned_values.io import load_values
+from learned_values.grid.solve import load_or_solve
 from planners import LaneKeeper
 
 from ..evaluation import summarize

@@ -120,7 +120,7 @@ def run(args) -> int:
 
 
 def _check_grid(scenario, artifact, out: Path) -> int:
-    from learned_values.grid_solve import load_or_solve
+    from learned_values.grid.solve import load_or_solve
     from learned_values.isaacs.grid_check import compare_with_grid
     from learned_values.isaacs.policies import load
 

@@ -21,9 +21,9 @@ _GRID_VALUE_SETS: dict = {}
 def _grid_value_set(scenario: Scenario, solution=None):
     import json
 
-    from learned_values.grid_policies import ValueSet
-    from learned_values.grid_solve import load_or_solve
-    from learned_values.io import scenario_fingerprint
+    from learned_values.grid.io import scenario_fingerprint
+    from learned_values.grid.policies import ValueSet
+    from learned_values.grid.solve import load_or_solve
 
     if scenario.name != "crossing-5d":
         raise ValueError(f"grid policies: expected crossing-5d (the only scenario with a grid "
@@ -38,7 +38,7 @@ def _grid_value_set(scenario: Scenario, solution=None):
 def _grid_ego(baseline: str):
     def factory(scenario, form="least-restrictive", margin=0.1, solution=None,
                 outside="avoid", avoid_margin=None):
-        from learned_values.grid_policies import DEFAULT_AVOID_MARGIN, GridEgoPolicy
+        from learned_values.grid.policies import DEFAULT_AVOID_MARGIN, GridEgoPolicy
 
         nominal = LaneKeeper() if form == "least-restrictive" else None
         return GridEgoPolicy(_grid_value_set(scenario, solution), baseline, form,
@@ -56,7 +56,7 @@ def grid_adversary(values, name: str, target: str = "map"):
     optional ``-unmodeled`` suffix) on the value set ``values``: the minimiser of the Deception
     Game value (belief) or of ``target``'s value (targeted), inside the modelled inferred bound
     (projected) or using every type with belief >= ``UNMODELED_THRESHOLD`` (not projected)."""
-    from learned_values.grid_policies import GridAdversary
+    from learned_values.grid.policies import GridAdversary
 
     base, _, suffix = name.partition("-adversary")
     if base not in ("belief", "targeted") or suffix not in ("", "-unmodeled"):
@@ -92,7 +92,7 @@ def read_grid_shield_records(scenario: Scenario) -> dict:
     ValueError when the file was calibrated for other scenario parameters."""
     import json
 
-    from learned_values.io import scenario_fingerprint
+    from learned_values.grid.io import scenario_fingerprint
 
     path = grid_shield_path(scenario)
     if not path.exists():
@@ -109,7 +109,7 @@ def read_grid_shield_records(scenario: Scenario) -> dict:
 def write_grid_shield_record(scenario: Scenario, value: str, record: dict):
     import json
 
-    from learned_values.io import scenario_fingerprint
+    from learned_values.grid.io import scenario_fingerprint
 
     path = grid_shield_path(scenario)
     records = read_grid_shield_records(scenario)

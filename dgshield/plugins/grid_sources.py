@@ -1,7 +1,7 @@
 """Value sources for the shield from the exact crossing-5d grid values.
 
 ``GridValueSource(values, baseline)`` exposes one of the four Table 1 values (``map``,
-``contingency``, ``robust``, ``deception-game``; see ``learned_values.grid_policies``) through the
+``contingency``, ``robust``, ``deception-game``; see ``learned_values.grid.policies``) through the
 shield's protocols:
 
 * ``value(z)`` / ``q_value(z, u_e)``: that baseline's value and one-step game value (each trial
@@ -11,7 +11,7 @@ shield's protocols:
   modelled inferred bound (epsilon of the scenario).
 
 ``outside="avoid"`` (default) applies the Table 1 policies' rule outside the reach-avoid set
-(``learned_values.grid_policies``): at states where the baseline's reach-avoid value is < 0 and
+(``learned_values.grid.policies``): at states where the baseline's reach-avoid value is < 0 and
 its avoid-only value is >= 0, all four read the avoid value instead, shifted down by
 ``avoid_offset``, so that a shield margin m certifies there when the avoid one-step value is
 >= m + avoid_offset (default 0.9: with the usual margin 0.1, the avoid switch sits at 1.0, the
@@ -34,7 +34,7 @@ DEFAULT_AVOID_OFFSET = 0.9
 class GridValueSource:
     def __init__(self, values, baseline: str, *, outside: str = "avoid",
                  avoid_offset: float = DEFAULT_AVOID_OFFSET):
-        from learned_values.grid_policies import BASELINES, OUTSIDE_RULES
+        from learned_values.grid.policies import BASELINES, OUTSIDE_RULES
 
         if baseline not in BASELINES:
             raise ValueError(f"baseline: expected one of {BASELINES}, got {baseline!r}")
@@ -82,7 +82,7 @@ class GridValueSource:
             self.baseline, z[rows], avoid=avoid), width=m)
 
     def action(self, z: JointState, ego_control: np.ndarray) -> np.ndarray:
-        from learned_values.grid_value import inferred_mask
+        from learned_values.grid.value import inferred_mask
 
         u = np.asarray(ego_control, float)
         mask = inferred_mask(self._space, z, self._speeds)

@@ -1,7 +1,7 @@
 """``crossing-5d``: the paper's low-dimensional case (section 4.1), defined here.
 
 The authors released no code for it; the parameters below are ours, chosen so that the game has an
-exact grid solution (``learned_values.grid_crossing``) and still makes caution cost time.
+exact grid solution (``learned_values.grid.crossing``) and still makes caution cost time.
 
 Physical state ``x = [p_x, p_y, v, y_h]``: ego point mass (longitudinal position, lateral
 position, speed) and the human's y on the crossing line ``x = 90 m``. Belief

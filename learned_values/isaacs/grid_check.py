@@ -1,7 +1,7 @@
 """The trainer's correctness check on crossing-5d: learned values and policy vs the exact grid.
 
 * Sign agreement: on ``states`` starts drawn from the scenario's initial distribution, the
-  fraction where the learned Deception Game value and the exact grid value (``grid_value``,
+  fraction where the learned Deception Game value and the exact grid value (``grid.value``,
   variant ``deception-game``) agree on safe (>= 0) vs unsafe (< 0). Points where the grid value
   is NaN (off the grid) are left out and counted.
 * Closed loop: the learned Deception Game policy (deterministic) against the exact grid adversary
@@ -25,7 +25,7 @@ __all__ = ["compare_with_grid"]
 
 def compare_with_grid(scenario: Scenario, learned: LearnedGame, grid_values: dict, *,
                       states: int = 10_000, trials: int = 1000, seed: int = 0) -> dict:
-    from ..grid_policies import GridAdversary, ValueSet
+    from ..grid.policies import GridAdversary, ValueSet
 
     exact = grid_values["deception-game"]
     z = sample_starts(scenario, (), np.random.default_rng([seed, 99]), states)

@@ -1,6 +1,6 @@
 """crossing-5d as a ``LineGame``: the grid, the control lattices and the four value variants.
 
-Grid (axis order of ``grid_game.AXES``)
+Grid (axis order of ``game.AXES``)
 ---------------------------------------
 * ``belief``: log-odds ``s = log(b_pedestrian / b_segway)``. When the scenario's likelihood moves
   the log-odds by whole multiples of one step ``delta`` for every opponent speed of the lattice,
@@ -33,7 +33,7 @@ Variants (``VARIANTS``)
 * ``robust``: belief-less, the opponent may use the union of all types' boxes (the optimal CBF of
   the paper). The contingency baseline switches between these three by the current belief.
 * ``deception-game-avoid``, ``pedestrian-avoid``, ``segway-avoid``, ``robust-avoid``
-  (``AVOID_VARIANTS``): the same games with the avoid-only objective (``grid_game``: stay out
+  (``AVOID_VARIANTS``): the same games with the avoid-only objective (``game``: stay out
   of the failure set for ever, no target); past the last p_x node the value is the road margin
   there (the human, on the line x = 90 m, can no longer reach the ego). The policies fall back
   to these outside their reach-avoid set.
@@ -49,8 +49,8 @@ import numpy as np
 from games.hypotheses import BoxSet
 from games.scenario import Scenario
 
-from .grid import Grid
-from .grid_game import AXES, LineGame
+from .game import AXES, LineGame
+from .lattice import Grid
 
 __all__ = ["VARIANTS", "AVOID_VARIANTS", "ALL_VARIANTS", "CrossingGridConfig", "build_game",
            "belief_axis", "type_sets", "log_odds", "opponent_set_name", "objective_of"]
@@ -291,7 +291,7 @@ def build_game(scenario: Scenario, variant: str = "deception-game",
     failure, target = _margin_nodes(scenario, grid)
     road = margins.failure_terms
     # Value of next states past the last ego_x node: min(g, l) at the last node (a lower bound
-    # of the value of a completed trial, see grid_game); avoid: g there (the road margin: the
+    # of the value of a completed trial, see game.py); avoid: g there (the road margin: the
     # human on the crossing line cannot reach the ego any more).
     beyond = failure[:, :, 0, -1] if objective == "avoid" else \
         np.minimum(failure[:, :, 0, -1], target[:, :, 0, -1])

@@ -42,8 +42,8 @@ import numpy as np
 from games.joint import JointState
 from games.scenario import Scenario
 
-from .grid import Grid
-from .grid_crossing import CrossingGridConfig, log_odds, objective_of, opponent_set_name, type_sets
+from .crossing import CrossingGridConfig, log_odds, objective_of, opponent_set_name, type_sets
+from .lattice import Grid
 
 __all__ = ["GridValue"]
 
@@ -51,7 +51,7 @@ __all__ = ["GridValue"]
 @dataclass(frozen=True, eq=False)
 class GridValue:
     """See the module docstring. ``values`` has ``grid.shape``; ``info`` is the discretisation
-    record of ``grid_crossing.build_game``; ``report`` the solver's convergence report."""
+    record of ``crossing.build_game``; ``report`` the solver's convergence report."""
 
     scenario: Scenario
     variant: str

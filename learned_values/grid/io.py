@@ -26,9 +26,9 @@ import numpy as np
 import games
 from games.scenario import Scenario
 
-from .grid import Grid
-from .grid_crossing import CrossingGridConfig
-from .grid_value import GridValue
+from .crossing import CrossingGridConfig
+from .lattice import Grid
+from .value import GridValue
 
 __all__ = ["save_values", "load_values", "scenario_fingerprint", "cache_dir",
            "default_solution_path", "FORMAT_VERSION"]

@@ -44,7 +44,7 @@ from games.joint import JointState
 from games.scenario import Scenario
 from games.simulate import ControlDecision, EgoPolicy
 
-from .grid_value import GridValue, inferred_mask
+from .value import GridValue, inferred_mask
 
 __all__ = ["BASELINES", "FORMS", "OUTSIDE_RULES", "DEFAULT_AVOID_MARGIN", "ValueSet",
            "GridEgoPolicy", "GridAdversary"]

@@ -14,7 +14,7 @@ The same code solves the avoid-only (safety) game, ``objective="avoid"``::
 
 from ``V_0 = g`` (the iterates then decrease to the largest fixed point): ``V(z) >= 0`` where the
 ego can stay out of the failure set for ever, whether or not it ever reaches the target. Policies
-use it outside their reach-avoid set (``grid_policies``), where the reach-avoid value's argmax
+use it outside their reach-avoid set (``policies``), where the reach-avoid value's argmax
 prefers an approach that fails by a little to a stop that never reaches.
 
 The game structure (``LineGame``)
@@ -82,7 +82,7 @@ import numpy as np
 
 from games.dynamics import PointMass3D
 
-from .grid import Grid, cell_weights
+from .lattice import Grid, cell_weights
 
 __all__ = [
     "AXES", "LineGame", "SolverSettings", "SolveStatus", "ConvergenceReport", "GridSolution",

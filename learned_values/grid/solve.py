@@ -1,7 +1,7 @@
 """Solve the crossing-5d grid variants and cache them (the engine of ``dgshield solve-grid``).
 
-``solve_variants`` builds each variant's ``LineGame`` (``grid_crossing.build_game``), runs value
-iteration (``grid_game.solve``) with resumable checkpoints next to the output file, and returns
+``solve_variants`` builds each variant's ``LineGame`` (``crossing.build_game``), runs value
+iteration (``game.solve``) with resumable checkpoints next to the output file, and returns
 ``{variant: GridValue}``. ``load_or_solve`` returns the cached default solution, solving it first
 when the cache has none, and solving (then adding to the file) the variants a cached file lacks.
 """
@@ -13,10 +13,10 @@ from pathlib import Path
 
 from games.scenario import Scenario
 
-from .grid_crossing import ALL_VARIANTS, CrossingGridConfig, build_game
-from .grid_game import SolverSettings, solve
-from .grid_value import GridValue
+from .crossing import ALL_VARIANTS, CrossingGridConfig, build_game
+from .game import SolverSettings, solve
 from .io import default_solution_path, load_values, read_metadata, save_values
+from .value import GridValue
 
 __all__ = ["solve_variants", "load_or_solve", "DEFAULT_SETTINGS"]
 
