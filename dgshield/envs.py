@@ -84,6 +84,7 @@ import games
 from games.joint import JointState
 from games.scenario import Scenario
 from games.simulate import Opponent
+from games.termination import step_outcome
 
 from .registry import make_opponent
 
@@ -319,11 +320,10 @@ class _Core:
     def outcome(self, z: JointState, z_next: JointState, elapsed: np.ndarray):
         """Reward, terminated, truncated and the step info arrays (see the module docstring)."""
         sc = self.scenario
-        g = sc.margins.failure(z_next.physical)
-        target = sc.margins.target(z_next.physical)
-        failed = g < 0
-        completed = ~failed & (target >= 0)
-        terminated = failed | completed
+        ends = step_outcome(sc.margins, z_next.physical)
+        g, target, failed, completed = (ends.failure_margin, ends.target_margin, ends.failed,
+                                        ends.completed)
+        terminated = ends.ended
         truncated = ~terminated & (elapsed >= sc.max_steps)
         reward = sc.ego_position(z_next.physical)[..., 0] - sc.ego_position(z.physical)[..., 0]
         return reward, terminated, truncated, dict(failure_margin=g, target_margin=target,

@@ -19,11 +19,12 @@ from .hypotheses import (
 from .joint import JointDynamics, JointState
 from .scenario import InitialDistribution, Scenario
 from .scenarios import describe_scenarios, register_scenario, scenario, scenario_names
+from .termination import StepOutcome, freeze, step_outcome
 
 __all__ = [
     "BayesianUpdater", "BeliefUpdater", "Bicycle5D", "CrossingDynamics", "CrossingHuman1D",
     "Human2D", "PointMass3D", "BoxSet", "GoalBandSet", "Hypothesis", "HypothesisFamily",
     "HypothesisSpace", "InferredBound", "project_onto_union", "JointDynamics", "JointState",
     "InitialDistribution", "Scenario", "describe_scenarios", "register_scenario", "scenario",
-    "scenario_names", "simulate",
+    "scenario_names", "simulate", "StepOutcome", "freeze", "step_outcome",
 ]

@@ -27,6 +27,7 @@ import numpy as np
 
 from .joint import JointState
 from .scenario import Scenario
+from .termination import freeze, step_outcome
 
 __all__ = ["EgoPolicy", "Opponent", "ControlDecision", "Outcome", "SimulationResult", "simulate",
            "concatenate_results"]
@@ -183,15 +184,12 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
                             opp_model.control_lower, opp_model.control_upper, n, "opponent")
         z_next, u_o = game.step_unchecked(z, u_e, u_o, project=opponent.projected)
         frozen = ~active
-        if np.any(frozen):
-            z_next.physical[frozen] = z.physical[frozen]
-            z_next.belief[frozen] = z.belief[frozen]
+        freeze(z_next, z, active)
         interventions += intervened & active
         active_steps += active
-        g = margins.failure(z_next.physical)
-        min_margin = np.where(active, np.minimum(min_margin, g), min_margin)
-        failed = active & (g < 0)
-        completed = active & ~failed & (margins.target(z_next.physical) >= 0)
+        ends = step_outcome(margins, z_next.physical, active)
+        min_margin = np.where(active, np.minimum(min_margin, ends.failure_margin), min_margin)
+        failed, completed = ends.failed, ends.completed
         outcome[failed] = int(Outcome.FAILED)
         outcome[completed] = int(Outcome.COMPLETED)
         end_step[failed | completed] = t + 1

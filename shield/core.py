@@ -52,6 +52,7 @@ from .monitors import MonitorResult, RolloutMonitor, ValueMonitor
 from .protocols import Adversary, FallbackPolicy, ValueFunction
 from .qp import PersistentOSQPBlend, QPStatus, closed_form_blend, qpsolvers_blend
 from .reasons import Reason
+from .tolerances import BELIEF_SUM_TOL, BELIEF_TOL, BOX_TOL, GEOMETRY_TOL
 
 __all__ = ["Reason", "ShieldConfig", "ShieldDecision", "Shield"]
 
@@ -340,11 +341,11 @@ class Shield:
             raise ValueError(f"expected physical ({self._n},), belief ({self._nb},), control "
                              f"({self._m},), got {x.shape}, {b.shape}, {u.shape}")
         sums = np.add.reduceat(b, self._family_starts)
-        if not (np.isfinite(x).all() and np.isfinite(b).all() and b.min() >= -1e-9
-                and np.abs(sums - 1.0).max() <= 1e-6):
+        if not (np.isfinite(x).all() and np.isfinite(b).all() and b.min() >= -BELIEF_TOL
+                and np.abs(sums - 1.0).max() <= BELIEF_SUM_TOL):
             return self.default_control.copy(), Reason.BAD_STATE, math.nan
-        if not (np.isfinite(u).all() and (u >= self._lo - 1e-9).all()
-                and (u <= self._hi + 1e-9).all()):
+        if not (np.isfinite(u).all() and (u >= self._lo - BOX_TOL).all()
+                and (u <= self._hi + BOX_TOL).all()):
             return self._single_fallback(x, b, Reason.BAD_NOMINAL, math.nan)
         try:
             q = float(self._q_single(x, b, u))
@@ -390,8 +391,9 @@ class Shield:
                                dtype=np.float64)[0]
         except Exception:  # noqa: BLE001 - a failing fallback means the default control
             return failed
-        if u.shape != (self._m,) or not (np.isfinite(u).all() and (u >= self._lo - 1e-9).all()
-                                         and (u <= self._hi + 1e-9).all()):
+        if u.shape != (self._m,) or not np.isfinite(u).all():
+            return failed
+        if not ((u >= self._lo - BOX_TOL).all() and (u <= self._hi + BOX_TOL).all()):
             return failed
         return np.minimum(np.maximum(u, self._lo), self._hi), reason, value
 
@@ -467,9 +469,9 @@ class Shield:
             raise ValueError(f"state: expected physical (N, {self.scenario.dynamics.state_dim}) "
                              f"and belief (N, {space.belief_dim}), got {x.shape}, {b.shape}")
         ok = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(b), axis=1)
-        ok &= np.all(b >= -1e-9, axis=1)
+        ok &= np.all(b >= -BELIEF_TOL, axis=1)
         for sl in space.slices():
-            ok &= np.abs(b[:, sl].sum(axis=1) - 1.0) <= 1e-6
+            ok &= np.abs(b[:, sl].sum(axis=1) - 1.0) <= BELIEF_SUM_TOL
         return ok
 
     def _fallback_rows(self, z: JointState):
@@ -499,7 +501,7 @@ class Shield:
     def _in_box(self, u: np.ndarray) -> np.ndarray:
         """``(N,)``: rows of ``u`` that are finite and inside the ego control box (to rounding)."""
         return np.all(np.isfinite(u), axis=1) & np.all(
-            (u >= self._lo - 1e-9) & (u <= self._hi + 1e-9), axis=1)
+            (u >= self._lo - BOX_TOL) & (u <= self._hi + BOX_TOL), axis=1)
 
     def _check(self, z: JointState, u: np.ndarray) -> tuple[MonitorResult, np.ndarray]:
         """The monitor on every row, and ``ran (N,)``: False on the rows where it raised. When
@@ -563,7 +565,7 @@ class Shield:
         for k in range(m):
             up, down = probes[1 + 2 * k], probes[2 + 2 * k]
             grad[:, k] = (q_all[1 + 2 * k] - q_all[2 + 2 * k]) / np.maximum(
-                up[:, k] - down[:, k], 1e-12)
+                up[:, k] - down[:, k], GEOMETRY_TOL)
         return q_all[0], grad
 
     def _blend(self, z, nom, u_fb, out_rows, control, reason):
@@ -600,7 +602,7 @@ class Shield:
         w = np.ones(self._lo.size) if cfg.blend_weights is None else np.asarray(cfg.blend_weights)
         d_blend = np.sum(w * (blended - nom[idx]) ** 2, axis=1)
         d_fb = np.sum(w * (u_fb[idx] - nom[idx]) ** 2, axis=1)
-        closer = d_blend <= d_fb + 1e-12
+        closer = d_blend <= d_fb + GEOMETRY_TOL
         reason[out_rows[idx[~closer]]] = int(Reason.SWITCHED)
         idx, blended = idx[closer], blended[closer]
         if not idx.size:

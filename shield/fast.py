@@ -36,6 +36,7 @@ from games import compiled as _step
 
 from . import fast_networks as _nets
 from .reasons import Reason
+from .tolerances import BELIEF_SUM_TOL, BELIEF_TOL, BOX_TOL, GEOMETRY_TOL
 
 __all__ = ["switch_single", "blend_single", "closed_form_single", "rollout_single", "state_ok",
            "AVAILABLE", "program_of"]
@@ -53,17 +54,17 @@ _NONFINITE_VALUE = int(Reason.NONFINITE_VALUE)
 _BAD_NOMINAL = int(Reason.BAD_NOMINAL)
 _BAD_STATE = int(Reason.BAD_STATE)
 _FALLBACK_ERROR = int(Reason.FALLBACK_ERROR)
-_TOL = 1e-12
 
 
 @njit(cache=True, nogil=True)
 def state_ok(x, b, family_starts):
-    """Finite state, finite belief >= -1e-9, every family summing to 1 within 1e-6."""
+    """Finite state, finite belief >= -BELIEF_TOL, every family summing to 1 within
+    BELIEF_SUM_TOL."""
     for v in x:
         if not np.isfinite(v):
             return False
     for v in b:
-        if not np.isfinite(v) or v < -1e-9:
+        if not np.isfinite(v) or v < -BELIEF_TOL:
             return False
     nf = family_starts.shape[0]
     for f in range(nf):
@@ -71,7 +72,7 @@ def state_ok(x, b, family_starts):
         s = 0.0
         for i in range(family_starts[f], stop):
             s += b[i]
-        if abs(s - 1.0) > 1e-6:
+        if abs(s - 1.0) > BELIEF_SUM_TOL:
             return False
     return True
 
@@ -79,7 +80,7 @@ def state_ok(x, b, family_starts):
 @njit(cache=True, nogil=True)
 def _in_box(u, lo, hi):
     for k in range(u.shape[0]):
-        if not (np.isfinite(u[k]) and u[k] >= lo[k] - 1e-9 and u[k] <= hi[k] + 1e-9):
+        if not (np.isfinite(u[k]) and u[k] >= lo[k] - BOX_TOL and u[k] <= hi[k] + BOX_TOL):
             return False
     return True
 
@@ -125,30 +126,31 @@ def closed_form_single(u_nom, lo, hi, a, bound, w, out):
     s = np.sqrt(w)
     un, ls, hs, an = u_nom * s, lo * s, hi * s, a / s
     p = np.minimum(np.maximum(un, ls), hs)
-    if np.dot(an, p) >= bound - 1e-12:
+    if np.dot(an, p) >= bound - GEOMETRY_TOL:
         out[:] = p / s
         return True
     norm2 = np.dot(an, an)
-    degenerate = norm2 <= _TOL
+    degenerate = norm2 <= GEOMETRY_TOL
     if degenerate:
         norm2 = 1.0
     foot = un + ((bound - np.dot(an, un)) / norm2) * an
     if m == 1:
-        feasible = (foot[0] >= ls[0] - 1e-9) and (foot[0] <= hs[0] + 1e-9) and not degenerate
+        feasible = ((foot[0] >= ls[0] - BOX_TOL) and (foot[0] <= hs[0] + BOX_TOL)
+                    and not degenerate)
         point = np.minimum(np.maximum(foot, ls), hs)
     else:
         direction = np.array([-an[1], an[0]])
         t_lo, t_hi = -np.inf, np.inf
         for k in range(2):
             d = direction[k]
-            if abs(d) > _TOL:
+            if abs(d) > GEOMETRY_TOL:
                 t1 = (ls[k] - foot[k]) / d
                 t2 = (hs[k] - foot[k]) / d
                 t_lo = max(t_lo, min(t1, t2))
                 t_hi = min(t_hi, max(t1, t2))
-            elif not ((foot[k] >= ls[k] - 1e-9) and (foot[k] <= hs[k] + 1e-9)):
+            elif not ((foot[k] >= ls[k] - BOX_TOL) and (foot[k] <= hs[k] + BOX_TOL)):
                 t_hi = -np.inf
-        feasible = (t_lo <= t_hi + 1e-12) and not degenerate
+        feasible = (t_lo <= t_hi + GEOMETRY_TOL) and not degenerate
         t = min(max(0.0, t_lo), t_hi if feasible else t_lo)
         if not np.isfinite(t):
             t = 0.0
@@ -201,7 +203,7 @@ def blend_single(P, x, b, u, margin, offset, family_starts, box, out):
     if not closed_form_single(u, lo, hi, grad, bound, w, blended) or not usable:
         return _BLEND_INFEASIBLE, q
     blended = np.minimum(np.maximum(blended, lo), hi)
-    if np.sum(w * (blended - u) ** 2) > np.sum(w * (u_fb - u) ** 2) + 1e-12:
+    if np.sum(w * (blended - u) ** 2) > np.sum(w * (u_fb - u) ** 2) + GEOMETRY_TOL:
         return _SWITCHED, q
     q_blend = _nets.q_given(P, x, b, blended, u_o)
     if q_blend >= margin:

@@ -25,9 +25,11 @@ import numpy as np
 
 from games.joint import JointState
 from games.scenario import Scenario
+from games.termination import step_outcome
 
 from .adversaries import AdversarySet
 from .protocols import Adversary, FallbackPolicy, ValueFunction
+from .tolerances import BOX_TOL
 
 __all__ = ["MonitorResult", "ValueMonitor", "RolloutMonitor", "MonitorError"]
 
@@ -146,7 +148,8 @@ class RolloutMonitor:
         u = _checked_rows(self.fallback.control(z), (n, ego.control_dim), "fallback control")
         if not np.all(np.isfinite(u)):
             raise MonitorError("fallback returned a non-finite control")
-        if np.any(u < ego.control_lower - 1e-9) or np.any(u > ego.control_upper + 1e-9):
+        if (np.any(u < ego.control_lower - BOX_TOL)
+                or np.any(u > ego.control_upper + BOX_TOL)):
             raise MonitorError("fallback returned a control outside the ego box")
         return u
 
@@ -183,10 +186,10 @@ class RolloutMonitor:
             if k > 0:
                 u = self._fallback(z, n)
             z, _ = game.step_unchecked(z, u, self._opponent(z, u), project=self.project)
-            g = margins.failure(z.physical)
-            worst = np.where(alive, np.minimum(worst, g), worst)
-            failed |= alive & ~(g >= 0)  # NaN counts as failure
-            alive &= ~failed & ~(margins.target(z.physical) >= 0)
+            ends = step_outcome(margins, z.physical, alive)  # a NaN margin is a failure
+            worst = np.where(alive, np.minimum(worst, ends.failure_margin), worst)
+            failed |= ends.failed
+            alive &= ~ends.ended
             if not np.any(alive):
                 break
         finite = np.isfinite(worst) | ~failed

@@ -19,9 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .tolerances import BOX_TOL, GEOMETRY_TOL
+
 __all__ = ["QPStatus", "BlendResult", "closed_form_blend", "qpsolvers_blend", "PersistentOSQPBlend"]
 
-_TOL = 1e-12
 
 
 class QPStatus(enum.IntEnum):
@@ -55,7 +56,7 @@ def closed_form_blend(u_nom, lower, upper, a, b, weights=None) -> BlendResult:
     un, lo, hi = u_nom * s, lower * s, upper * s
     an = a / s
     p = np.clip(un, lo, hi)
-    ok = np.einsum("...i,...i->...", an, p) >= b - 1e-12
+    ok = np.einsum("...i,...i->...", an, p) >= b - GEOMETRY_TOL
     out = np.where(ok[..., None], p, np.nan)
     status = np.where(ok, QPStatus.SOLVED, QPStatus.INFEASIBLE).astype(np.int64)
     need = ~ok
@@ -69,14 +70,14 @@ def closed_form_blend(u_nom, lower, upper, a, b, weights=None) -> BlendResult:
 def _project_on_segment(un, lo, hi, an, b):
     """Nearest point to ``un`` on {an^T u = b} ∩ [lo, hi] (m <= 2), batched."""
     norm2 = np.einsum("...i,...i->...", an, an)
-    degenerate = norm2 <= _TOL
+    degenerate = norm2 <= GEOMETRY_TOL
     norm2 = np.where(degenerate, 1.0, norm2)
     # the foot of the perpendicular from un onto the line, and the line direction (m = 2)
     foot = un + ((b - np.einsum("...i,...i->...", an, un)) / norm2)[..., None] * an
     m = un.shape[-1]
     if m == 1:
         point = foot
-        feasible = np.all((point >= lo - 1e-9) & (point <= hi + 1e-9), axis=-1)
+        feasible = np.all((point >= lo - BOX_TOL) & (point <= hi + BOX_TOL), axis=-1)
         return np.clip(point, lo, hi), feasible & ~degenerate
     direction = np.stack([-an[..., 1], an[..., 0]], axis=-1)
     # parameter interval of foot + t * direction inside the box, per coordinate
@@ -84,15 +85,16 @@ def _project_on_segment(un, lo, hi, an, b):
     t_hi = np.full(un.shape[:-1], np.inf)
     for k in range(m):
         d = direction[..., k]
-        moving = np.abs(d) > _TOL
+        moving = np.abs(d) > GEOMETRY_TOL
         safe_d = np.where(moving, d, 1.0)
         t1 = (lo[..., k] - foot[..., k]) / safe_d
         t2 = (hi[..., k] - foot[..., k]) / safe_d
         t_lo = np.where(moving, np.maximum(t_lo, np.minimum(t1, t2)), t_lo)
         t_hi = np.where(moving, np.minimum(t_hi, np.maximum(t1, t2)), t_hi)
-        inside = (foot[..., k] >= lo[..., k] - 1e-9) & (foot[..., k] <= hi[..., k] + 1e-9)
+        inside = ((foot[..., k] >= lo[..., k] - BOX_TOL)
+                  & (foot[..., k] <= hi[..., k] + BOX_TOL))
         t_hi = np.where(~moving & ~inside, -np.inf, t_hi)
-    feasible = (t_lo <= t_hi + 1e-12) & ~degenerate
+    feasible = (t_lo <= t_hi + GEOMETRY_TOL) & ~degenerate
     t = np.clip(0.0, t_lo, np.where(feasible, t_hi, t_lo))  # 0 is the unconstrained minimiser
     t = np.where(np.isfinite(t), t, 0.0)  # only on infeasible rows (no moving coordinate)
     point = foot + t[..., None] * direction

@@ -36,6 +36,7 @@ import torch
 from games.joint import JointState
 from games.scenario import Scenario
 from games.simulate import ControlDecision
+from games.termination import step_outcome
 
 from .networks import GaussianActor, Normalizer, TwinCritic, numpy_actor
 from .vec_env import observe, sample_starts
@@ -153,10 +154,8 @@ def train_best_response(scenario: Scenario, ego, cfg: BestResponseConfig, *,
                     a, _ = actor.sample(torch.from_numpy(obs.astype(np.float32)))
                 u_o = a.numpy().astype(np.float64)
             z2, _ = scenario.game.step_unchecked(z, u_e, u_o, project=cfg.projected)
-            g = scenario.margins.failure(z2.physical)
-            hit = alive & (g < 0)
-            arrived = alive & ~hit & (scenario.margins.target(z2.physical) >= 0)
-            done = hit | arrived
+            ends = step_outcome(scenario.margins, z2.physical, alive)
+            g, hit, done = ends.failure_margin, ends.failed, ends.ended
             rows = np.flatnonzero(alive)
             obs2 = observe(scenario, "deception", z2)
             pending = (rows, obs[rows], u_e[rows], u_o[rows], g[rows], obs2[rows],

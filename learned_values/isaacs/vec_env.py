@@ -23,6 +23,7 @@ import numpy as np
 
 from games.joint import JointState
 from games.scenario import Scenario
+from games.termination import freeze, step_outcome
 
 from .config import GameConfig
 
@@ -117,11 +118,10 @@ class VecEnv:
         sc = self.scenario
         z_next, _ = sc.game.step_unchecked(self.z, u_ego, u_opponent,
                                            project=self.game.projected)
-        g = sc.margins.failure(z_next.physical)
-        failed = g < 0.0
-        target = sc.margins.target(z_next.physical)
-        completed = ~failed & (target >= 0.0)
-        terminal = failed | completed
+        ends = step_outcome(sc.margins, z_next.physical)
+        g, failed, target, completed = (ends.failure_margin, ends.failed, ends.target_margin,
+                                        ends.completed)
+        terminal = ends.ended
         self.steps += 1
         truncated = ~terminal & (self.steps >= self.game.timeout_steps)
         obs_next = observe(sc, self.game, z_next)
@@ -191,12 +191,10 @@ def evaluate_outcomes(scenario: Scenario, game: GameConfig, ego, opponents, star
             if opp is not None:
                 u_o[j * n:(j + 1) * n] = opp(opp_obs[j * n:(j + 1) * n])
         z_next, _ = sc.game.step_unchecked(z, u_e, u_o, project=game.projected)
-        frozen = ~alive
-        z_next.physical[frozen] = z.physical[frozen]
-        z_next.belief[frozen] = z.belief[frozen]
-        g = sc.margins.failure(z_next.physical)
-        failed |= alive & (g < 0)
-        arrived = alive & ~failed & (sc.margins.target(z_next.physical) >= 0)
+        freeze(z_next, z, alive)
+        ends = step_outcome(sc.margins, z_next.physical, alive)
+        failed |= ends.failed
+        arrived = ends.completed
         if t < progress_steps:
             reached |= arrived
         alive &= ~failed & ~arrived
