@@ -155,7 +155,7 @@ def joint_program(scenario) -> JointProgram:
     comp_n = np.zeros((n_f, k_max), dtype=np.int64)
     comp_mu = np.zeros((n_f, k_max, c_max, 2))
     for f, (fam, sl) in enumerate(zip(fams, space.slices(), strict=True)):
-        stacked = fam._stacked
+        stacked = fam.stacked_sets
         if stacked is None:
             raise _unsupported(f"family {fam.name!r} with mixed or unequal sets")
         fam_i[f, 1:5] = (fam.size, sl.start, int(fam.uses_set_centres), len(fam.observed_axes))
@@ -404,7 +404,7 @@ def step(J, x, b, u_e, u_o, project, x_out, b_out, u_applied):
 
 
 @njit(cache=True, nogil=True)
-def _nan_min(a, b):
+def nan_min(a, b):
     """``np.minimum``: NaN if either is NaN."""
     if a != a or b != b:
         return np.nan
@@ -416,8 +416,8 @@ def failure(J, x):
     """The failure margin g(x) (>= 0 safe) of the scenario's margins."""
     ints, m = J[0], J[2]
     if ints[_MARGIN_KIND] == _LINE:
-        road = _nan_min(x[1] - m[0], m[1] - x[1])
-        return _nan_min(road, math.hypot(x[0] - m[2], x[1] - x[3]) - m[3])
+        road = nan_min(x[1] - m[0], m[1] - x[1])
+        return nan_min(road, math.hypot(x[0] - m[2], x[1] - x[3]) - m[3])
     right, two, four, ws, we = m[0], m[1], m[2], m[3], m[4]
     f_lo, f_hi, s_lo, s_hi = m[5], m[6], m[7], m[8]
     slope = (four - two) / (we - ws)
@@ -426,12 +426,12 @@ def failure(J, x):
     road = np.inf
     for lon, lat in ((f_lo, s_lo), (f_lo, s_hi), (f_hi, s_lo), (f_hi, s_hi)):
         yc = x[1] + sp * lon + cp * lat
-        road = _nan_min(road, _nan_min(left - yc, yc - right))
+        road = nan_min(road, nan_min(left - yc, yc - right))
     out = m[10] - abs(x[3])
-    out = _nan_min(out, road)
-    out = _nan_min(out, math.hypot(x[0] - x[5], x[1] - x[6]) - m[9])
+    out = nan_min(out, road)
+    out = nan_min(out, math.hypot(x[0] - x[5], x[1] - x[6]) - m[9])
     if ints[_SPEED_TERM]:
-        out = _nan_min(out, _nan_min(x[2] - m[11], m[12] - x[2]))
+        out = nan_min(out, nan_min(x[2] - m[11], m[12] - x[2]))
     return out
 
 

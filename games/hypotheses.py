@@ -34,6 +34,7 @@ is 0; see the authors' porting trap).
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -152,10 +153,7 @@ class HypothesisFamily:
     threshold: float
     sigma: float
     observed_axes: tuple[int, ...]
-    _stacked: tuple | None = field(default=None, init=False, repr=False, compare=False)
-
     def __post_init__(self):
-        object.__setattr__(self, "_stacked", _stack_sets([h.control_set for h in self.hypotheses]))
         if len(self.hypotheses) < 1:
             raise ValueError(f"family {self.name!r}: expected at least one hypothesis")
         if not 0.0 <= self.threshold <= 1.0:
@@ -167,6 +165,13 @@ class HypothesisFamily:
         if len(set(names)) != len(names):
             raise ValueError(f"family {self.name!r}: expected unique hypothesis names, got {names}")
 
+    @functools.cached_property
+    def stacked_sets(self) -> tuple | None:
+        """The family's control sets stacked into arrays when they are all boxes (``("box",
+        lower, upper)``) or all goal bands (``("band", goals, gain, half, lo, hi, positions)``),
+        for vectorised and compiled evaluation; None for mixed sets."""
+        return _stack_sets([h.control_set for h in self.hypotheses])
+
     @property
     def size(self) -> int:
         return len(self.hypotheses)
@@ -177,7 +182,7 @@ class HypothesisFamily:
 
     def boxes(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-hypothesis boxes, ``(..., K, m)`` each."""
-        stacked = self._stacked
+        stacked = self.stacked_sets
         if stacked is not None and stacked[0] == "box":
             shape = state.shape[:-1] + stacked[1].shape
             return np.broadcast_to(stacked[1], shape), np.broadcast_to(stacked[2], shape)
@@ -190,7 +195,7 @@ class HypothesisFamily:
 
     def centres(self, state: np.ndarray) -> np.ndarray:
         """Per-hypothesis set centres (goal bands: the saturated nominal velocity), (..., K, m)."""
-        stacked = self._stacked
+        stacked = self.stacked_sets
         if stacked is not None and stacked[0] == "band":
             _, goals, gain, _, lo, hi, pos = stacked
             return np.clip(gain * (state[..., None, list(pos)] - goals), lo, hi)

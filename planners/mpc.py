@@ -195,11 +195,11 @@ class MPCPlanner:
             w += [xs[k], us[k]]
             g.append(xs[k + 1] - pb.dynamics(xs[k], us[k]))
             if k >= 1 and nc:
-                g += pb._path_rows(xs[k], big_p[:, k])
+                g += pb.path_rows(xs[k], big_p[:, k])
             cost += pb.stage_cost(xs[k], us[k], ref)
         w.append(xs[big_n])
         if nc:
-            g += pb._path_rows(xs[big_n], big_p[:, big_n])
+            g += pb.path_rows(xs[big_n], big_p[:, big_n])
         cost += pb.terminal_cost(xs[big_n], ref)
         w, g = ca.vertcat(*w), ca.vertcat(*g)
         params = ca.vertcat(ref, ca.vec(big_p))

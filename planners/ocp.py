@@ -167,10 +167,12 @@ class OptimalControlProblem:
             if np.isfinite(self.state_upper[i]):
                 rows.append(self.state_upper[i] - x[int(i)])
         if self.path_constraints is not None:
-            rows.append(ca.vertcat(*self._path_rows(x, p)))
+            rows.append(ca.vertcat(*self.path_rows(x, p)))
         return ca.vertcat(*rows) if rows else ca.SX(0, 1)
 
-    def _path_rows(self, x, p):
+    def path_rows(self, x, p) -> list:
+        """The path constraints at ``(x, p)`` as one column (in a list), checked against
+        ``num_path_constraints``."""
         rows = self.path_constraints(x, p)
         rows = ca.vertcat(*rows) if isinstance(rows, (list, tuple)) else rows
         if rows.shape[0] != self.num_path_constraints:

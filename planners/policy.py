@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -38,14 +39,15 @@ from .prediction import PREDICTIONS, opponent_parameters, predict_opponent
 
 __all__ = ["PlannerPolicy", "PLANNERS"]
 
-PLANNERS = ("mpc", "ilqr")
+PlannerName = Literal["mpc", "ilqr"]
+PLANNERS = get_args(PlannerName)
 
 
 @dataclass
 class PlannerPolicy:
     """A nominal planner driving the ego of a crossing scenario; see the module docstring."""
 
-    planner: str = "mpc"
+    planner: PlannerName = "mpc"
     """``"mpc"`` (``MPCPlanner``) or ``"ilqr"`` (``ILQRPlanner``)"""
     config: MPCConfig | ILQRConfig | None = None
     """the planner's settings (default: the planner's defaults, with the MPC's NLP functions

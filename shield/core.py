@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, fields
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -63,7 +64,10 @@ def _unchecked(n: int) -> MonitorResult:
                          finite=np.ones(n, dtype=bool))
 
 _REASONS = tuple(Reason)  # by value: the codes returned by the compiled kernels
-ADVERSARY_SETS = ("source", "source+bound")
+Mode = Literal["switch", "blend"]
+Monitor = Literal["value", "rollout"]
+AdversarySetName = Literal["source", "source+bound"]
+MODES, MONITORS, ADVERSARY_SETS = get_args(Mode), get_args(Monitor), get_args(AdversarySetName)
 
 
 @dataclass(frozen=True)
@@ -86,8 +90,8 @@ class ShieldConfig:
     is certified only when none of them breaks the imagined game).
     """
 
-    mode: str = "switch"
-    monitor: str = "value"
+    mode: Mode = "switch"
+    monitor: Monitor = "value"
     margin: float = 0.0
     horizon: int = 20
     terminal_margin: float | None = None
@@ -100,16 +104,16 @@ class ShieldConfig:
     min_hold_steps: int = 0
     release_hysteresis: float = 0.0
     default_control: tuple[float, ...] | None = None
-    adversaries: str = "source"
+    adversaries: AdversarySetName = "source"
 
     def __post_init__(self):
         if self.adversaries not in ADVERSARY_SETS:
             raise ValueError(f"adversaries: expected one of {ADVERSARY_SETS}, got "
                              f"{self.adversaries!r}")
-        if self.mode not in ("switch", "blend"):
-            raise ValueError(f"mode: expected 'switch' or 'blend', got {self.mode!r}")
-        if self.monitor not in ("value", "rollout"):
-            raise ValueError(f"monitor: expected 'value' or 'rollout', got {self.monitor!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
+        if self.monitor not in MONITORS:
+            raise ValueError(f"monitor: expected one of {MONITORS}, got {self.monitor!r}")
         if not np.isfinite(self.margin):
             raise ValueError(f"margin: expected a finite number, got {self.margin}")
         if int(self.horizon) < 0 or int(self.min_hold_steps) < 0:

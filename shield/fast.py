@@ -246,7 +246,7 @@ def rollout_single(P, J, x, b, u, horizon, project, terminal, terminal_margin):
         x_cur, x_next = x_next, x_cur
         b_cur, b_next = b_next, b_cur
         g = _step.failure(J, x_cur)
-        worst = _step._nan_min(worst, g)
+        worst = _step.nan_min(worst, g)
         if not g >= 0:
             failed = True
         if failed or _step.target(J, x_cur) >= 0:

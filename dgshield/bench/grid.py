@@ -54,7 +54,7 @@ def reference_backup(game, values: np.ndarray) -> np.ndarray:
     beyond_flat = np.broadcast_to(game.beyond_x_value[None, :, :, None, None], shape).reshape(-1)
     best = np.full(pts.shape[0], -np.inf)
     for a in game.accelerations:
-        nxt_ego = game._ego_model().step_unchecked(
+        nxt_ego = game.ego_model().step_unchecked(
             np.stack([pts[:, 4], pts[:, 2], pts[:, 3]], axis=-1),
             np.broadcast_to(np.array([a, 0.0]), (pts.shape[0], 2)))
         for w in game.lateral_speeds:

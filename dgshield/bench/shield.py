@@ -66,8 +66,9 @@ def _bare_forward(game, obs, u_nom):
     (the baseline): the opponent actor, the critic on (o, u_nom, pi_o(o)) and the ego actor (the
     fallback action), through the networks' fastest batch-1 path (``single``: normalisation
     folded into the first layer, float32)."""
-    u_o = game._opp.single(obs)
-    return game._critic.q_single(obs, u_nom, u_o), game._ego.single(obs)
+    ego, opponent, critic = game.networks
+    u_o = opponent.single(obs)
+    return critic.q_single(obs, u_nom, u_o), ego.single(obs)
 
 
 def _compiled_forward(game, shield, z, u_nom):

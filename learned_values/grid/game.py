@@ -275,7 +275,7 @@ class LineGame:
             raise ValueError("opponent_allowed: expected at least one action at every belief")
 
     # --- the ego's longitudinal step on the (speed, ego_x) plane -----------------------------
-    def _ego_model(self) -> PointMass3D:
+    def ego_model(self) -> PointMass3D:
         return PointMass3D(dt=self.dt, speed_bounds=tuple(self.speed_bounds),
                            accel_bounds=(float(np.min(self.accelerations)),
                                          float(np.max(self.accelerations))),
@@ -289,7 +289,7 @@ class LineGame:
         vv, xx = np.meshgrid(v, x, indexing="ij")
         state = np.stack([xx, np.zeros_like(xx), vv], axis=-1)
         control = np.broadcast_to(np.array([a, 0.0]), state.shape[:-1] + (2,))
-        nxt = self._ego_model().step_unchecked(state, control)
+        nxt = self.ego_model().step_unchecked(state, control)
         return nxt[..., 2], nxt[..., 0]
 
     def interpolation_matrix(self, a: float) -> tuple[np.ndarray, np.ndarray]:
@@ -449,7 +449,7 @@ class LineGame:
         pts[..., 1] += self.opponent_speeds[j] * self.dt
         pts[..., 2] += w * self.dt
         ego = np.stack([pts[..., 4], pts[..., 2], pts[..., 3]], axis=-1)
-        nxt = self._ego_model().step_unchecked(
+        nxt = self.ego_model().step_unchecked(
             ego, np.broadcast_to(np.array([a, 0.0]), ego.shape[:-1] + (2,)))
         pts[..., 3], pts[..., 4] = nxt[..., 2], nxt[..., 0]
 

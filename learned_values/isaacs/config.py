@@ -19,15 +19,19 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 __all__ = ["NetworkConfig", "SACConfig", "PhaseConfig", "GameConfig", "LeaderboardConfig",
            "TrainConfig", "preset", "PRESET_NAMES", "GAMES", "config_to_dict",
            "config_from_dict"]
 
-GAMES = ("deception", "robust")
-MODES = ("avoid", "reach-avoid")
+Game = Literal["deception", "robust"]
+GAMES = get_args(Game)
+Mode = Literal["avoid", "reach-avoid"]
+MODES = get_args(Mode)
 PHASE_KINDS = ("pretrain-ego", "pretrain-opponent", "joint")
-EGO_RULES = ("safe", "safe-progress")
+EgoRule = Literal["safe", "safe-progress"]
+EGO_RULES = get_args(EgoRule)
 
 
 def _positive(name: str, value, *, allow_zero: bool = False) -> None:
@@ -54,7 +58,8 @@ class NetworkConfig:
             raise ValueError(f"log_std_bounds: expected lower < upper, got {self.log_std_bounds}")
 
 
-OPTIMIZERS = ("fused", "foreach")
+Optimizer = Literal["fused", "foreach"]
+OPTIMIZERS = get_args(Optimizer)
 
 @dataclass(frozen=True, kw_only=True)
 class SACConfig:
@@ -73,7 +78,7 @@ class SACConfig:
     grad_clip: float | None = None  # optional gradient-norm clip
     # AdamW kernel: "fused" (one pass per tensor; needs torch >= 2.4 on CPU) or "foreach" (what
     # every run before this field ran; a recorded config without it reads as "foreach")
-    optimizer: str = "fused"
+    optimizer: Optimizer = "fused"
 
     def __post_init__(self):
         if self.optimizer not in OPTIMIZERS:
@@ -136,11 +141,11 @@ class GameConfig:
     """Which game is trained on the scenario (see the module docstring)."""
 
     scenario: str
-    game: str = "deception"
+    game: Game = "deception"
     distributions: tuple[tuple[str, float], ...] = ()  # training starts: (name, weight); () = the
     # scenario's default distribution
     timeout_steps: int = 200  # episode length; a time-out is a truncation (bootstrapped)
-    mode: str = "avoid"  # "avoid" (the authors' safety game) or "reach-avoid" (target margin l)
+    mode: Mode = "avoid"  # "avoid" (the authors' safety game) or "reach-avoid" (target margin l)
     target_clip: float = 2.0  # reach-avoid: l is clipped to [-target_floor, target_clip]
     target_floor: float | None = None  # reach-avoid: the lower clip (None: target_clip). A small
     # floor keeps the discount's pull (1 - gamma) l on the approach below the value of reaching
@@ -201,7 +206,7 @@ class LeaderboardConfig:
     # best worst-case failure rate among the egos compared first, ranked by their worst-case,
     # then mean, rate of reaching the target within ``progress_steps``; the others after them,
     # by worst-case safe rate). See docs/isaacs.md, "Selection".
-    ego_rule: str = "safe"
+    ego_rule: EgoRule = "safe"
     max_failure: float = 0.03
     progress_steps: int | None = None  # None: eval_steps
 

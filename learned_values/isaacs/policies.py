@@ -157,6 +157,11 @@ class LearnedGame:
         return self.artifact.metadata
 
     @property
+    def networks(self) -> tuple:
+        """``(ego actor, opponent actor, twin critic)``: the numpy networks (``networks.py``)."""
+        return self._ego, self._opp, self._critic
+
+    @property
     def shield_record(self) -> dict | None:
         """The checkpoint's calibrated shield configuration and its calibration record
         (``{"config": ..., "calibration": ...}``, see ``checkpoint.write_shield_metadata``), or

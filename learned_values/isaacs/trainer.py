@@ -84,6 +84,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 import torch
@@ -141,6 +142,17 @@ def _adamw(module: torch.nn.Module, lr: float, sac) -> torch.optim.AdamW:
                          f"{torch.__version__} ({err}); expected 'foreach' there") from err
 
 
+NextOpponent = Literal["policy", "random"]
+NextEgo = Literal["policy", "deterministic"]
+NEXT_OPPONENTS = get_args(NextOpponent)
+NEXT_EGOS = get_args(NextEgo)
+
+
+def _check_choice(name: str, value, allowed: tuple) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name}: expected one of {allowed}, got {value!r}")
+
+
 class Learner:
     """The three networks, the target critic, the temperatures and their optimisers."""
 
@@ -182,9 +194,13 @@ class Learner:
         self._opp_lo, self._opp_span = lo, hi - lo
 
     # --- the three updates ----------------------------------------------------------------------
-    def bellman_target(self, batch: Batch, next_opponent: str = "policy",
-                       next_ego: str = "policy") -> torch.Tensor:
-        """The target ``y`` of the module docstring, ``(B,)``."""
+    def bellman_target(self, batch: Batch, next_opponent: NextOpponent = "policy",
+                       next_ego: NextEgo = "policy") -> torch.Tensor:
+        """The target ``y`` of the module docstring, ``(B,)``. ``next_opponent``: "policy" (a
+        sample of the opponent actor) or "random" (uniform in its box); ``next_ego``: "policy"
+        (a sample) or "deterministic" (the actor's mean)."""
+        _check_choice("next_opponent", next_opponent, NEXT_OPPONENTS)
+        _check_choice("next_ego", next_ego, NEXT_EGOS)
         gamma = self.cfg.sac.gamma
         with torch.no_grad():
             obs2 = batch.obs_next
@@ -210,8 +226,8 @@ class Learner:
             bootstrap = (1.0 - gamma) * g + gamma * torch.minimum(g, q_next)
             return torch.where(batch.terminal > 0.5, g, bootstrap)
 
-    def critic_step(self, batch: Batch, next_opponent: str = "policy",
-                    next_ego: str = "policy") -> float:
+    def critic_step(self, batch: Batch, next_opponent: NextOpponent = "policy",
+                    next_ego: NextEgo = "policy") -> float:
         y = self.bellman_target(batch, next_opponent, next_ego)
         q = self.critic(batch.obs, batch.u_ego, batch.u_opponent)
         loss = ((q - y) ** 2).mean(dim=1).sum()
