@@ -8,9 +8,14 @@ cache directory is ``$DGSHIELD_CACHE/<kind>``, else ``~/.cache/deception-shield/
 go to a temporary name and are renamed into place, so processes that build the same code at the
 same time never see a half-written library.
 
+Building prints one line to stderr (``deception-shield: compiling NAME once for this machine
+...``) and its time, so that a first call that compiles is never a silent stall; set
+``DGSHIELD_QUIET=1`` to silence it. ``dgshield build`` compiles everything ahead of time.
+
 Returns None when no compiler is available or the build fails; callers keep a slower path and
-say so. Used by ``planners.codegen`` (CasADi-generated C) and ``shield.fast_networks``
-(the dense-layer kernel).
+report it with ``fallback_notice(what, cost)``: one RuntimeWarning per path per process that says
+which path falls back and what it costs. Used by ``planners.codegen`` (CasADi-generated C for the
+MPC and the iLQR) and ``shield.fast_networks`` (the dense-layer kernel).
 """
 
 from __future__ import annotations
@@ -19,11 +24,16 @@ import hashlib
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
+import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["cache_directory", "compiler", "build_library"]
+__all__ = ["cache_directory", "compiler", "build_library", "fallback_notice"]
+
+_NOTICED: set[str] = set()
 
 
 def cache_directory(kind: str) -> Path:
@@ -68,10 +78,33 @@ def build_library(source: Path, name: str, flags: Sequence[str], kind: str) -> P
         return target
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
     os.close(fd)
+    start = time.perf_counter()
+    _progress(f"deception-shield: compiling {name} ({kind}) once for this machine ...")
     try:
         subprocess.run([cc, *flags, str(source), "-o", tmp], check=True, capture_output=True)
         os.replace(tmp, target)
     except (OSError, subprocess.CalledProcessError):
         Path(tmp).unlink(missing_ok=True)
+        _progress(" failed\n")
         return None
+    _progress(f" done in {time.perf_counter() - start:.1f} s ({target})\n")
     return target
+
+
+def _progress(text: str) -> None:
+    if os.environ.get("DGSHIELD_QUIET", "") not in ("", "0"):
+        return
+    sys.stderr.write(text)
+    sys.stderr.flush()
+
+
+def fallback_notice(what: str, cost: str) -> None:
+    """Say once per process that ``what`` runs without compiled code and what that costs (a
+    RuntimeWarning naming the compiler situation)."""
+    if what in _NOTICED:
+        return
+    _NOTICED.add(what)
+    cause = ("no C compiler found ($CC, cc, gcc, clang)" if compiler() is None
+             else "the C build failed")
+    warnings.warn(f"{what}: {cause}; falling back to the slower path ({cost})", RuntimeWarning,
+                  stacklevel=3)

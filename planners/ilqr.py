@@ -56,6 +56,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from games.native import fallback_notice
+
 from . import boxqp
 from .codegen import compile_functions
 from .fallback import check_state, check_warm_start, fallback_plan
@@ -265,6 +267,10 @@ class _CasadiBackend:
             if built is not None:
                 backward, forward = built["ilqr_backward"], built["ilqr_forward"]
                 self.compiled = True
+            else:
+                fallback_notice("planners.ILQRPlanner(backend='compiled')",
+                                "the same CasADi functions interpreted: the same plans, several "
+                                "times the time per iteration, docs/planners.md")
         self._backward, self._forward = BufferedFunction(backward), BufferedFunction(forward)
         self.horizon, self.n, self.m, self.nc = big_n, n, m, nc
         self._no_gains = np.zeros((big_n, n, m))

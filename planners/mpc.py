@@ -46,6 +46,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from games.native import fallback_notice
+
 from .codegen import compile_nlp_dependencies
 from .fallback import check_state, check_warm_start, fallback_plan
 from .ocp import HorizonFunctions, OptimalControlProblem
@@ -261,6 +263,9 @@ class MPCPlanner:
         library = compile_nlp_dependencies(solver, nlp, f"mpc_{plugin}_n{self.horizon}")
         if library is None:
             self.compiled = False
+            fallback_notice("planners.MPCPlanner(compiled=True)",
+                            "CasADi's interpreted NLP functions: the same solutions, about 1.5x "
+                            "the solve time, docs/planners.md")
             return solver
         options = {k: v for k, v in options.items() if k != "expand"}
         return ca.nlpsol(f"mpc_{plugin}", plugin, library, options)

@@ -30,6 +30,7 @@ import numpy as np
 
 from games.joint import JointState
 from games.scenario import Scenario
+from games.termination import step_outcome
 
 from .ilqr import ILQRConfig, ILQRPlanner
 from .mpc import MPCConfig, MPCPlanner
@@ -114,7 +115,7 @@ class PlannerPolicy:
         if physical.shape[0] != len(self._last):
             raise ValueError(f"z: expected {len(self._last)} trials (as at reset), got "
                              f"{physical.shape[0]}")
-        ended = (sc.margins.failure(physical) < 0) | (sc.margins.target(physical) >= 0)
+        ended = step_outcome(sc.margins, physical).ended
         ego_state, _ = sc.dynamics.split(physical)
         problem = planner.problem
         controls = np.tile(np.clip(0.0, problem.control_lower, problem.control_upper),

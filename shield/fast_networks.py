@@ -73,11 +73,11 @@ def _load_dense_kernel() -> bool:
         if path is not None:
             llvm.load_library_permanently(str(path))
             return True
-    import warnings
+    from games.native import fallback_notice
 
-    warnings.warn("shield.fast_networks: the C dense-layer kernel could not be built "
-                  "(no C compiler?); one-state shield decisions use the slower numpy path",
-                  RuntimeWarning, stacklevel=2)
+    fallback_notice("shield: one-state decisions of learned values (shield.fast_networks)",
+                    "the numpy networks: the same decisions, about 10x the latency, "
+                    "docs/shield.md")
     return False
 
 

@@ -2,6 +2,7 @@
 
 from . import (
     bench,
+    build,
     calibrate_shield,
     compare,
     demo,
@@ -15,4 +16,4 @@ from . import (
 )
 
 COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table,
-            calibrate_shield, exploit)
+            calibrate_shield, exploit, build)
