@@ -92,7 +92,7 @@ def test_recorded_configs_without_an_optimizer_read_as_foreach():
 def test_learner_optimisers_use_the_configured_kernel_and_agree(kernel):
     """Both AdamW kernels are the same algorithm: one step from equal weights and gradients
     gives the same weights (to float32 rounding)."""
-    from learned_values.isaacs.trainer import _adamw
+    from learned_values.isaacs.sac import _adamw
 
     scenario = games.scenario("crossing-18d")
     cfg = dataclasses.replace(tiny_config(), sac=config.SACConfig(optimizer=kernel))

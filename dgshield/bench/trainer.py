@@ -155,7 +155,7 @@ def _bundled_run() -> dict:
 
 def _actor_adamw(sac) -> torch.optim.Optimizer:
     """The trainer's AdamW (``sac``'s kernel) on an actor of the authors' size, gradients set."""
-    from learned_values.isaacs.trainer import _adamw
+    from learned_values.isaacs.sac import _adamw
 
     torch.manual_seed(0)
     net = _mlp([OBS, 256, 256, 256, 2 * M_E])

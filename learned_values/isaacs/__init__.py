@@ -1,6 +1,7 @@
 """ISAACS: adversarial soft actor-critic for (belief-space) safety games, and its checkpoints.
 
-See ``trainer`` for the algorithm and the Bellman backup, ``config`` for the presets, ``policies``
+See ``sac`` for the algorithm and the Bellman backup, ``leaderboard`` for the selection,
+``trainer`` for the phases and resumable runs, ``config`` for the presets, ``policies``
 for loaded networks as value functions and policies. Importing this package imports only its
 configurations; torch comes with ``checkpoint``, ``networks``, ``trainer`` and ``policies``.
 """
