@@ -6,18 +6,20 @@ for the crossing egos) and return a ``PlanResult``; ``PlannerPolicy`` runs eithe
 ego policy in the simulator. See docs/planners.md.
 """
 
+from .crossing import TrackingWeights, crossing_problem
 from .ilqr import ILQRConfig, ILQRPlanner
 from .lane_keep import LaneKeeper
 from .mpc import MPCConfig, MPCPlanner
-from .ocp import LinearDynamics, OptimalControlProblem, TrackingWeights, crossing_problem
+from .ocp import LinearDynamics, OptimalControlProblem
 from .opponents import NoisilyRationalHuman, RandomInBound, ScriptedDeceptiveHuman
-from .plan import PlanResult, PlanSource, PlanStatus
+from .plan import Planner, PlanResult, PlanSource, PlanStatus
 from .policy import PlannerPolicy
 from .prediction import opponent_parameters, predict_opponent
 
 __all__ = [
     "ILQRConfig", "ILQRPlanner", "LaneKeeper", "LinearDynamics", "MPCConfig", "MPCPlanner",
-    "NoisilyRationalHuman", "OptimalControlProblem", "PlanResult", "PlanSource", "PlanStatus",
+    "NoisilyRationalHuman", "OptimalControlProblem", "Planner", "PlanResult", "PlanSource",
+    "PlanStatus",
     "PlannerPolicy", "RandomInBound", "ScriptedDeceptiveHuman", "TrackingWeights",
     "crossing_problem", "opponent_parameters", "predict_opponent",
 ]

@@ -27,11 +27,11 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["PlanStatus", "PlanSource", "PlanResult"]
+__all__ = ["PlanStatus", "PlanSource", "PlanResult", "Planner"]
 
 
 class PlanStatus(enum.Enum):
@@ -101,3 +101,18 @@ class PlanResult:
     @property
     def horizon(self) -> int:
         return int(self.U.shape[0])
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """What ``MPCPlanner`` and ``ILQRPlanner`` (and a user's own planner) offer: the problem they
+    solve, its horizon, whether native code runs it, and one plan from a state. ``plan`` never
+    raises on a solver failure: the ``PlanResult`` says what happened and carries a fallback plan
+    (``planners.fallback``)."""
+
+    problem: Any
+    horizon: int
+    compiled: bool
+
+    def plan(self, x0, *, parameters=None, reference=None,
+             warm_start: PlanResult | None = None) -> PlanResult: ...

@@ -32,9 +32,9 @@ from games.joint import JointState
 from games.scenario import Scenario
 from games.termination import step_outcome
 
+from .crossing import TrackingWeights, crossing_problem
 from .ilqr import ILQRConfig, ILQRPlanner
 from .mpc import MPCConfig, MPCPlanner
-from .ocp import TrackingWeights, crossing_problem
 from .plan import PlanResult
 from .prediction import PREDICTIONS, opponent_parameters, predict_opponent
 

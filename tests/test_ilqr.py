@@ -26,8 +26,8 @@ from planners import (
     opponent_parameters,
     predict_opponent,
 )
+from planners.crossing import BicycleRK4
 from planners.ilqr import ILQR_BACKENDS, _StageFunctions
-from planners.ocp import BicycleRK4
 
 
 @pytest.mark.parametrize("backend", ILQR_BACKENDS)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from lq_problems import A, B, Q, R, lq_problem
 
+import games
 from games.simulate import Outcome, simulate
 from planners import (
     LinearDynamics,
@@ -257,3 +258,12 @@ def test_policy_trials_are_independent_and_picklable(crossing18d):
     alone = simulate(scenario, clone, NoisilyRationalHuman(), seed=5, trials=np.array([2]))
     np.testing.assert_allclose(alone.ego_controls[0], both.ego_controls[2], atol=1e-12)
     pickle.dumps(policy)  # still picklable after reset (the solver is dropped)
+
+
+def test_both_planners_satisfy_the_planner_protocol():
+    from planners import ILQRPlanner, MPCPlanner, Planner, crossing_problem
+
+    problem = crossing_problem(games.scenario("crossing-5d"))
+    for planner in (MPCPlanner(problem), ILQRPlanner(problem)):
+        assert isinstance(planner, Planner)
+        assert planner.horizon == 20 and isinstance(planner.compiled, bool)

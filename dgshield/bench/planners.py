@@ -48,7 +48,7 @@ from planners import (
     crossing_problem,
     opponent_parameters,
 )
-from planners.ocp import BicycleRK4, CrossingPathConstraints
+from planners.crossing import BicycleRK4, CrossingPathConstraints
 
 from ._timing import environment
 
