@@ -1,9 +1,8 @@
 """Call a CasADi function on numpy arrays without the per-argument conversion to ``DM``.
 
 Converting each numpy argument to a ``casadi.DM`` and each result back costs several
-microseconds per array, which is most of the time of a small compiled function (measured: a
-compiled iLQR backward pass took 40 us with ``DM`` arguments and 220 us with numpy arguments on a
-loaded machine). ``BufferedFunction`` binds one flat float64 buffer per input and output to the
+microseconds per array, which is most of the time of a small compiled function (docs/planners.md
+has the measurement). ``BufferedFunction`` binds one flat float64 buffer per input and output to the
 function once (``casadi.Function.buffer``); a call copies the arrays into the input buffers,
 evaluates, and returns copies of the outputs.
 

@@ -10,7 +10,7 @@ control):
 The least-restrictive switch certifies the nominal control when its one-step game value is
 >= ``--margin`` (default 0.1): the switch rides the value down to the margin, and interpolation
 in p_x lets the value drift down by up to about 0.005 per step along its own optimal play, so a
-margin of 0 turns that drift into failures (measured: 2.7 % at 0, 0.2 % at 0.05, 0 at 0.1).
+margin of 0 turns that drift into failures (docs/grid_dp.md has the measured rates).
 
 * ``belief-adversary``: the Deception Game value's minimiser inside the epsilon = 0.2 bound
   (modelled: the simulator projects onto the bound);

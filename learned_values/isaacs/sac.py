@@ -53,9 +53,8 @@ independently. Actor losses use the other player's action from the replay batch:
 Subnormal floats: ``Trainer.run`` trains with ``torch.set_flush_denormal(True)`` (and restores the
 caller's setting). Adam's second moments of weights whose gradient is zero (dead ReLU units)
 decay by ``beta2`` per step through the subnormal range, where x86 arithmetic is many times
-slower: after 1.3 M steps of crossing-18d 34 % of the critic's moment entries were subnormal and
-its AdamW step took 3.7-4.0 ms instead of 1.1-1.7 ms flushed (``docs/sweeps/subnormal_state.py``,
-docs/isaacs.md). Flushing changes only values below
+slower (docs/isaacs.md has the measurement, ``docs/sweeps/subnormal_state.py`` the script).
+Flushing changes only values below
 ``1.2e-38``, which Adam's ``sqrt(v) + eps`` (``eps = 1e-8``) cannot tell from zero anyway.
 """
 
@@ -103,10 +102,9 @@ def _step_on(loss: torch.Tensor, module: torch.nn.Module, opt: torch.optim.Optim
 
 
 def _adamw(module: torch.nn.Module, lr: float, sac) -> torch.optim.AdamW:
-    """AdamW of ``module`` with the config's kernel. ``fused`` (one pass per tensor) took 0.45x
-    the time of ``foreach`` on an actor of the authors' size on this CPU (``dgshield bench
-    trainer``, ``adamw-actor-step``, 2026-12-17); the optimiser steps were
-    31 % of a training round in a profile of the 7 M-step run (docs/isaacs.md)."""
+    """AdamW of ``module`` with the config's kernel (``fused``: one pass per tensor, the faster
+    one; ``dgshield bench trainer``, row ``adamw-actor-step``, and docs/isaacs.md have the
+    numbers)."""
     kernel = {sac.optimizer: True}
     try:
         return torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=sac.weight_decay,
