@@ -34,7 +34,9 @@ whose inputs were validated already.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -96,12 +98,20 @@ def bicycle_rk4(x, y, v, psi, delta, a, omega, h, inv_l):
 
 
 class _ControlBox:
-    """Mixin: control box as arrays and a checked step."""
+    """Mixin: control box as arrays (from the ``(lower, upper)`` fields named in ``_BOX``, one
+    per control) and a checked step."""
 
-    control_lower: np.ndarray
-    control_upper: np.ndarray
+    _BOX: tuple[str, ...] = ()
     state_names: tuple[str, ...]
     control_names: tuple[str, ...]
+
+    @functools.cached_property
+    def control_lower(self) -> np.ndarray:
+        return np.array([getattr(self, name)[0] for name in self._BOX], dtype=np.float64)
+
+    @functools.cached_property
+    def control_upper(self) -> np.ndarray:
+        return np.array([getattr(self, name)[1] for name in self._BOX], dtype=np.float64)
 
     @property
     def state_dim(self) -> int:
@@ -137,6 +147,7 @@ class Bicycle5D(_ControlBox):
     steer_bounds: tuple[float, float] = (-0.35, 0.35)
     state_names: tuple[str, ...] = field(default=("x", "y", "v", "psi", "delta"), init=False)
     control_names: tuple[str, ...] = field(default=("a", "omega"), init=False)
+    _BOX: ClassVar[tuple[str, ...]] = ("accel_bounds", "steer_rate_bounds")
 
     def __post_init__(self):
         for name in ("accel_bounds", "steer_rate_bounds", "speed_bounds", "steer_bounds"):
@@ -145,10 +156,6 @@ class Bicycle5D(_ControlBox):
                 raise ValueError(f"{name}: expected lower <= upper, got {(lo, hi)}")
         if self.wheelbase <= 0 or self.dt <= 0:
             raise ValueError(f"expected wheelbase > 0 and dt > 0, got {self.wheelbase}, {self.dt}")
-        object.__setattr__(self, "control_lower", np.array([self.accel_bounds[0],
-                                                            self.steer_rate_bounds[0]]))
-        object.__setattr__(self, "control_upper", np.array([self.accel_bounds[1],
-                                                            self.steer_rate_bounds[1]]))
 
     def _rk4(self, x, y, v, psi, delta, a, omega, h):
         return bicycle_rk4(x, y, v, psi, delta, a, omega, h, 1.0 / self.wheelbase)
@@ -210,6 +217,7 @@ class PointMass3D(_ControlBox):
     speed_bounds: tuple[float, float] = (0.0, 20.0)
     state_names: tuple[str, ...] = field(default=("x", "y", "v"), init=False)
     control_names: tuple[str, ...] = field(default=("a", "w"), init=False)
+    _BOX: ClassVar[tuple[str, ...]] = ("accel_bounds", "lateral_speed_bounds")
 
     def __post_init__(self):
         for name in ("accel_bounds", "lateral_speed_bounds", "speed_bounds"):
@@ -218,10 +226,6 @@ class PointMass3D(_ControlBox):
                 raise ValueError(f"{name}: expected lower <= upper, got {(lo, hi)}")
         if self.dt <= 0:
             raise ValueError(f"dt: expected > 0, got {self.dt}")
-        object.__setattr__(self, "control_lower", np.array([self.accel_bounds[0],
-                                                            self.lateral_speed_bounds[0]]))
-        object.__setattr__(self, "control_upper", np.array([self.accel_bounds[1],
-                                                            self.lateral_speed_bounds[1]]))
 
     def step_unchecked(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
         x, y, v = state[..., 0], state[..., 1], state[..., 2]
@@ -244,10 +248,7 @@ class Human2D(_ControlBox):
     vy_bounds: tuple[float, float] = (-8.0, 2.0)
     state_names: tuple[str, ...] = field(default=("x_h", "y_h"), init=False)
     control_names: tuple[str, ...] = field(default=("vx", "vy"), init=False)
-
-    def __post_init__(self):
-        object.__setattr__(self, "control_lower", np.array([self.vx_bounds[0], self.vy_bounds[0]]))
-        object.__setattr__(self, "control_upper", np.array([self.vx_bounds[1], self.vy_bounds[1]]))
+    _BOX: ClassVar[tuple[str, ...]] = ("vx_bounds", "vy_bounds")
 
     def step_unchecked(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
         return state + self.dt * control
@@ -262,10 +263,7 @@ class CrossingHuman1D(_ControlBox):
     vy_bounds: tuple[float, float] = (-8.0, 2.0)
     state_names: tuple[str, ...] = field(default=("y_h",), init=False)
     control_names: tuple[str, ...] = field(default=("vy",), init=False)
-
-    def __post_init__(self):
-        object.__setattr__(self, "control_lower", np.array([self.vy_bounds[0]]))
-        object.__setattr__(self, "control_upper", np.array([self.vy_bounds[1]]))
+    _BOX: ClassVar[tuple[str, ...]] = ("vy_bounds",)
 
     def position(self, state: np.ndarray) -> np.ndarray:
         """Planar position ``(..., 2)`` of the human."""

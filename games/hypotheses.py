@@ -37,7 +37,7 @@ from __future__ import annotations
 import functools
 import itertools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -291,7 +291,6 @@ class HypothesisSpace:
     families: tuple[HypothesisFamily, ...]
     full_lower: tuple[float, ...]
     full_upper: tuple[float, ...]
-    _index: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if not self.families:
@@ -299,9 +298,12 @@ class HypothesisSpace:
         names = [f.name for f in self.families]
         if len(set(names)) != len(names):
             raise ValueError(f"expected unique family names, got {names}")
-        index = np.array(list(itertools.product(*(range(f.size) for f in self.families))),
-                         dtype=np.int64).reshape(-1, len(self.families))
-        object.__setattr__(self, "_index", index)
+
+    @functools.cached_property
+    def _index(self) -> np.ndarray:
+        """Every joint hypothesis as a row of per-family indices, ``(num_joint, families)``."""
+        return np.array(list(itertools.product(*(range(f.size) for f in self.families))),
+                        dtype=np.int64).reshape(-1, len(self.families))
 
     # --- layout -------------------------------------------------------------------------------
     @property

@@ -19,6 +19,7 @@ smallest failure margin along the imagined game for the rollout monitor) and ``f
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,12 +87,15 @@ class RolloutMonitor:
             raise ValueError(f"horizon: expected >= 0, got {self.horizon}")
         if self.terminal_margin is not None and self.value_function is None:
             raise ValueError("terminal_margin: expected a value_function to evaluate it")
-        object.__setattr__(self, "_compiled", self._compiled_programs())
         if self._compiled is not None:  # compile (or load from numba's cache) now
             space, ego = self.scenario.hypotheses, self.scenario.dynamics.ego
             _fast().rollout_single(*self._compiled, np.zeros(self.scenario.dynamics.state_dim),
                                  space.uniform_belief(), np.zeros(ego.control_dim), 0,
                                  bool(self.project), self.terminal_margin is not None, 0.0)
+
+    @functools.cached_property
+    def _compiled(self):
+        return self._compiled_programs()
 
     def _compiled_programs(self):
         """``(networks, joint step)`` for the one-state kernel ``shield.fast.rollout_single``:

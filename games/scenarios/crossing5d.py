@@ -125,7 +125,10 @@ class ClampedLogOddsUpdater:
                              f"sizes {sizes}")
         if not 0.0 < self.floor < 0.5:
             raise ValueError(f"floor: expected 0 < floor < 0.5, got {self.floor}")
-        object.__setattr__(self, "_bayes", BayesianUpdater(self.space, floor=0.0))
+
+    @functools.cached_property
+    def _bayes(self) -> BayesianUpdater:
+        return BayesianUpdater(self.space, floor=0.0)
 
     @property
     def max_log_odds(self) -> float:
