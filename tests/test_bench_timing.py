@@ -71,10 +71,10 @@ def test_pin_cpu_restricts_the_calling_thread_only():
 def test_adamw_row_times_the_configured_kernel_against_foreach():
     """The trainer bench's ``adamw-actor-step`` row: both kernels timed in the same run, and the
     row names which kernel each number is (no timing assertion: the ratio is for the reader)."""
-    from dgshield.bench.trainer import _adamw_row
+    from dgshield.bench.trainer import adamw_row
     from learned_values.isaacs.config import SACConfig
 
-    row = _adamw_row(5, SACConfig())
+    row = adamw_row(5, SACConfig())
     assert row["kernel"] == "fused" and row["baseline_kernel"] == "foreach"
     assert row["p50"] > 0 and row["baseline"] > 0
     assert row["ratio_to_baseline"] == pytest.approx(row["p50"] / row["baseline"], rel=1e-12)
@@ -83,11 +83,11 @@ def test_adamw_row_times_the_configured_kernel_against_foreach():
 def test_subnormal_row_times_flushed_against_unflushed_and_leaves_flushing_off():
     """The ``adamw-subnormal-state`` row times the flushed and the unflushed step in the same run
     and hands the thread back without flushing (the process default)."""
-    from dgshield.bench.trainer import _subnormal_row
+    from dgshield.bench.trainer import subnormal_row
     from learned_values.isaacs.config import SACConfig
     from learned_values.isaacs.trainer import flush_denormal_enabled
 
-    row = _subnormal_row(5, SACConfig())
+    row = subnormal_row(5, SACConfig())
     assert row["p50"] > 0 and row["baseline"] > 0 and row["kernel"] == "fused"
     assert row["ratio_to_baseline"] == pytest.approx(row["p50"] / row["baseline"], rel=1e-12)
     assert not flush_denormal_enabled()
@@ -101,14 +101,14 @@ def test_two_threads_row_is_skipped_on_one_cpu_and_leaves_one_thread():
 
     import torch
 
-    from dgshield.bench.trainer import _two_threads_row
+    from dgshield.bench.trainer import two_threads_row
 
     calls = []
     seen = {}
 
     def pinned():
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-        seen["row"] = _two_threads_row(lambda: calls.append(1), 3)
+        seen["row"] = two_threads_row(lambda: calls.append(1), 3)
 
     thread = threading.Thread(target=pinned)
     thread.start()
@@ -118,7 +118,7 @@ def test_two_threads_row_is_skipped_on_one_cpu_and_leaves_one_thread():
         before = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            row = _two_threads_row(lambda: calls.append(torch.get_num_threads()), 3)
+            row = two_threads_row(lambda: calls.append(torch.get_num_threads()), 3)
             assert torch.get_num_threads() == 1
         finally:
             torch.set_num_threads(before)

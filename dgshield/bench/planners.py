@@ -94,7 +94,7 @@ def _row(name, times, iters, labels, cost, collisions, env, **extra):
             "closed_loop_cost": cost, "collisions": int(collisions), **extra, **env}
 
 
-def _ours(planner, scenario, problem, steps):
+def our_planners(planner, scenario, problem, steps):
     state = {"previous": None}
 
     def solve(x, positions, k):
@@ -192,13 +192,13 @@ def run(quick: bool = False) -> list[dict]:
     problem = crossing_problem(scenario)
     rows = []
     env = environment()
-    base = _ours(MPCPlanner(problem, MPCConfig(horizon=20, solver="ipopt")), scenario, problem,
-                 steps)
+    base = our_planners(MPCPlanner(problem, MPCConfig(horizon=20, solver="ipopt")), scenario,
+                        problem, steps)
     baseline = float(np.percentile(1e3 * base[0], 50))
     rows.append(_row("mpc-ipopt-n20", *base, env, baseline=baseline, ratio_to_baseline=1.0))
 
     def add(name, planner, target=None, **extra):
-        result = _ours(planner, scenario, problem, steps)
+        result = our_planners(planner, scenario, problem, steps)
         row = _row(name, *result, environment(), baseline=baseline, **extra)
         row["ratio_to_baseline"] = row["p50"] / baseline
         if target:
@@ -227,7 +227,7 @@ def run(quick: bool = False) -> list[dict]:
                      **env})
     for horizon in (20, 40):
         planner = ILQRPlanner(problem, ILQRConfig(horizon=horizon))
-        times, iters, labels, cost, collisions = _ours(planner, scenario, problem, steps)
+        times, iters, labels, cost, collisions = our_planners(planner, scenario, problem, steps)
         per_iteration = 1e3 * times / np.maximum(iters, 1)
         row = _row(f"ilqr-n{horizon}", times, iters, labels, cost, collisions, environment(),
                    baseline=baseline, compiled=planner.compiled,

@@ -51,7 +51,7 @@ def _tail(res: dict) -> dict:
     return {"steal_fraction": res["steal_fraction"], "gc_collections": res["gc_collections"]}
 
 
-def _bundled():
+def bundled_game():
     from learned_values.isaacs.policies import available, load
 
     names = available()
@@ -71,7 +71,7 @@ def _bare_forward(game, obs, u_nom):
     return critic.q_single(obs, u_nom, u_o), ego.single(obs)
 
 
-def _compiled_forward(game, shield, z, u_nom):
+def compiled_forward(game, shield, z, u_nom):
     """The compiled networks alone (``shield.fast_networks``: Q of the nominal, and the
     fallback action where the shield rejects it), without the shield's checks: the floor of the
     compiled decision. None without numba."""
@@ -136,7 +136,7 @@ def run(quick: bool = False) -> list[dict]:
     from shield.wrappers import ShieldedPolicy
 
     repeat = 500 if quick else 5000
-    name, game = _bundled()
+    name, game = bundled_game()
     sc = game.scenario
     env = dict(environment(), checkpoint=name)
     z = sc.sample_initial(0, range(200))
@@ -164,7 +164,7 @@ def run(quick: bool = False) -> list[dict]:
         j[0] += 1
         _bare_forward(game, obs[k], u_nom[k])
 
-    kernels = _compiled_forward(game, switch, z, u_nom)
+    kernels = compiled_forward(game, switch, z, u_nom)
     # the single-thread measurements first, the numpy baseline last: numpy's BLAS threads keep
     # spinning for a while after its calls and slowed the next measurement by up to 1.6x (p50)
     # and 4x (p99) when it ran first (a scratch run); the pause lets the batched set-up settle

@@ -128,7 +128,7 @@ class BareSAC:
                     pt.lerp_(p, self.tau)
 
 
-def _batch(rng):
+def random_batch(rng):
     t = lambda *s: torch.from_numpy(rng.standard_normal(s).astype(np.float32))  # noqa: E731
     return (t(BATCH, OBS), t(BATCH, M_E).clamp(-1, 1), t(BATCH, M_O).clamp(-1, 1), t(BATCH),
             t(BATCH, OBS), torch.zeros(BATCH))
@@ -164,7 +164,7 @@ def _actor_adamw(sac) -> torch.optim.Optimizer:
     return _adamw(net, 1e-4, sac)
 
 
-def _adamw_row(repeat: int, sac) -> dict:
+def adamw_row(repeat: int, sac) -> dict:
     ours, theirs = _actor_adamw(sac).step, _actor_adamw(replace(sac, optimizer="foreach")).step
     base = latency(theirs, repeat=repeat, warmup=20)
     mine = latency(ours, repeat=repeat, warmup=20)
@@ -174,7 +174,7 @@ def _adamw_row(repeat: int, sac) -> dict:
             "baseline_kernel": "foreach"}
 
 
-def _subnormal_row(repeat: int, sac) -> dict:
+def subnormal_row(repeat: int, sac) -> dict:
     def stepper():
         opt = _actor_adamw(sac)
         opt.step()  # creates the moments
@@ -229,7 +229,7 @@ def _decision_rows(repeat: int) -> list[dict]:
              "ratio_to_baseline": mine["p50"] / base["p50"], "target": "p50 <= 15"}]
 
 
-def _two_threads_row(update, repeat: int) -> dict:
+def two_threads_row(update, repeat: int) -> dict:
     """``sac-update-2-threads``: ``update`` with two torch threads against one, same run; skipped
     (no number) when the process may use one CPU only, where two threads would share it."""
     row = {"name": "sac-update-2-threads", "unit": "ms"}
@@ -262,7 +262,7 @@ def run(quick: bool = False) -> list[dict]:
         cfg = preset("crossing-18d", "deception", "full")
         learner = Learner(scenario, cfg, *normalizer_from_starts(scenario, cfg, 2000))
         rng = np.random.default_rng(0)
-        raw = _batch(rng)
+        raw = random_batch(rng)
         batch = Batch(*raw)
         bare = BareSAC()
 
@@ -274,9 +274,9 @@ def run(quick: bool = False) -> list[dict]:
         base = latency(lambda: bare.update(*raw), repeat=repeat, warmup=10)
         mine = latency(ours, repeat=repeat, warmup=10)
         base = latency(lambda: bare.update(*raw), repeat=repeat, warmup=5)  # interleaved again
-        threads_row = _two_threads_row(ours, repeat)
-        adamw = _adamw_row(repeat * 3, cfg.sac)
-        subnormal = _subnormal_row(repeat, cfg.sac)
+        threads_row = two_threads_row(ours, repeat)
+        adamw = adamw_row(repeat * 3, cfg.sac)
+        subnormal = subnormal_row(repeat, cfg.sac)
         env = VecEnv(scenario, cfg.game, 64, seed=0)
         obs = torch.from_numpy(env.obs.astype(np.float32))
         steps = 50 if quick else 400

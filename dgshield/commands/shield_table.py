@@ -103,7 +103,7 @@ def _time_ratio(result, baseline) -> float:
     return float(result.completion_time_s[both].mean() / baseline.completion_time_s[both].mean())
 
 
-def _interventions_by_nominal_outcome(result, baseline) -> dict:
+def interventions_by_nominal_outcome(result, baseline) -> dict:
     """Intervention rates split by whether the unshielded planner failed on the same trial."""
     safe = ~np.asarray(baseline.failed, dtype=bool)
     steps = np.asarray(result.active_steps)
@@ -155,7 +155,7 @@ def run(args) -> int:
         out.update(shield="none", mode="-", monitor="-", margin=None, horizon=None,
                    time_vs_unshielded=1.0)
         base = base_results[(args.nominal, row.opponent)]
-        out.update(_interventions_by_nominal_outcome(base, base))
+        out.update(interventions_by_nominal_outcome(base, base))
         rows.append(out)
     header = (f"{'shield':<15} {'mode':<7} {'monitor':<8} {'opponent':<26} {'fail':>8} "
               f"{'complete':>8} {'time (s)':>14} {'interv.':>8} {'| safe':>8} {'| unsafe':>8} "
@@ -185,7 +185,7 @@ def run(args) -> int:
                                margin=ran["margin"], horizon=ran["horizon"],
                                terminal_margin=ran["terminal_margin"],
                                time_vs_unshielded=None if math.isnan(ratio) else ratio)
-                    out.update(_interventions_by_nominal_outcome(result, base))
+                    out.update(interventions_by_nominal_outcome(result, base))
                     rows.append(out)
                     print(_fmt(out), flush=True)
     if args.json:

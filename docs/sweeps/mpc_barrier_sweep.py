@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 
-from dgshield.bench.planners import _ours
+from dgshield.bench.planners import our_planners
 from games import scenario as make_scenario
 from planners import MPCConfig, MPCPlanner, crossing_problem
 
@@ -31,8 +31,8 @@ def main(names):
     problem = crossing_problem(scenario)
     for name in names or CONFIGS:
         planner = MPCPlanner(problem, CONFIGS[name])
-        _ours(planner, scenario, problem, 10)  # warm-up
-        times, iters, labels, cost, collisions = _ours(planner, scenario, problem, 100)
+        our_planners(planner, scenario, problem, 10)  # warm-up
+        times, iters, labels, cost, collisions = our_planners(planner, scenario, problem, 100)
         print(json.dumps({"name": name, "p50_ms": round(1e3 * np.percentile(times, 50), 3),
                           "p99_ms": round(1e3 * np.percentile(times, 99), 3),
                           "iterations_p50": float(np.median(iters)),

@@ -1,6 +1,6 @@
 """Where the p99 of the compiled batch-1 value decision comes from (docs/shield.md, issue 5).
 
-Times 20 000 calls of the compiled networks alone (``dgshield.bench.shield._compiled_forward``: Q of
+Times 20 000 calls of the compiled networks alone (``dgshield.bench.shield.compiled_forward``: Q of
 an accelerating nominal, the fallback action where it is rejected; the bundled crossing-18d
 networks, 200 demo states in turn) and prints p50 / p99, the share of calls slower than 2x the
 p50, how those slow calls are spaced in time and clustered, and whether they belong to
@@ -14,17 +14,17 @@ import time
 
 import numpy as np
 
-from dgshield.bench.shield import _bundled, _compiled_forward
+from dgshield.bench.shield import bundled_game, compiled_forward
 from shield.core import Shield
 
 
 def main(calls: int = 20000) -> None:
-    _, game = _bundled()
+    _, game = bundled_game()
     sc = game.scenario
     z = sc.sample_initial(0, range(200))
     u_nom = np.tile(sc.dynamics.ego.control_upper * np.array([1.0, 0.0]), (200, 1))
     margin = float(np.median(game.q_value(z, u_nom)))
-    forward = _compiled_forward(game, Shield(sc, fallback=game, value_function=game,
+    forward = compiled_forward(game, Shield(sc, fallback=game, value_function=game,
                                              margin=margin), z, u_nom)
     if forward is None:
         raise SystemExit("needs numba (the compiled networks)")

@@ -17,7 +17,7 @@ import torch
 
 import games
 from dgshield.bench._timing import latency
-from dgshield.bench.trainer import _batch
+from dgshield.bench.trainer import random_batch
 from learned_values.isaacs.config import config_from_dict
 from learned_values.isaacs.replay import Batch
 from learned_values.isaacs.trainer import Learner, normalizer_from_starts
@@ -72,7 +72,7 @@ def main() -> None:
         return
     if cfg.network.actor_hidden[0] != 256 or cfg.network.critic_hidden[0] != 128:
         raise SystemExit("the fixed batch is for the authors' sizes (18-D deception game)")
-    batch = Batch(*_batch(np.random.default_rng(0)))
+    batch = Batch(*random_batch(np.random.default_rng(0)))
     for repeat in range(3):
         for flush in (False, True):
             torch.set_flush_denormal(flush)

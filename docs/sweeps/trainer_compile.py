@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 import games
-from dgshield.bench.trainer import _batch
+from dgshield.bench.trainer import random_batch
 from learned_values.isaacs import preset
 from learned_values.isaacs.replay import Batch
 from learned_values.isaacs.trainer import Learner, normalizer_from_starts
@@ -25,7 +25,7 @@ def main() -> None:
     scenario = games.scenario("crossing-18d")
     cfg = preset("crossing-18d", "deception", "full")
     norm = normalizer_from_starts(scenario, cfg, 2000)
-    batch = Batch(*_batch(np.random.default_rng(0)))
+    batch = Batch(*random_batch(np.random.default_rng(0)))
     eager, compiled = Learner(scenario, cfg, *norm), Learner(scenario, cfg, *norm)
     for name in ("ego", "opponent", "critic", "critic_target"):
         module = getattr(compiled, name)
