@@ -80,8 +80,7 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
     """Section 1 of the module docstring; ``([], [])`` when the exact values are missing."""
     from learned_values.grid.solve import load_or_solve
 
-    from ..evaluation import compare, format_table
-    from ..plots import value_slice_figure, write_pair_figures
+    from ..plots import value_slice_figure
     from .table1 import draw_trials
 
     scenario = make_scenario("crossing-5d")
@@ -104,14 +103,8 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
     print(f"starts: the first {len(ids)} with V_DG >= 0.02 ({len(rej_ids)} candidates rejected)")
     egos = ["mpc", "mpc+deception-game"]
     opponents = ["belief-adversary", "noisily-rational"]
-    rows, results = compare(scenario, egos, opponents, trials=len(ids), seed=args.seed,
-                            progress=not args.no_progress, record=True, keep_results=True,
-                            trial_ids=ids, initial=initial)
-    print(format_table(rows))
-    written = []
-    for (ego, opp), result in results.items():
-        written += write_pair_figures(scenario, result, directory=out,
-                                      stem=f"crossing-5d_{ego}_vs_{opp}", title=f"{ego} vs {opp}")
+    rows, results, written = _compare_and_draw(scenario, egos, opponents, out, args,
+                                               trials=len(ids), trial_ids=ids, initial=initial)
     for opp in opponents:
         paths = {}
         for ego in egos:
@@ -127,21 +120,29 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
     return out_rows, written
 
 
-def _learned_part(out: Path, args) -> tuple[list[dict], list[Path]]:
-    """Section 2 of the module docstring."""
+def _compare_and_draw(scenario, egos, opponents, out: Path, args, **options):
+    """``compare`` on the same trials, its table printed and each pair's figures written."""
     from ..evaluation import compare, format_table
     from ..plots import write_pair_figures
 
-    scenario = make_scenario("crossing-18d")
-    print("\n== crossing-18d: the MPC unshielded and shielded by the learned Deception Game value "
-          "==")
-    egos = ["mpc", "mpc+deception-game"]
-    rows, results = compare(scenario, egos, ["belief-adversary"], trials=args.learned_trials,
-                            seed=args.seed, distribution="demo", progress=not args.no_progress,
-                            record=True, keep_results=True)
+    rows, results = compare(scenario, egos, opponents, seed=args.seed,
+                            progress=not args.no_progress, record=True, keep_results=True,
+                            **options)
     print(format_table(rows))
     written = []
     for (ego, opp), result in results.items():
         written += write_pair_figures(scenario, result, directory=out,
-                                      stem=f"crossing-18d_{ego}_vs_{opp}", title=f"{ego} vs {opp}")
+                                      stem=f"{scenario.name}_{ego}_vs_{opp}",
+                                      title=f"{ego} vs {opp}")
+    return rows, results, written
+
+
+def _learned_part(out: Path, args) -> tuple[list[dict], list[Path]]:
+    """Section 2 of the module docstring."""
+    scenario = make_scenario("crossing-18d")
+    print("\n== crossing-18d: the MPC unshielded and shielded by the learned Deception Game value "
+          "==")
+    rows, _, written = _compare_and_draw(scenario, ["mpc", "mpc+deception-game"],
+                                         ["belief-adversary"], out, args,
+                                         trials=args.learned_trials, distribution="demo")
     return [dict(r.as_dict(), part="learned-shield") for r in rows], written
