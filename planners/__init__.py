@@ -8,7 +8,7 @@ ego policy in the simulator. See docs/planners.md.
 
 from .crossing import TrackingWeights, crossing_problem
 from .ilqr import ILQRConfig, ILQRPlanner
-from .lane_keep import LaneKeeper
+from .lane_keep import FullSpeedAhead, LaneKeeper
 from .mpc import MPCConfig, MPCPlanner
 from .ocp import LinearDynamics, OptimalControlProblem
 from .opponents import NoisilyRationalHuman, RandomInBound, ScriptedDeceptiveHuman
@@ -17,9 +17,9 @@ from .policy import PlannerPolicy
 from .prediction import opponent_parameters, predict_opponent
 
 __all__ = [
-    "ILQRConfig", "ILQRPlanner", "LaneKeeper", "LinearDynamics", "MPCConfig", "MPCPlanner",
-    "NoisilyRationalHuman", "OptimalControlProblem", "Planner", "PlanResult", "PlanSource",
-    "PlanStatus",
+    "FullSpeedAhead", "ILQRConfig", "ILQRPlanner", "LaneKeeper", "LinearDynamics", "MPCConfig",
+    "MPCPlanner", "NoisilyRationalHuman", "OptimalControlProblem", "Planner", "PlanResult",
+    "PlanSource", "PlanStatus",
     "PlannerPolicy", "RandomInBound", "ScriptedDeceptiveHuman", "TrackingWeights",
     "crossing_problem", "opponent_parameters", "predict_opponent",
 ]

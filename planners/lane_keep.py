@@ -25,7 +25,7 @@ from games.dynamics import Bicycle5D, PointMass3D
 from games.joint import JointState
 from games.scenario import Scenario
 
-__all__ = ["LaneKeeper"]
+__all__ = ["LaneKeeper", "FullSpeedAhead"]
 
 
 @dataclass
@@ -74,3 +74,29 @@ class LaneKeeper:
             return np.stack([a, w], axis=-1)
         raise TypeError(f"LaneKeeper: expected a Bicycle5D or PointMass3D ego, got "
                         f"{type(ego).__name__}")
+
+
+@dataclass
+class FullSpeedAhead:
+    """A deliberately careless nominal for the bicycle ego: ``a = clip(speed - v)`` and the
+    wheel steered back to straight, ``omega = clip(-steer_gain delta)``, whatever the opponent
+    does (the controller of ``examples/shield_my_controller.py``, batched; a test and sweep ego
+    that a shield or an adversary has to deal with)."""
+
+    speed: float = 20.0
+    steer_gain: float = 2.0
+
+    def __post_init__(self):
+        default = Bicycle5D()  # the box until reset gives the scenario's
+        self._lo, self._hi = default.control_lower, default.control_upper
+
+    def reset(self, scenario: Scenario, initial: JointState, trials, seed: int) -> None:
+        ego = scenario.dynamics.ego
+        if not isinstance(ego, Bicycle5D):
+            raise ValueError(f"FullSpeedAhead: expected a bicycle ego, got {type(ego).__name__}")
+        self._lo, self._hi = ego.control_lower, ego.control_upper
+
+    def act(self, z: JointState, step: int) -> np.ndarray:
+        x = z.physical
+        u = np.stack([self.speed - x[:, 2], -self.steer_gain * x[:, 4]], axis=1)
+        return np.clip(u, self._lo, self._hi)

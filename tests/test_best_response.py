@@ -13,18 +13,7 @@ from learned_values.isaacs.best_response import (
     BestResponseConfig,
     train_best_response,
 )
-
-
-class Straight:
-    """Full speed down the middle of its lane, whatever happens."""
-
-    def reset(self, scenario, initial, trials, seed):
-        pass
-
-    def act(self, z, step):
-        x = z.physical
-        return np.stack([np.clip(20.0 - x[:, 2], -6, 4), np.clip(-2.0 * x[:, 4], -2.5, 2.5)],
-                        axis=1)
+from planners import FullSpeedAhead
 
 
 @pytest.fixture(scope="module")
@@ -33,13 +22,13 @@ def trained():
     cfg = BestResponseConfig(env_steps=4000, num_envs=32, warmup_steps=1000,
                              steps_per_round=1000, updates_per_round=20, batch_size=128,
                              hidden=(32, 32), seed=3)
-    actor, summary = train_best_response(sc, Straight(), cfg)
+    actor, summary = train_best_response(sc, FullSpeedAhead(), cfg)
     return sc, cfg, actor, summary
 
 
 def test_training_is_deterministic_for_a_seed(trained):
     sc, cfg, actor, summary = trained
-    again, summary2 = train_best_response(sc, Straight(), cfg)
+    again, summary2 = train_best_response(sc, FullSpeedAhead(), cfg)
     for a, b in zip(actor.parameters(), again.parameters(), strict=True):
         assert torch.equal(a, b)
     assert summary["env_steps"] == summary2["env_steps"] >= cfg.env_steps
@@ -50,11 +39,11 @@ def test_the_adversary_plays_inside_its_box_and_respects_the_projection_flag(tra
     z = sc.sample_initial(11, np.arange(50), "demo")
     for projected in (True, False):
         opp = ActorOpponent(actor, sc, projected)
-        u = opp.act(z, Straight().act(z, 0), 0)
+        u = opp.act(z, FullSpeedAhead().act(z, 0), 0)
         lo, hi = sc.dynamics.opponent.control_lower, sc.dynamics.opponent.control_upper
         assert u.shape == (50, 2) and np.all((u >= lo) & (u <= hi))
         assert opp.projected is projected
-        result = simulate(sc, Straight(), opp, seed=11, trials=np.arange(50), initial=z)
+        result = simulate(sc, FullSpeedAhead(), opp, seed=11, trials=np.arange(50), initial=z)
         assert result.num_trials == 50
 
 

@@ -8,6 +8,7 @@ import control
 import numpy as np
 import pytest
 from lq_problems import A, B, Q, R, lq_problem
+from plan_checks import assert_feasible_crossing_plan
 from scipy.optimize import minimize
 
 from games.joint import JointState
@@ -147,16 +148,8 @@ def test_plan_satisfies_constraints(crossing18d):
     positions = np.array([62.0, 6.0]) + t * np.array([0.0, -0.5])
     result = planner.plan(x0, parameters=opponent_parameters(positions))
     assert result.solved
-    ego = crossing18d.dynamics.ego
-    assert np.all(result.U >= ego.control_lower) and np.all(result.U <= ego.control_upper)
-    states = [x0]
-    for u in result.U:
-        states.append(ego.step(states[-1], u))
-    np.testing.assert_allclose(result.X, np.array(states), atol=1e-9)
-    terms = crossing18d.margins.failure_terms(np.concatenate([result.X[1:], positions[1:]], 1))
     tol = ILQRConfig().constraint_tolerance
-    assert terms["collision"].min() >= 0.5 - tol
-    assert terms["road"].min() >= 0.1 - tol
+    assert_feasible_crossing_plan(result, x0, crossing18d, positions, tol)
     assert result.constraint_violation <= tol
 
 

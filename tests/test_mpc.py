@@ -13,6 +13,7 @@ import control
 import numpy as np
 import pytest
 from lq_problems import A, B, Q, R, lq_problem
+from plan_checks import assert_feasible_crossing_plan
 
 import games
 from games.simulate import Outcome, simulate
@@ -128,16 +129,7 @@ def test_plan_satisfies_constraints_with_an_active_obstacle(crossing18d, solver)
     obstacle = crossing_obstacle(horizon, start=(62.0, 6.0), velocity=(0.0, -0.5))
     result = planner.plan(x0, parameters=obstacle)
     assert result.solved
-    ego = crossing18d.dynamics.ego
-    assert np.all(result.U >= ego.control_lower) and np.all(result.U <= ego.control_upper)
-    states = [x0]
-    for u in result.U:
-        states.append(ego.step(states[-1], u))
-    np.testing.assert_allclose(result.X, np.array(states), atol=1e-9)
-    physical = np.concatenate([result.X[1:], obstacle[1:, :2]], axis=1)
-    terms = crossing18d.margins.failure_terms(physical)
-    assert terms["collision"].min() >= 0.5 - 1e-4  # collision_margin of the default problem
-    assert terms["road"].min() >= 0.1 - 1e-4  # road_margin
+    assert_feasible_crossing_plan(result, x0, crossing18d, obstacle[:, :2], 1e-4)
     assert np.all(result.X[1:, 2] >= -1e-9) and np.all(np.abs(result.X[1:, 4]) <= 0.35 + 1e-9)
     # the obstacle is binding: the unconstrained plan would drive straight through it
     free = planner.plan(x0)

@@ -11,18 +11,7 @@ from learned_values.isaacs.best_response import (
     BestResponseConfig,
     train_best_response,
 )
-
-
-class Straight:
-    """Full speed down the middle of its lane, whatever happens."""
-
-    def reset(self, scenario, initial, trials, seed):
-        pass
-
-    def act(self, z, step):
-        x = z.physical
-        return np.stack([np.clip(20.0 - x[:, 2], -6, 4), np.clip(-2.0 * x[:, 4], -2.5, 2.5)],
-                        axis=1)
+from planners import FullSpeedAhead
 
 
 class Fixed:
@@ -44,13 +33,13 @@ def main():
     init = sc.sample_initial(11, ids, "demo")
     for name, opp in (("stand", Fixed([0, 0])), ("down-8", Fixed([0, -8])),
                       ("up-2", Fixed([0, 2]))):
-        r = simulate(sc, Straight(), opp, seed=11, trials=ids, initial=init)
+        r = simulate(sc, FullSpeedAhead(), opp, seed=11, trials=ids, initial=init)
         print(f"{name}: failures {r.failed.mean():.3f}")
     cfg = BestResponseConfig(env_steps=40_000, num_envs=32, warmup_steps=4000,
                              steps_per_round=1000, updates_per_round=100, batch_size=128,
                              hidden=(64, 64), seed=3)
-    actor, summary = train_best_response(sc, Straight(), cfg)
-    r = simulate(sc, Straight(), ActorOpponent(actor, sc, True), seed=11, trials=ids,
+    actor, summary = train_best_response(sc, FullSpeedAhead(), cfg)
+    r = simulate(sc, FullSpeedAhead(), ActorOpponent(actor, sc, True), seed=11, trials=ids,
                  initial=init)
     print(f"40 k-step adversary: failures {r.failed.mean():.3f}", summary)
 

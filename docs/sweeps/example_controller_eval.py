@@ -6,23 +6,10 @@ the defaults". Run: python docs/sweeps/example_controller_eval.py [--trials N] [
 import argparse
 import json
 
-import numpy as np
-
 import dgshield
 import games
 import shield
-
-
-class FullSpeed:
-    """examples/shield_my_controller.py's ``my_controller``, batched."""
-
-    def reset(self, scenario, initial, trials, seed):
-        pass
-
-    def act(self, z, step):
-        x = z.physical
-        return np.stack([np.clip(20.0 - x[:, 2], -6, 4), np.clip(-1.5 * x[:, 4], -2.5, 2.5)],
-                        axis=1)
+from planners import FullSpeedAhead
 
 
 def main():
@@ -33,8 +20,9 @@ def main():
     args = p.parse_args()
     sc = games.scenario("crossing-18d")
     guard = dgshield.make_shield("deception-game", sc)
-    egos = [("example-controller", FullSpeed()),
-            ("example-controller+deception-game", shield.ShieldedPolicy(FullSpeed(), guard))]
+    mine = FullSpeedAhead(steer_gain=1.5)  # examples/shield_my_controller.py's my_controller
+    egos = [("example-controller", mine),
+            ("example-controller+deception-game", shield.ShieldedPolicy(mine, guard))]
     rows, _ = dgshield.compare(sc, egos, ["belief-adversary", "noisily-rational"],
                              trials=args.trials, seed=args.seed, distribution="demo",
                              progress=False)
