@@ -30,6 +30,7 @@ import numpy as np
 from .belief import BayesianUpdater
 from .dynamics import Bicycle5D, CrossingHuman1D, Human2D, PointMass3D, bicycle_rk4
 from .hypotheses import PLAUSIBILITY_TOL
+from .scenarios.crossing18d import widening_left_edge
 
 try:
     from numba import njit
@@ -412,6 +413,19 @@ def nan_min(a, b):
 
 
 @njit(cache=True, nogil=True)
+def _fmax(a, b):
+    return max(a, b)
+
+
+@njit(cache=True, nogil=True)
+def _fmin(a, b):
+    return min(a, b)
+
+
+_left_edge = njit(cache=True, nogil=True)(widening_left_edge)
+
+
+@njit(cache=True, nogil=True)
 def failure(J, x):
     """The failure margin g(x) (>= 0 safe) of the scenario's margins."""
     ints, m = J[0], J[2]
@@ -420,8 +434,7 @@ def failure(J, x):
         return nan_min(road, math.hypot(x[0] - m[2], x[1] - x[3]) - m[3])
     right, two, four, ws, we = m[0], m[1], m[2], m[3], m[4]
     f_lo, f_hi, s_lo, s_hi = m[5], m[6], m[7], m[8]
-    slope = (four - two) / (we - ws)
-    left = min(max(two + (x[0] - ws) * slope, two), four)
+    left = _left_edge(x[0], two, four, ws, we, _fmax, _fmin)
     sp, cp = math.sin(x[3]), math.cos(x[3])
     road = np.inf
     for lon, lat in ((f_lo, s_lo), (f_lo, s_hi), (f_hi, s_lo), (f_hi, s_hi)):

@@ -25,7 +25,7 @@ import numpy as np
 from games.dynamics import Bicycle5D, PointMass3D
 from games.scenario import Scenario
 from games.scenarios.crossing5d import CrossingLineMargins
-from games.scenarios.crossing18d import RoadCrossingMargins
+from games.scenarios.crossing18d import RoadCrossingMargins, widening_left_edge
 
 from .ocp import OptimalControlProblem
 
@@ -89,10 +89,8 @@ class CrossingPathConstraints:
         if self.road is not None:
             r = self.road
             front_lo, front_hi, side_lo, side_hi = r.footprint
-            slope = (r.four_lane_left_y - r.two_lane_left_y) / (r.widening_end_x
-                                                                 - r.widening_start_x)
-            left = ca.fmax(r.two_lane_left_y, ca.fmin(
-                r.four_lane_left_y, r.two_lane_left_y + (x[0] - r.widening_start_x) * slope))
+            left = widening_left_edge(x[0], r.two_lane_left_y, r.four_lane_left_y,
+                                      r.widening_start_x, r.widening_end_x, ca.fmax, ca.fmin)
             s, c = ca.sin(x[3]), ca.cos(x[3])
             for lon in (front_lo, front_hi):
                 rows.append(x[1] + s * lon + c * side_lo - r.right_edge_y - self.road_margin)

@@ -251,3 +251,26 @@ def test_crossing5d_geometry_options():
         games.scenario("crossing-5d", ego_lateral_speed=0.0)
     with pytest.raises(ValueError, match="collision_radius"):
         games.scenario("crossing-5d", collision_radius=-1.0)
+
+
+def test_the_road_edge_is_one_formula_in_numpy_casadi_and_numba():
+    """``widening_left_edge``: the margins (numpy), the planners' constraints (CasADi) and the
+    compiled joint step (numba) evaluate the same formula; known values at the ends."""
+    import casadi as ca
+
+    from games.scenarios.crossing18d import RoadCrossingMargins, widening_left_edge
+
+    m = RoadCrossingMargins()
+    xs = np.array([-10.0, 0.0, 59.9, 60.0, 75.0, 89.99, 90.0, 200.0])
+    ref = m.left_edge(xs)
+    assert ref[0] == m.two_lane_left_y and ref[-1] == m.four_lane_left_y
+    assert ref[4] == pytest.approx(0.5 * (m.two_lane_left_y + m.four_lane_left_y))
+    args = (m.two_lane_left_y, m.four_lane_left_y, m.widening_start_x, m.widening_end_x)
+    sym = ca.SX.sym("x")
+    f = ca.Function("edge", [sym], [widening_left_edge(sym, *args, ca.fmax, ca.fmin)])
+    assert np.array([float(f(x)) for x in xs]) == pytest.approx(ref, abs=1e-12)
+    from games import compiled
+
+    if compiled.HAVE_NUMBA:
+        got = [compiled._left_edge(x, *args, compiled._fmax, compiled._fmin) for x in xs]
+        assert np.array(got) == pytest.approx(ref, abs=1e-12)

@@ -51,6 +51,15 @@ SIGMA = 16.0 / np.sqrt(2.0)
 HUMAN_LOWER, HUMAN_UPPER = (-0.75, -8.0), (0.75, 2.0)
 
 
+def widening_left_edge(x, two, four, start, end, fmax, fmin):
+    """The road's left edge at longitudinal position ``x``: ``two`` up to ``start``, then linear
+    to ``four`` at ``end`` and beyond. The one formula of the edge, in any numeric framework:
+    ``fmax`` / ``fmin`` are its elementwise max and min (numpy's here, CasADi's in the planners'
+    constraints, numba-compiled ones in ``games.compiled``)."""
+    slope = (four - two) / (end - start)
+    return fmin(fmax(two + (x - start) * slope, two), four)
+
+
 @dataclass(frozen=True)
 class RoadCrossingMargins:
     """Failure and target margins of crossing-18d (see the module docstring)."""
@@ -69,10 +78,9 @@ class RoadCrossingMargins:
     completion_x: float = 120.0
 
     def left_edge(self, x: np.ndarray) -> np.ndarray:
-        slope = (self.four_lane_left_y - self.two_lane_left_y) / (
-            self.widening_end_x - self.widening_start_x)
-        y = self.two_lane_left_y + (x - self.widening_start_x) * slope
-        return np.clip(y, self.two_lane_left_y, self.four_lane_left_y)
+        return widening_left_edge(x, self.two_lane_left_y, self.four_lane_left_y,
+                                  self.widening_start_x, self.widening_end_x, np.maximum,
+                                  np.minimum)
 
     def corners_y(self, state: np.ndarray) -> np.ndarray:
         """Lateral position of the four footprint corners, ``(..., 4)``."""
