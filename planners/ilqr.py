@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import casadi as ca
 import numpy as np
@@ -67,7 +68,8 @@ from .plan import PlanResult, PlanSource, PlanStatus
 
 __all__ = ["ILQRConfig", "ILQRPlanner", "ILQR_BACKENDS"]
 
-ILQR_BACKENDS = ("compiled", "interpreted", "numpy")
+Backend = Literal["compiled", "interpreted", "numpy"]
+ILQR_BACKENDS = get_args(Backend)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -97,7 +99,7 @@ class ILQRConfig:
     penalty_max: float = 1e7
     al_iterations: int = 6
     """outer (multiplier update) rounds per call"""
-    backend: str = "compiled"
+    backend: Backend = "compiled"
     """one of ``ILQR_BACKENDS``"""
     time_budget_s: float | None = None
     """wall-clock budget of one call, checked between iterations (None: none)"""

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import casadi as ca
 import numpy as np
@@ -55,7 +56,8 @@ from .plan import PlanResult, PlanSource, PlanStatus
 
 __all__ = ["MPCConfig", "MPCPlanner", "MPC_SOLVERS"]
 
-MPC_SOLVERS = ("sqp", "fatrop", "ipopt")
+Solver = Literal["sqp", "fatrop", "ipopt"]
+MPC_SOLVERS = get_args(Solver)
 _BOX_TOL = 1e-6
 
 
@@ -65,7 +67,7 @@ class MPCConfig:
 
     horizon: int = 20
     """N, the number of steps planned (the step is the problem's dt)."""
-    solver: str = "fatrop"
+    solver: Solver = "fatrop"
     """one of ``MPC_SOLVERS``"""
     max_iterations: int = 50
     """iteration limit of the solver per call"""

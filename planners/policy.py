@@ -36,7 +36,7 @@ from .crossing import TrackingWeights, crossing_problem
 from .ilqr import ILQRConfig, ILQRPlanner
 from .mpc import MPCConfig, MPCPlanner
 from .plan import PlanResult
-from .prediction import PREDICTIONS, opponent_parameters, predict_opponent
+from .prediction import PREDICTIONS, Prediction, opponent_parameters, predict_opponent
 
 __all__ = ["PlannerPolicy", "PLANNERS"]
 
@@ -54,7 +54,7 @@ class PlannerPolicy:
     """the planner's settings (default: the planner's defaults, with the MPC's NLP functions
     compiled to C, ``MPCConfig(compiled=True)``, as the iLQR is by default: the closed loop is
     where the speed matters; without a C compiler it falls back to the interpreted functions)"""
-    prediction: str = "map-constant-velocity"
+    prediction: Prediction = "map-constant-velocity"
     """one of ``planners.prediction.PREDICTIONS``"""
     weights: TrackingWeights | None = None
     """tracking cost weights (default ``TrackingWeights()``)"""

@@ -26,6 +26,8 @@ turns them into the planners' stage parameters ``(B, N+1, 3) = (x_h, y_h, presen
 
 from __future__ import annotations
 
+from typing import Literal, get_args
+
 import numpy as np
 
 from games.hypotheses import HypothesisSpace
@@ -34,7 +36,8 @@ from games.scenario import Scenario
 
 __all__ = ["PREDICTIONS", "map_control", "predict_opponent", "opponent_parameters"]
 
-PREDICTIONS = ("map-constant-velocity", "map-rollout", "none")
+Prediction = Literal["map-constant-velocity", "map-rollout", "none"]
+PREDICTIONS = get_args(Prediction)
 
 
 def _joint_probability(space: HypothesisSpace, belief: np.ndarray) -> np.ndarray:
@@ -70,7 +73,7 @@ def map_control(space: HypothesisSpace, physical: np.ndarray, belief: np.ndarray
 
 
 def predict_opponent(scenario: Scenario, z: JointState, horizon: int,
-                     mode: str = "map-constant-velocity") -> np.ndarray:
+                     mode: Prediction = "map-constant-velocity") -> np.ndarray:
     """Predicted opponent positions ``(B, horizon+1, 2)`` for a batch ``z`` (see module doc)."""
     if mode not in PREDICTIONS:
         raise ValueError(f"mode: expected one of {PREDICTIONS}, got {mode!r}")

@@ -37,6 +37,7 @@ it currently believes, which the adversary beats with the other, still plausible
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -50,8 +51,10 @@ __all__ = ["BASELINES", "FORMS", "OUTSIDE_RULES", "DEFAULT_AVOID_MARGIN", "Value
            "GridEgoPolicy", "GridAdversary"]
 
 BASELINES = ("map", "contingency", "robust", "deception-game")
-FORMS = ("least-restrictive", "value-optimal")
-OUTSIDE_RULES = ("avoid", "argmax")
+Form = Literal["least-restrictive", "value-optimal"]
+FORMS = get_args(Form)
+OutsideRule = Literal["avoid", "argmax"]
+OUTSIDE_RULES = get_args(OutsideRule)
 # the switch margin on the avoid value: it must cover the avoid value's interpolation drift along
 # a braking manoeuvre (docs/grid_dp.md: the robust policy failed 57.5 / 33.0 / 0.5 / 0.0 % of 200
 # trials at 0.25 / 0.5 / 0.75 / 1.0)
@@ -152,9 +155,9 @@ class GridEgoPolicy:
     trial alone.
     """
 
-    def __init__(self, values: ValueSet, baseline: str, form: str = "least-restrictive", *,
+    def __init__(self, values: ValueSet, baseline: str, form: Form = "least-restrictive", *,
                  nominal: EgoPolicy | None = None, margin: float = 0.0,
-                 outside: str = "avoid", avoid_margin: float = DEFAULT_AVOID_MARGIN):
+                 outside: OutsideRule = "avoid", avoid_margin: float = DEFAULT_AVOID_MARGIN):
         if baseline not in BASELINES:
             raise ValueError(f"baseline: expected one of {BASELINES}, got {baseline!r}")
         if form not in FORMS:
