@@ -94,8 +94,9 @@ def _shield_part(out: Path, args) -> tuple[list[dict], list[Path]]:
         values = load_or_solve(scenario, solve_if_missing=bool(args.solve_grid),
                                on_iteration=tick)
     except ValueError as exc:
-        print(f"skipped: {exc}\n(`dgshield solve-grid` solves them once, about 9 minutes on 2 "
-              f"cores; or run `dgshield demo --solve-grid`)")
+        print(f"skipped: {exc}\n(the package bundles the default scenario's values; for another "
+              f"one `dgshield solve-grid` solves them, about 9 minutes on 2 cores, or run "
+              f"`dgshield demo --solve-grid`)")
         return [], []
     dg = values["deception-game"]
     ids, initial, rej_ids, _ = draw_trials(scenario, dg, trials=args.shield_trials,

@@ -16,6 +16,13 @@ the default grid into K: 1 is the default (11 x 52 nodes), 2 gives 21 x 103.
 ``--coarse`` uses the lighter grid of the sigma sweep (``COARSE``: the default grid with 6 speed
 nodes, 4 m/s apart, instead of 11). ``--sigma`` sets the likelihood's sigma of the scenario
 (recorded in the file, so ``dgshield table1 --solution`` rebuilds the same scenario).
+
+The package bundles the default grid's values (``learned_values.grid.bundle``: conservative 1e-3
+quantisation, about 5 MB), so nothing needs solving before the demo or ``table1``. After a solve,
+the new values are checked against that bundle (a bundled value above a solved one is an error;
+the largest gap is printed). ``--bundle`` rewrites the bundle from the solution (``--from-cache``:
+from the solution already on disk, without solving): the committed command that regenerates it is
+``dgshield solve-grid --bundle`` (``--from-cache`` when the cache already holds the solve).
 """
 
 from __future__ import annotations
@@ -29,9 +36,10 @@ from pathlib import Path
 import numpy as np
 
 from games import scenario as make_scenario
+from learned_values.grid.bundle import bundled_path, check_against, load_bundle, write_bundle
 from learned_values.grid.crossing import ALL_VARIANTS, CrossingGridConfig
 from learned_values.grid.game import SolverSettings
-from learned_values.grid.io import default_solution_path, save_values
+from learned_values.grid.io import default_solution_path, load_values, read_metadata, save_values
 from learned_values.grid.solve import DEFAULT_SETTINGS, solve_variants
 
 NAME = "solve-grid"
@@ -61,6 +69,11 @@ def add_arguments(parser) -> None:
                         help="log line on stdout every N iterations (default 10; 0: none)")
     parser.add_argument("--no-progress", action="store_true",
                         help="no progress bar and no log lines")
+    parser.add_argument("--bundle", action="store_true",
+                        help="also write the solution as the package's bundled values "
+                             "(learned_values/data/grid/, conservative 1e-3 quantisation)")
+    parser.add_argument("--from-cache", action="store_true",
+                        help="do not solve: use the solution already in --out (or the cache)")
 
 
 COARSE = CrossingGridConfig(speed_nodes=6)
@@ -116,16 +129,20 @@ def run(args) -> int:
             bar.write(f"{variant:<15} iteration {k:4d}  residual {residual:.3e}  "
                       f"{time.perf_counter() - start:7.1f} s", file=sys.stdout)
 
-    try:
-        values = solve_variants(scenario, config, settings, variants, on_iteration=progress,
-                                checkpoint_dir=out.parent / (out.stem + "-checkpoints"))
-    finally:
-        for bar in bars.values():
-            bar.close()
-    wall = time.perf_counter() - start
     command = "dgshield " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
-    save_values(out, values, settings=settings.as_dict(), command=command,
-                scenario_options=options)
+    if args.from_cache:
+        values = load_values(out, scenario, variants=variants)
+        settings = SolverSettings(**read_metadata(out)["settings"])
+    else:
+        try:
+            values = solve_variants(scenario, config, settings, variants, on_iteration=progress,
+                                    checkpoint_dir=out.parent / (out.stem + "-checkpoints"))
+        finally:
+            for bar in bars.values():
+                bar.close()
+        save_values(out, values, settings=settings.as_dict(), command=command,
+                    scenario_options=options)
+    wall = time.perf_counter() - start
     summary = {"scenario": scenario.name, "scenario_options": options, "out": str(out),
                "wall_time_s": wall,
                "config": config.as_dict(), "settings": settings.as_dict(),
@@ -137,7 +154,21 @@ def run(args) -> int:
         print(f"{name:<15} {rec['status']:<15} iterations {rec['iterations']:4d}  residual "
               f"{rec['residual']:.2e}  grid {rec['grid_shape']} ({rec['grid_points']} points)  "
               f"{rec['solve_time_s']:.1f} s")
-    print(f"wrote {out} ({wall:.1f} s in all)")
+    print(f"{'read' if args.from_cache else 'wrote'} {out} ({wall:.1f} s in all)")
+    bundle = bundled_path(scenario, config)
+    if args.bundle:
+        meta = write_bundle(bundle, values, settings=settings.as_dict(), command=command,
+                            scenario_options=options)
+        worst = max(rec["max_error"] for rec in meta["variants"].values())
+        print(f"bundled {sorted(values)} into {bundle} ({bundle.stat().st_size / 1e6:.1f} MB, "
+              f"stored values below the solved ones by at most {worst:.2e})")
+    elif bundle.exists():
+        check = check_against(load_bundle(bundle, scenario), values)
+        summary["bundle_check"] = check
+        excess = max((r["max_excess"] for r in check.values()), default=0.0)
+        gap = max((r["max_error"] for r in check.values()), default=0.0)
+        print(f"checked against the bundled values {bundle.name}: bundled - solved <= "
+              f"{excess:.2e} (never above), solved - bundled <= {gap:.2e}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")

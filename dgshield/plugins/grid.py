@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 from games.scenario import Scenario
 from planners import LaneKeeper
 
@@ -131,6 +133,28 @@ def uncalibrated_grid_config():
     return ShieldConfig(mode="switch", monitor="value", margin=0.2)
 
 
+def _solution_record(scenario: Scenario, solution) -> dict:
+    """``{"path", "sha256"}`` of the grid solution file the values come from (cache or bundle)."""
+    from learned_values.grid.solve import solution_file
+
+    path = solution_file(scenario, path=solution)
+    if path is None:
+        return {"path": None, "sha256": None}
+    stat = path.stat()
+    return {"path": str(path), "sha256": _sha256(str(path), stat.st_mtime_ns, stat.st_size)}
+
+
+@functools.lru_cache(maxsize=8)
+def _sha256(path: str, mtime_ns: int, size: int) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def _grid_value_source(baseline: str):
     def factory(scenario, solution=None):
         from .grid_sources import GridValueSource
@@ -139,8 +163,7 @@ def _grid_value_source(baseline: str):
         config, calibration = shield_config_from_record(
             read_grid_shield_records(scenario).get(baseline), uncalibrated_grid_config())
         origin = {"value_source": f"{scenario.name}/grid/{baseline}",
-                  "artifacts": {f"{scenario.name}/grid": {"path": str(solution or "default "
-                                                                  "cached solution")}},
+                  "artifacts": {f"{scenario.name}/grid": _solution_record(scenario, solution)},
                   "calibration": calibration}
         return ValueSource(value_function=source, fallback=source, adversary=source,
                            shield_config=config, origin=origin)

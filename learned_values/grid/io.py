@@ -31,7 +31,7 @@ from .lattice import Grid
 from .value import GridValue
 
 __all__ = ["save_values", "load_values", "scenario_fingerprint", "cache_dir",
-           "default_solution_path", "FORMAT_VERSION"]
+           "default_solution_path", "FORMAT_VERSION", "solution_metadata", "check_fingerprint"]
 
 FORMAT_VERSION = 1
 
@@ -94,9 +94,10 @@ def default_solution_path(scenario: Scenario, config: CrossingGridConfig | None 
     return cache_dir() / "grid" / f"{scenario.name}-{key}.npz"
 
 
-def save_values(path: str | Path, values: dict[str, GridValue], *, settings: dict,
-                scenario_options: dict | None = None, command: str | None = None) -> Path:
-    """Write the variants ``values`` (``{variant: GridValue}``, one scenario, one config)."""
+def solution_metadata(values: dict[str, GridValue], *, settings: dict,
+                      scenario_options: dict | None = None, command: str | None = None) -> dict:
+    """The metadata of a file holding ``values`` (one scenario, one config; see the module
+    docstring)."""
     if not values:
         raise ValueError("values: expected at least one variant, got none")
     first = next(iter(values.values()))
@@ -104,12 +105,7 @@ def save_values(path: str | Path, values: dict[str, GridValue], *, settings: dic
     for v in values.values():
         if scenario_fingerprint(v.scenario) != fp or v.config != first.config:
             raise ValueError("values: expected one scenario and one grid config for all variants")
-    arrays = {}
-    for name, v in values.items():
-        arrays[f"values/{name}"] = np.asarray(v.values, dtype=np.float32)
-        for k, axis in enumerate(v.grid.axes):
-            arrays[f"axes/{name}/{k}"] = axis
-    meta = {
+    return {
         "format_version": FORMAT_VERSION,
         "scenario": fp,
         "scenario_options": scenario_options or {},
@@ -121,6 +117,30 @@ def save_values(path: str | Path, values: dict[str, GridValue], *, settings: dic
                      "numpy": np.__version__},
         "command": command,
     }
+
+
+def check_fingerprint(meta: dict, scenario: Scenario | None, path) -> Scenario:
+    """The scenario a file's metadata was solved for (rebuilt by name when ``scenario`` is None);
+    ValueError when its fingerprint differs from the recorded one."""
+    if scenario is None:
+        scenario = games.scenario(meta["scenario"]["name"], **meta["scenario_options"])
+    fp = scenario_fingerprint(scenario)
+    if json.loads(json.dumps(fp)) != meta["scenario"]:
+        raise ValueError(f"{path}: expected a solution of this {scenario.name} scenario, got "
+                         f"one for different model parameters (re-run dgshield solve-grid)")
+    return scenario
+
+
+def save_values(path: str | Path, values: dict[str, GridValue], *, settings: dict,
+                scenario_options: dict | None = None, command: str | None = None) -> Path:
+    """Write the variants ``values`` (``{variant: GridValue}``, one scenario, one config)."""
+    meta = solution_metadata(values, settings=settings, scenario_options=scenario_options,
+                             command=command)
+    arrays = {}
+    for name, v in values.items():
+        arrays[f"values/{name}"] = np.asarray(v.values, dtype=np.float32)
+        for k, axis in enumerate(v.grid.axes):
+            arrays[f"axes/{name}/{k}"] = axis
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part.npz")
@@ -148,12 +168,7 @@ def load_values(path: str | Path, scenario: Scenario | None = None,
         if meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{path}: expected format version {FORMAT_VERSION}, got "
                              f"{meta.get('format_version')}")
-        if scenario is None:
-            scenario = games.scenario(meta["scenario"]["name"], **meta["scenario_options"])
-        fp = scenario_fingerprint(scenario)
-        if json.loads(json.dumps(fp)) != meta["scenario"]:
-            raise ValueError(f"{path}: expected a solution of this {scenario.name} scenario, got "
-                             f"one for different model parameters (re-run dgshield solve-grid)")
+        scenario = check_fingerprint(meta, scenario, path)
         config = CrossingGridConfig.from_dict(meta["config"])
         wanted = tuple(meta["variants"]) if variants is None else variants
         out = {}

@@ -2,8 +2,10 @@
 
 ``solve_variants`` builds each variant's ``LineGame`` (``crossing.build_game``), runs value
 iteration (``game.solve``) with resumable checkpoints next to the output file, and returns
-``{variant: GridValue}``. ``load_or_solve`` returns the cached default solution, solving it first
-when the cache has none, and solving (then adding to the file) the variants a cached file lacks.
+``{variant: GridValue}``. ``load_or_solve`` returns the cached default solution; without one, the
+values bundled with the package for this scenario and grid (``bundle``: conservative, within
+1e-3 of the solved values) when they have every variant asked for; otherwise it solves them
+first (when allowed), and solves (then adds to the file) the variants a cached file lacks.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from .game import SolverSettings, solve
 from .io import default_solution_path, load_values, read_metadata, save_values
 from .value import GridValue
 
-__all__ = ["solve_variants", "load_or_solve", "DEFAULT_SETTINGS"]
+__all__ = ["solve_variants", "load_or_solve", "solution_file", "DEFAULT_SETTINGS"]
 
 DEFAULT_SETTINGS = SolverSettings(tolerance=1e-4, max_iterations=400, dtype="float32",
                                   checkpoint_every=10)
@@ -53,6 +55,21 @@ def solve_variants(scenario: Scenario, config: CrossingGridConfig | None = None,
     return out
 
 
+def solution_file(scenario: Scenario, config: CrossingGridConfig | None = None,
+                  path: str | Path | None = None) -> Path | None:
+    """The file ``load_or_solve`` reads for ``scenario``: ``path``, else the cache file, else the
+    bundled values; None when none exists."""
+    if path is not None:
+        return Path(path) if Path(path).exists() else None
+    cached = default_solution_path(scenario, config)
+    if cached.exists():
+        return cached
+    from .bundle import bundled_path
+
+    bundle = bundled_path(scenario, config)
+    return bundle if bundle.exists() else None
+
+
 def load_or_solve(scenario: Scenario, config: CrossingGridConfig | None = None, *,
                   path: str | Path | None = None, solve_if_missing: bool = True,
                   on_iteration=None,
@@ -60,7 +77,16 @@ def load_or_solve(scenario: Scenario, config: CrossingGridConfig | None = None, 
     """The cached solution of ``scenario`` (default: ``default_solution_path``) with at least
     ``variants``. Variants the file lacks (or the whole file) are solved and saved into it first
     when ``solve_if_missing``; ValueError otherwise."""
-    path = default_solution_path(scenario, config) if path is None else Path(path)
+    if path is None:
+        path = default_solution_path(scenario, config)
+        if not path.exists():
+            from .bundle import bundled_path, load_bundle, read_bundle_metadata
+
+            bundle = bundled_path(scenario, config)
+            if bundle.exists() and set(variants) <= set(read_bundle_metadata(bundle)["variants"]):
+                return load_bundle(bundle, scenario)
+    else:
+        path = Path(path)
     present: dict[str, GridValue] = {}
     if path.exists():
         stored = tuple(read_metadata(path)["variants"])
