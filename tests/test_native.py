@@ -36,3 +36,14 @@ def test_without_a_compiler_nothing_is_built_and_each_path_says_so_once(tmp_path
     messages = [str(w.message) for w in caught]
     assert len(messages) == 2
     assert "path A: no C compiler found" in messages[0] and "twice as slow" in messages[0]
+
+
+def test_dgshield_build_reports_every_native_path(capsys):
+    from dgshield.cli import main
+
+    assert main(["build", "--scenario", "crossing-18d"]) == 0
+    out = capsys.readouterr().out
+    for label in ("MPC", "iLQR", "shield, value monitor", "shield, rollout monitor"):
+        assert label in out
+    if native.compiler() is not None:
+        assert "NOT compiled" not in out
