@@ -62,6 +62,10 @@ class ComparisonRow:
     shield_record: dict | None = None
     artifacts: dict = field(default_factory=dict)
     library: dict = field(default_factory=dict)
+    # the inference hypothesis (games.violation): the fraction of trials in which the opponent
+    # acted outside the inferred bound at least once, and of all steps on which it did
+    violation_rate: float = math.nan
+    violation_step_rate: float = math.nan
 
     def as_dict(self) -> dict:
         """JSON-ready: NaN becomes None."""
@@ -102,7 +106,15 @@ def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: st
         ego_time_s=float(result.ego_time_s),
         planner_time_s=float((result.ego_timing or {}).get("planner_time_s", math.nan)),
         shield_time_s=float((result.ego_timing or {}).get("shield_time_s", math.nan)),
+        **_violation_rates(result, steps),
     )
+
+
+def _violation_rates(result: SimulationResult, steps: int) -> dict:
+    if result.violation_steps is None:
+        return {}
+    return {"violation_rate": float((result.violation_steps > 0).mean()),
+            "violation_step_rate": float(result.violation_steps.sum() / steps) if steps else 0.0}
 
 
 def _resolve(item, scenario: Scenario, make, **options):

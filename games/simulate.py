@@ -28,6 +28,7 @@ import numpy as np
 from .joint import JointState
 from .scenario import Scenario
 from .termination import freeze, step_outcome
+from .violation import bound_violation
 
 __all__ = ["EgoPolicy", "Opponent", "ControlDecision", "Outcome", "SimulationResult", "simulate",
            "concatenate_results"]
@@ -79,7 +80,9 @@ class SimulationResult:
     ran and ``intervention_steps`` those on which a safety layer intervened. Trajectories:
     ``physical (N, T+1, n)``, ``belief (N, T+1, nb)``, ``ego_controls (N, T, m_e)``,
     ``opponent_controls (N, T, m_o)`` (applied, i.e. after projection), ``intervened (N, T)``;
-    T is the number of steps run.
+    T is the number of steps run. ``violation_steps`` counts the steps on which the opponent's
+    applied action lay outside the inferred bound of the step's belief (``games.violation``:
+    never for a projected opponent), ``first_violation_step`` the first such step (-1: none).
     """
 
     trials: np.ndarray
@@ -98,6 +101,8 @@ class SimulationResult:
     opponent_controls: np.ndarray | None = None
     intervened: np.ndarray | None = None
     ego_timing: dict | None = None
+    violation_steps: np.ndarray | None = None
+    first_violation_step: np.ndarray | None = None
 
     @property
     def num_trials(self) -> int:
@@ -167,6 +172,8 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
     interventions = np.zeros(n, dtype=np.int64)
     active_steps = np.zeros(n, dtype=np.int64)
     min_margin = g0.copy()
+    violations = np.zeros(n, dtype=np.int64)
+    first_violation = np.full(n, -1, dtype=np.int64)
     xs, bs, ues, uos, ints = [z.physical], [z.belief], [], [], []
     start = time.perf_counter()
     ego_time = 0.0
@@ -183,6 +190,9 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
         u_o = _check_action(opponent.act(z, u_e, t), opp_model.control_dim,
                             opp_model.control_lower, opp_model.control_upper, n, "opponent")
         z_next, u_o = game.step_unchecked(z, u_e, u_o, project=opponent.projected)
+        violated = active & bound_violation(game.space, z.physical, z.belief, u_o)
+        violations += violated
+        first_violation = np.where(violated & (first_violation < 0), t, first_violation)
         frozen = ~active
         freeze(z_next, z, active)
         interventions += intervened & active
@@ -218,7 +228,9 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
                             completion_time_s=completion, intervention_steps=interventions,
                             active_steps=active_steps,
                             min_failure_margin=min_margin, dt=scenario.dt, wall_time_s=wall,
-                            ego_time_s=ego_time, ego_timing=timing, **traj)
+                            ego_time_s=ego_time, ego_timing=timing,
+                            violation_steps=violations, first_violation_step=first_violation,
+                            **traj)
 
 
 def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
@@ -234,6 +246,9 @@ def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
     cat = {name: np.concatenate([getattr(r, name) for r in results])
            for name in ("trials", "outcome", "end_step", "completion_time_s",
                         "intervention_steps", "active_steps", "min_failure_margin")}
+    if all(r.violation_steps is not None for r in results):
+        for name in ("violation_steps", "first_violation_step"):
+            cat[name] = np.concatenate([getattr(r, name) for r in results])
     traj = {}
     if all(r.physical is not None for r in results):
         steps = max(r.physical.shape[1] for r in results)

@@ -55,3 +55,38 @@ def test_the_simulator_ends_trials_by_this_rule():
         assert not before.ended.any()
         last = step_outcome(sc.margins, res.physical[k, step][None])
         assert last.ended[0] and bool(last.failed[0]) == (res.outcome[k] == int(Outcome.FAILED))
+
+
+def test_violations_are_counted_for_unmodelled_opponents_only():
+    """A projected opponent never leaves the inferred bound; the same adversary unprojected does,
+    and the simulator's count equals a recount from the recorded trajectory."""
+    from games.violation import bound_violation
+    from planners import LaneKeeper, ScriptedDeceptiveHuman
+
+    sc = games.scenario("crossing-18d")
+    modelled = games.simulate.simulate(sc, LaneKeeper(), ScriptedDeceptiveHuman(), seed=0,
+                                       trials=range(30), record=True)
+    assert modelled.violation_steps.sum() == 0 and (modelled.first_violation_step == -1).all()
+
+    class Switcher:
+        """Walks like a pedestrian until the belief rules segways out, then runs at a segway's
+        speed: outside the inferred bound, unprojected (an unmodelled opponent)."""
+
+        projected = False
+
+        def reset(self, scenario, initial, trials, seed):
+            pass
+
+        def act(self, z, u_e, step):
+            centres = sc.hypotheses.families[0].centres(z.physical)  # (N, 2 types, 2)
+            return centres[:, 0 if step < 20 else 1]
+
+    free = games.simulate.simulate(sc, LaneKeeper(), Switcher(), seed=0, trials=range(30),
+                                   record=True)
+    assert free.violation_steps.sum() > 0
+    for k in range(30):
+        steps = int(free.active_steps[k])
+        v = bound_violation(sc.hypotheses, free.physical[k, :steps], free.belief[k, :steps],
+                            free.opponent_controls[k, :steps])
+        assert int(v.sum()) == int(free.violation_steps[k])
+        assert int(free.first_violation_step[k]) == (int(np.argmax(v)) if v.any() else -1)
