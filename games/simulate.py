@@ -190,7 +190,9 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
         u_o = _check_action(opponent.act(z, u_e, t), opp_model.control_dim,
                             opp_model.control_lower, opp_model.control_upper, n, "opponent")
         z_next, u_o = game.step_unchecked(z, u_e, u_o, project=opponent.projected)
-        violated = active & bound_violation(game.space, z.physical, z.belief, u_o)
+        # a projected opponent's applied action lies in the bound by construction
+        violated = active & (False if opponent.projected else
+                             bound_violation(game.space, z.physical, z.belief, u_o))
         violations += violated
         first_violation = np.where(violated & (first_violation < 0), t, first_violation)
         frozen = ~active

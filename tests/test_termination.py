@@ -67,6 +67,11 @@ def test_violations_are_counted_for_unmodelled_opponents_only():
     modelled = games.simulate.simulate(sc, LaneKeeper(), ScriptedDeceptiveHuman(), seed=0,
                                        trials=range(30), record=True)
     assert modelled.violation_steps.sum() == 0 and (modelled.first_violation_step == -1).all()
+    for k in range(30):  # independently: the applied (projected) actions lie in the bound
+        steps = int(modelled.active_steps[k])
+        assert not bound_violation(sc.hypotheses, modelled.physical[k, :steps],
+                                   modelled.belief[k, :steps],
+                                   modelled.opponent_controls[k, :steps]).any()
 
     class Switcher:
         """Walks like a pedestrian until the belief rules segways out, then runs at a segway's
