@@ -43,7 +43,8 @@ safety is not folded into it). Safety RL reads the margins from the info instead
 
 * ``failure_margin`` g(x_{t+1}), ``target_margin`` l(x_{t+1}), ``failed``, ``completed``,
   ``opponent_action`` (the opponent action applied, after projection), ``belief`` (the full
-  belief b_{t+1}), ``trial``;
+  belief b_{t+1}), ``trial``, ``bound_violation`` (the applied action lay outside the inferred
+  bound of b_t: the inference hypothesis failed on this step, ``games.violation``);
 * after ``reset``: ``failure_margin``, ``target_margin``, ``belief`` of the start, ``trial`` and
   ``seed``.
 
@@ -85,6 +86,7 @@ from games.joint import JointState
 from games.scenario import Scenario
 from games.simulate import Opponent
 from games.termination import step_outcome
+from games.violation import bound_violation
 
 from .registry import make_opponent
 
@@ -317,6 +319,10 @@ class _Core:
             c.belief[c.alive] = self.belief[members]
         return slots, z, z_next, applied
 
+    def violations(self, z: JointState, applied: np.ndarray) -> np.ndarray:
+        """Whether each applied opponent action left the inferred bound of ``z``'s belief."""
+        return bound_violation(self.scenario.hypotheses, z.physical, z.belief, applied)
+
     def outcome(self, z: JointState, z_next: JointState, elapsed: np.ndarray):
         """Reward, terminated, truncated and the step info arrays (see the module docstring)."""
         sc = self.scenario
@@ -420,7 +426,8 @@ class CrossingEnv(gymnasium.Env):
             self._core.finish(np.array([0]))
         info = {k: v[0].item() for k, v in info.items()}
         info.update(opponent_action=applied[0].copy(), belief=z_next.belief[0].copy(),
-                    trial=int(self._core.trial[0]))
+                    trial=int(self._core.trial[0]),
+                    bound_violation=bool(self._core.violations(z, applied)[0]))
         return (self._observation(), float(reward[0]), bool(terminated[0]), bool(truncated[0]),
                 info)
 
@@ -580,7 +587,8 @@ class CrossingVectorEnv(VectorEnv):
             reward, term, trunc, parts = self._core.outcome(z, z_next, self._core.elapsed[slots])
             rewards[slots], terminated[slots], truncated[slots] = reward, term, trunc
             parts.update(opponent_action=applied, belief=z_next.belief.copy(),
-                         trial=self._core.trial[slots].copy())
+                         trial=self._core.trial[slots].copy(),
+                         bound_violation=self._core.violations(z, applied))
             info = self._vector_info(slots, parts)
             self._core.finish(slots[term | trunc])
         if resetting.any():

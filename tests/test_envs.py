@@ -155,6 +155,27 @@ def test_lane_keeper_episode_equals_the_simulator_trial(name, opponent, scenario
     applied = np.array([i["opponent_action"] for i in infos])
     np.testing.assert_allclose(applied, result.opponent_controls[trial, :steps],
                                rtol=1e-12, atol=1e-12)
+    violated = [i["bound_violation"] for i in infos]  # the same steps as the simulator's count
+    assert sum(violated) == result.violation_steps[trial]
+    assert (violated.index(True) if any(violated) else -1) == result.first_violation_step[trial]
+
+
+def test_the_info_flags_the_steps_that_leave_the_inferred_bound(scenarios):
+    """Trial 12 of seed 7: the noisily rational human (unprojected) leaves the bound on some
+    steps; the environment flags exactly the simulator's steps."""
+    sc = scenarios["crossing-18d"]
+    seed, trial = 7, 12
+    result = simulate(sc, LaneKeeper(), dgshield.make_opponent("noisily-rational", sc),
+                      seed=seed, trials=np.arange(trial + 1))
+    assert result.violation_steps[trial] > 0
+    env = CrossingEnv(sc, "noisily-rational")
+    obs, _ = env.reset(seed=seed, options={"trial": trial})
+    keeper = LaneKeeper()
+    keeper.reset(sc, env.get_state(), [trial], seed)
+    _, _, infos = _run_episode(env, keeper, obs)
+    violated = [i["bound_violation"] for i in infos]
+    assert sum(violated) == result.violation_steps[trial]
+    assert violated.index(True) == result.first_violation_step[trial]
 
 
 def test_episode_from_a_given_state_equals_the_simulator(scenarios):
