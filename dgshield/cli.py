@@ -56,7 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         from . import registry
+        from .threads import limit_blas_threads
 
+        limit_blas_threads()
         for name in _plugins_in(argv):
             registry.load_plugin(name)
     except ValueError as exc:

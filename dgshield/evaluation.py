@@ -18,6 +18,7 @@ opponent parameters, for every pair):
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -179,9 +180,9 @@ def _run_chunk(scenario, ego_item, opp_item, seed, trials, initial, record, shie
     return simulate(scenario, ego, opp, seed=seed, trials=trials, initial=initial, record=record)
 
 
-def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
-            opponents: Sequence[str | tuple[str, Opponent]], *, trials: int, seed: int,
-            distribution: str | None = None, progress: bool = True, record: bool = False,
+def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
+             opponents: Sequence[str | tuple[str, Opponent]], *, trials: int, seed: int,
+             distribution: str | None = None, progress: bool = True, record: bool = False,
             keep_results: bool = False, workers: int = 1, shield_config=None,
             shield_overrides: dict | None = None, trial_ids=None,
             initial: JointState | None = None):
@@ -256,6 +257,15 @@ def compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
     return rows, results
 
 
+@functools.wraps(_compare)
+def compare(*args, **kwargs):
+    # with BLAS limited to one thread for the evaluation (dgshield.threads)
+    from .threads import blas_limit
+
+    with blas_limit():
+        return _compare(*args, **kwargs)
+
+
 class _ParallelRunner:
     """Splits the trials into contiguous chunks and runs each chunk in a spawned process."""
 
@@ -263,7 +273,10 @@ class _ParallelRunner:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        from .threads import limit_blas_threads
+
+        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=limit_blas_threads)
         self._chunks = [c for c in np.array_split(np.arange(trial_ids.size), workers) if c.size]
         self._args = (scenario, seed, trial_ids, initial, record, shield)
 
