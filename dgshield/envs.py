@@ -320,7 +320,10 @@ class _Core:
         return slots, z, z_next, applied
 
     def violations(self, z: JointState, applied: np.ndarray) -> np.ndarray:
-        """Whether each applied opponent action left the inferred bound of ``z``'s belief."""
+        """Whether each applied opponent action left the inferred bound of ``z``'s belief (never
+        for a projected opponent: its applied action is the projection onto that bound)."""
+        if self.projected:
+            return np.zeros(applied.shape[0], dtype=bool)
         return bound_violation(self.scenario.hypotheses, z.physical, z.belief, applied)
 
     def outcome(self, z: JointState, z_next: JointState, elapsed: np.ndarray):

@@ -2,11 +2,10 @@
 
 The networks, value queries and rollouts of the shield multiply small matrices (at most a few
 hundred rows by 256 units). Multi-threaded OpenBLAS gains nothing at these sizes and loses a lot
-when another process holds a core: its worker threads spin and wait for a descheduled sibling.
-Measured on this 2-core machine with a training run on the other core: 20 trials of
-``mpc+deception-game`` on crossing-18d took 135 s with OpenBLAS's default threads and 8.2 s with
-one (docs/benchmarks.md). The CLI therefore limits BLAS to one thread for the whole process, and
-``dgshield.compare`` does so for the duration of an evaluation (``threadpoolctl``);
+when another process holds a core: its worker threads spin and wait for a descheduled sibling
+(docs/benchmarks.md, "One BLAS thread for evaluations", has the measurement). The CLI therefore
+limits BLAS to one thread for the whole process, and ``dgshield.compare`` does so for the
+duration of an evaluation (``threadpoolctl``);
 ``DGSHIELD_BLAS_THREADS=N`` chooses another limit (``0``: leave BLAS alone).
 """
 

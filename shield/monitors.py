@@ -35,13 +35,6 @@ from .tolerances import BOX_TOL
 __all__ = ["MonitorResult", "ValueMonitor", "RolloutMonitor", "MonitorError"]
 
 
-def _fast():
-    """``shield.fast`` (numba), imported on first use by a compiled monitor."""
-    from . import fast
-
-    return fast
-
-
 class MonitorError(RuntimeError):
     """A part the monitor relies on (value, fallback, adversary) failed or returned garbage."""
 
@@ -89,7 +82,8 @@ class RolloutMonitor:
             raise ValueError("terminal_margin: expected a value_function to evaluate it")
         if self._compiled is not None:  # compile (or load from numba's cache) now
             space, ego = self.scenario.hypotheses, self.scenario.dynamics.ego
-            _fast().rollout_single(*self._compiled, np.zeros(self.scenario.dynamics.state_dim),
+            nets, joint, fast = self._compiled
+            fast.rollout_single(nets, joint, np.zeros(self.scenario.dynamics.state_dim),
                                  space.uniform_belief(), np.zeros(ego.control_dim), 0,
                                  bool(self.project), self.terminal_margin is not None, 0.0)
 
@@ -98,7 +92,8 @@ class RolloutMonitor:
         return self._compiled_programs()
 
     def _compiled_programs(self):
-        """``(networks, joint step)`` for the one-state kernel ``shield.fast.rollout_single``:
+        """``(networks, joint step, shield.fast)`` for the one-state kernel
+        ``shield.fast.rollout_single`` (the module is imported here, only then):
         when fallback, adversary and (with a terminal check) value function are one trained game
         with a compiled program and the scenario's joint step compiles; else None."""
         game = self.fallback
@@ -116,7 +111,7 @@ class RolloutMonitor:
             joint = joint_program(self.scenario)
         except NotImplementedError:
             return None
-        return program.arrays, joint.arrays
+        return program.arrays, joint.arrays, fast
 
     @property
     def compiled(self) -> bool:
@@ -124,10 +119,9 @@ class RolloutMonitor:
         return self._compiled is not None
 
     def _check_compiled(self, z: JointState, u: np.ndarray) -> MonitorResult:
-        nets, joint = self._compiled
+        nets, joint, fast = self._compiled
         x = np.ascontiguousarray(z.physical[0], dtype=np.float64)
         b = np.ascontiguousarray(z.belief[0], dtype=np.float64)
-        fast = _fast()
         status, certified, finite, worst = fast.rollout_single(
             nets, joint, x, b, np.ascontiguousarray(u[0], dtype=np.float64), int(self.horizon),
             bool(self.project), self.terminal_margin is not None,
