@@ -67,6 +67,13 @@ class ComparisonRow:
     # acted outside the inferred bound at least once, and of all steps on which it did
     violation_rate: float = math.nan
     violation_step_rate: float = math.nan
+    # the reaction to it (an ego with a violation monitor, shield.recovery): the fraction of
+    # trials in which it acted in recovery, of trials in which it did so without any
+    # out-of-bound action (false alarms), and the mean steps from a trial's first out-of-bound
+    # action to its first recovering step (1: the next step; over trials with both)
+    recovery_rate: float = math.nan
+    false_alarm_rate: float = math.nan
+    detection_delay_steps: float = math.nan
 
     def as_dict(self) -> dict:
         """JSON-ready: NaN becomes None."""
@@ -114,8 +121,17 @@ def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: st
 def _violation_rates(result: SimulationResult, steps: int) -> dict:
     if result.violation_steps is None:
         return {}
-    return {"violation_rate": float((result.violation_steps > 0).mean()),
-            "violation_step_rate": float(result.violation_steps.sum() / steps) if steps else 0.0}
+    out = {"violation_rate": float((result.violation_steps > 0).mean()),
+           "violation_step_rate": float(result.violation_steps.sum() / steps) if steps else 0.0}
+    first = result.first_recovery_step
+    if first is None:
+        return out
+    recovered, violated = first >= 0, result.first_violation_step >= 0
+    both = recovered & violated
+    delay = first[both] - result.first_violation_step[both]
+    return {**out, "recovery_rate": float(recovered.mean()),
+            "false_alarm_rate": float((recovered & ~violated).mean()),
+            "detection_delay_steps": float(delay.mean()) if delay.size else math.nan}
 
 
 def _resolve(item, scenario: Scenario, make, **options):

@@ -105,6 +105,11 @@ def plugins() -> tuple[str, ...]:
     return tuple(_PLUGINS)
 
 
+# the reaction to a violated inference hypothesis of the belief-space sources (when their artefact
+# stores none): the robust source's shield takes a row over (shield.recovery; docs/recovery.md)
+DEFAULT_RECOVERY = {"source": "robust", "hold_steps": 20, "clear_steps": 10}
+
+
 @dataclass(frozen=True)
 class ValueSource:
     """What a shield needs from one value function: the value, its fallback policy, the imagined
@@ -114,6 +119,9 @@ class ValueSource:
     e.g. a checkpoint's metadata); None means the library's default ``ShieldConfig()``.
     ``origin``: JSON-ready facts about where the source and its configuration came from
     (artefact paths and hashes, the calibration record); result rows record it.
+    ``recovery``: the reaction to a violated inference hypothesis (``shield.recovery``):
+    ``{"source": NAME, **RecoveryConfig fields}``, the value source whose shield takes a row over
+    while the opponent acts outside the inferred bound; None: no violation monitor.
     """
 
     value_function: object
@@ -121,20 +129,54 @@ class ValueSource:
     adversary: object
     shield_config: object = None
     origin: dict = field(default_factory=dict)
+    recovery: dict | None = None
 
     def shield(self, scenario: Scenario, config=None, **overrides):
         """The shield of this source: its own configuration (or ``config``), with ``overrides``
-        (``ShieldConfig`` fields) applied on top; the shield's ``describe()`` says which."""
+        (``ShieldConfig`` fields) applied on top; the shield's ``describe()`` says which.
+
+        The override ``recovery`` switches the violation monitor: False (off), True (the
+        source's), or a dict of ``RecoveryConfig`` fields and/or ``source`` set on top of the
+        source's. With a recovery the result is a ``shield.recovery.RecoveringShield``."""
         from shield.core import Shield, ShieldConfig
 
+        recovery = overrides.pop("recovery", None)
         base = config if config is not None else self.shield_config
         chosen = "explicit" if config is not None else (
             "value source" if self.shield_config is not None else "library default")
         cfg = dataclasses.replace(base if base is not None else ShieldConfig(), **overrides)
-        origin = {**self.origin, "config_from": chosen,
-                  "overrides": {k: _jsonable(v) for k, v in overrides.items()}}
-        return Shield(scenario, fallback=self.fallback, value_function=self.value_function,
-                      adversary=self.adversary, config=cfg, origin=origin)
+        recorded = {k: _jsonable(v) for k, v in overrides.items()}
+        if recovery is not None:
+            recorded["recovery"] = recovery
+        origin = {**self.origin, "config_from": chosen, "overrides": recorded}
+        primary = Shield(scenario, fallback=self.fallback, value_function=self.value_function,
+                         adversary=self.adversary, config=cfg, origin=origin)
+        spec = self._recovery_spec(recovery)
+        if spec is None:
+            return primary
+        from shield.recovery import RecoveringShield, RecoveryConfig
+
+        spec = dict(spec)
+        name = spec.pop("source")
+        robust = make_value_source(name, scenario).shield(scenario)
+        return RecoveringShield(primary, robust, RecoveryConfig.from_dict(spec),
+                                origin={"source": name})
+
+    def _recovery_spec(self, recovery) -> dict | None:
+        if recovery is None or recovery is True:
+            if recovery is True and self.recovery is None:
+                raise ValueError("recovery: this value source has no recovery source; give "
+                                 "one, e.g. {'source': 'robust'}")
+            return self.recovery
+        if recovery is False:
+            return None
+        if not isinstance(recovery, dict):
+            raise ValueError(f"recovery: expected True, False or a dict, got {recovery!r}")
+        spec = {**(self.recovery or {}), **recovery}
+        if "source" not in spec:
+            raise ValueError("recovery: expected a 'source' (the value source of the robust "
+                             "shield)")
+        return spec
 
 
 def shield_config_from_record(record: dict | None, default) -> tuple[object, object]:
@@ -281,6 +323,19 @@ def describe_shield(name: str, scenario: Scenario, *, shield_config=None,
     _, value_name = _split_shielded(name)
     return make_shield(value_name, scenario, shield_config=shield_config,
                        shield_overrides=shield_overrides).describe()
+
+
+def recovering_ego_factory(primary: str, robust: str):
+    """A factory of ``shield.recovery.RecoveringPolicy``: the ego ``primary`` (options go to it),
+    and ``robust`` on the trials whose opponent recently left the inferred bound
+    (``DEFAULT_RECOVERY``'s hold and clear steps)."""
+    def factory(scenario, **options):
+        from shield.recovery import RecoveringPolicy, RecoveryConfig
+
+        config = RecoveryConfig(**{k: v for k, v in DEFAULT_RECOVERY.items() if k != "source"})
+        return RecoveringPolicy(make_ego(primary, scenario, **options),
+                                make_ego(robust, scenario), config)
+    return factory
 
 
 def make_opponent(name: str, scenario: Scenario, **options) -> Opponent:

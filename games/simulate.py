@@ -11,6 +11,12 @@ One step of the loop, for all trials at once::
 A trial ends at its first failure or completion; its state is frozen from then on. Trials still
 running after ``scenario.max_steps`` steps time out (a time-out is not a failure).
 
+An ego policy with an ``observe(z_t, u_o, active)`` method is told, after every step, the
+opponent action that was applied from ``z_t`` (what a robot's tracker measures; a violation
+monitor tests it against the inferred bound, ``shield.recovery``). A policy that reports
+``ControlDecision.recovering`` gets its first such step per trial recorded
+(``SimulationResult.first_recovery_step``: the reaction to a violated inference hypothesis).
+
 Reproducibility: policies draw their randomness from ``games.rng.counter_uniform(seed, trials,
 step, stream)``, so a trial's outcome depends only on (seed, trial index), not on N or on which
 other trials run beside it.
@@ -36,10 +42,12 @@ __all__ = ["EgoPolicy", "Opponent", "ControlDecision", "Outcome", "SimulationRes
 
 class ControlDecision(NamedTuple):
     """What an ego policy may return instead of a bare control: the control and, per trial,
-    whether a safety layer intervened."""
+    whether a safety layer intervened and (optionally) whether it acted in recovery from a
+    violated inference hypothesis."""
 
     control: np.ndarray
     intervened: np.ndarray
+    recovering: np.ndarray | None = None
 
 
 @runtime_checkable
@@ -103,6 +111,7 @@ class SimulationResult:
     ego_timing: dict | None = None
     violation_steps: np.ndarray | None = None
     first_violation_step: np.ndarray | None = None
+    first_recovery_step: np.ndarray | None = None
 
     @property
     def num_trials(self) -> int:
@@ -174,6 +183,9 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
     min_margin = g0.copy()
     violations = np.zeros(n, dtype=np.int64)
     first_violation = np.full(n, -1, dtype=np.int64)
+    first_recovery = np.full(n, -1, dtype=np.int64)
+    reports_recovery = False
+    observe = getattr(ego, "observe", None)
     xs, bs, ues, uos, ints = [z.physical], [z.belief], [], [], []
     start = time.perf_counter()
     ego_time = 0.0
@@ -183,6 +195,10 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
         ego_time += time.perf_counter() - tic
         if isinstance(decision, ControlDecision):
             u_e, intervened = decision.control, np.asarray(decision.intervened, dtype=bool)
+            if decision.recovering is not None:
+                reports_recovery = True
+                rec = active & np.asarray(decision.recovering, dtype=bool)
+                first_recovery = np.where(rec & (first_recovery < 0), t, first_recovery)
         else:
             u_e, intervened = decision, np.zeros(n, dtype=bool)
         u_e = _check_action(u_e, ego_model.control_dim, ego_model.control_lower,
@@ -195,6 +211,8 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
                              bound_violation(game.space, z.physical, z.belief, u_o))
         violations += violated
         first_violation = np.where(violated & (first_violation < 0), t, first_violation)
+        if observe is not None:
+            observe(z, u_o, active.copy())
         frozen = ~active
         freeze(z_next, z, active)
         interventions += intervened & active
@@ -232,6 +250,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
                             min_failure_margin=min_margin, dt=scenario.dt, wall_time_s=wall,
                             ego_time_s=ego_time, ego_timing=timing,
                             violation_steps=violations, first_violation_step=first_violation,
+                            first_recovery_step=first_recovery if reports_recovery else None,
                             **traj)
 
 
@@ -251,6 +270,8 @@ def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
     if all(r.violation_steps is not None for r in results):
         for name in ("violation_steps", "first_violation_step"):
             cat[name] = np.concatenate([getattr(r, name) for r in results])
+    if all(r.first_recovery_step is not None for r in results):
+        cat["first_recovery_step"] = np.concatenate([r.first_recovery_step for r in results])
     traj = {}
     if all(r.physical is not None for r in results):
         steps = max(r.physical.shape[1] for r in results)

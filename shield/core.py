@@ -160,13 +160,21 @@ class ShieldConfig:
 @dataclass(frozen=True)
 class ShieldDecision:
     """control (N, m); intervened (N,); reason (N,) Reason values; nominal_value (N,) the
-    monitor's value for u_nom (NaN where not evaluated); time_s: wall time of the call."""
+    monitor's value for u_nom (NaN where not evaluated); time_s: wall time of the call.
+
+    A shield with a violation monitor (``shield.recovery.RecoveringShield``) also fills
+    ``recovering`` (N,): the row was decided by the recovery (robust) shield because the
+    opponent recently left the inferred bound, and ``violation`` (N,): the opponent's last
+    observed action lay outside the bound it was predicted under. None for a plain ``Shield``.
+    """
 
     control: np.ndarray
     intervened: np.ndarray
     reason: np.ndarray
     nominal_value: np.ndarray
     time_s: float
+    recovering: np.ndarray | None = None
+    violation: np.ndarray | None = None
 
     def reasons(self) -> list[str]:
         return [Reason(int(r)).name for r in np.atleast_1d(self.reason)]
@@ -174,11 +182,16 @@ class ShieldDecision:
     def as_dict(self) -> dict:
         """JSON-ready; an unbatched decision gives scalars (a reason string)."""
         reasons = self.reasons()
-        return {"control": np.asarray(self.control).tolist(),
-                "intervened": np.asarray(self.intervened).tolist(),
-                "reason": reasons[0] if np.ndim(self.reason) == 0 else reasons,
-                "nominal_value": np.asarray(self.nominal_value).tolist(),
-                "time_s": self.time_s}
+        out = {"control": np.asarray(self.control).tolist(),
+               "intervened": np.asarray(self.intervened).tolist(),
+               "reason": reasons[0] if np.ndim(self.reason) == 0 else reasons,
+               "nominal_value": np.asarray(self.nominal_value).tolist(),
+               "time_s": self.time_s}
+        for name in ("recovering", "violation"):
+            value = getattr(self, name)
+            if value is not None:
+                out[name] = np.asarray(value).tolist()
+        return out
 
 
 class Shield:

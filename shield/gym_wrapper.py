@@ -13,7 +13,10 @@ the observation in one of two ways:
   ``info["opponent_action"]``), and the belief starts at ``prior`` (default uniform) and is
   updated exactly once per step with the scenario's updater.
 
-Latches are reset on every ``reset``.
+Latches are reset on every ``reset``. A shield with a violation monitor
+(``shield.recovery.RecoveringShield``) is told the opponent's applied action of every step
+(``opponent_action_from_info``, as above) and ``info["shield"]`` then also carries ``recovering``
+and ``violation``.
 
 ``ShieldVectorWrapper`` does the same for a Gymnasium vector environment (``gymnasium.vector``,
 e.g. ``dgshield/Crossing18D-v0`` made with ``gymnasium.make_vec`` or ``CrossingVectorEnv``, or
@@ -99,6 +102,8 @@ class ShieldWrapper(gymnasium.Wrapper):
         decision = self.shield.filter(self._z, np.asarray(action, dtype=np.float64))
         obs, reward, terminated, truncated, info = self.env.step(decision.control)
         info = dict(info)
+        if hasattr(self.shield, "observe"):
+            self.shield.observe(self._z, np.asarray(self._reader.opponent(info), dtype=float))
         info["shield"] = decision.as_dict()
         self._z = self._reader.next(obs, info, self._z)
         return obs, reward, terminated, truncated, info
@@ -155,6 +160,12 @@ class ShieldVectorWrapper(gymnasium.vector.VectorWrapper):
         infos["shield"] = {"control": decision.control, "intervened": decision.intervened,
                            "reason": np.array(decision.reasons()),
                            "nominal_value": decision.nominal_value, "time_s": decision.time_s}
+        if hasattr(self.shield, "observe"):
+            # rows that only restarted report no action: their tracker state is reset below
+            self.shield.observe(self._z, np.asarray(self._reader.opponent(infos), dtype=float),
+                                ~self._restarting)
+            infos["shield"]["recovering"] = decision.recovering
+            infos["shield"]["violation"] = decision.violation
         z = self._reader.next(obs, infos, self._z)
         # sub-environments whose observation is a new episode's first one: a fresh belief and
         # no latch (same-step: the ones that ended now; next-step: the ones that ended before)

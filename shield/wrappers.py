@@ -4,7 +4,9 @@
   evaluation harness. ``nominal`` is an ``EgoPolicy`` or a plain callable ``f(z) -> (N, m)``.
   A nominal that raises, or returns something of the wrong shape, is replaced by the fallback
   for that step with the reason ``PLANNER_ERROR``; the shield's own guards handle NaN or
-  out-of-box nominal controls. ``last_decision`` keeps the latest ShieldDecision.
+  out-of-box nominal controls. ``last_decision`` keeps the latest ShieldDecision. A shield with
+  a violation monitor (``shield.recovery.RecoveringShield``) is told the observed opponent
+  actions through ``observe``, which the simulator calls after every step.
 * ``shielded(controller, shield)``: the same for a single-state callable ``f(z) -> (m,)``; returns
   a callable ``g(z) -> (control, decision)``.
 """
@@ -68,9 +70,16 @@ class ShieldedPolicy:
             reason = decision.reason.copy()
             reason[reason == int(Reason.BAD_NOMINAL)] = int(Reason.PLANNER_ERROR)
             decision = ShieldDecision(decision.control, decision.intervened, reason,
-                                      decision.nominal_value, decision.time_s)
+                                      decision.nominal_value, decision.time_s,
+                                      decision.recovering, decision.violation)
         self.last_decision = decision
-        return ControlDecision(decision.control, decision.intervened)
+        return ControlDecision(decision.control, decision.intervened, decision.recovering)
+
+    def observe(self, z: JointState, opponent_action, active=None) -> None:
+        """The opponent actions applied from ``z`` (the simulator calls this after each step);
+        passed to the shield's violation monitor when it has one."""
+        if hasattr(self.shield, "observe"):
+            self.shield.observe(z, opponent_action, active)
 
 
 def shielded(controller, shield: Shield):
@@ -86,7 +95,7 @@ def shielded(controller, shield: Shield):
         if failed and decision.reason == int(Reason.BAD_NOMINAL):
             decision = ShieldDecision(decision.control, decision.intervened,
                                       np.int64(Reason.PLANNER_ERROR), decision.nominal_value,
-                                      decision.time_s)
+                                      decision.time_s, decision.recovering, decision.violation)
         return decision.control, decision
 
     return guarded

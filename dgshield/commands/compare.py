@@ -66,6 +66,10 @@ def add_shield_override_arguments(parser) -> None:
                              "source's adversary; source+bound: also the bound strategies)")
     parser.add_argument("--terminal-margin", type=float, default=None,
                         help="override the rollout's final value check (negative: none)")
+    parser.add_argument("--recovery", choices=("on", "off"), default=None,
+                        help="override the source's reaction to an opponent action outside the "
+                             "inferred bound (on: switch the row to the source's robust shield "
+                             "for a hold time, docs/recovery.md; off: no violation monitor)")
 
 
 def shield_overrides(args) -> dict:
@@ -80,6 +84,9 @@ def shield_overrides(args) -> dict:
     terminal = getattr(args, "terminal_margin", None)
     if terminal is not None:
         out["terminal_margin"] = None if terminal < 0 else float(terminal)
+    recovery = getattr(args, "recovery", None)
+    if recovery is not None:
+        out["recovery"] = recovery == "on"
     return out
 
 

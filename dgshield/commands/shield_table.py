@@ -73,6 +73,8 @@ def add_arguments(parser) -> None:
                         help="override the sources' rollout horizon")
     parser.add_argument("--terminal-margin", type=float, default=None,
                         help="override the rollout's final value check (negative: none)")
+    parser.add_argument("--recovery", choices=("on", "off"), default=None,
+                        help="override the sources' reaction to a violated inference hypothesis")
     parser.add_argument("--trials", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--accept-margin", type=float, default=0.02,

@@ -8,7 +8,9 @@ from games.scenario import Scenario
 from planners import LaneKeeper
 
 from ..registry import (
+    DEFAULT_RECOVERY,
     ValueSource,
+    recovering_ego_factory,
     register_ego,
     register_for_scenarios,
     register_opponent,
@@ -165,8 +167,11 @@ def _grid_value_source(baseline: str):
         origin = {"value_source": f"{scenario.name}/grid/{baseline}",
                   "artifacts": {f"{scenario.name}/grid": _solution_record(scenario, solution)},
                   "calibration": calibration}
+        record = read_grid_shield_records(scenario).get(baseline) or {}
+        recovery = record["recovery"] if "recovery" in record else (
+            DEFAULT_RECOVERY if baseline == "deception-game" else None)
         return ValueSource(value_function=source, fallback=source, adversary=source,
-                           shield_config=config, origin=origin)
+                           shield_config=config, origin=origin, recovery=recovery)
     return factory
 
 
@@ -189,6 +194,10 @@ def register() -> None:
         register_ego(f"grid-{baseline}", _grid_ego(baseline),
                      f"crossing-5d: lane keeper through a switch on the {text} (form= "
                      f"value-optimal for the argmax policy)")
+    register_ego("grid-deception-game-recovering",
+                 recovering_ego_factory("grid-deception-game", "grid-robust"),
+                 "crossing-5d: grid Deception Game policy, the grid robust one while the "
+                 "opponent acts outside the inferred bound")
     for name, text in _ADVERSARIES:
         register_opponent(name, _grid_adversary(name), f"crossing-5d: {text}")
     for baseline, _ in _BASELINES:

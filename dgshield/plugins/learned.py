@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from games.scenario import Scenario
 
-from ..registry import ValueSource, register_for_scenarios, shield_config_from_record
+from ..registry import (
+    DEFAULT_RECOVERY,
+    ValueSource,
+    recovering_ego_factory,
+    register_for_scenarios,
+    shield_config_from_record,
+)
 
 # --- learned ISAACS policies on crossing-18d (learned_values.isaacs; bundled checkpoints). The
 # factories dispatch on the scenario: crossing-18d uses the bundled checkpoints; a name registered
@@ -64,19 +70,34 @@ def uncalibrated_config():
     return ShieldConfig(mode="switch", monitor="rollout", horizon=20, terminal_margin=0.2)
 
 
-def learned_value_source(game) -> ValueSource:
+def learned_value_source(game, default_config=None, default_recovery=None) -> ValueSource:
     """The value source of a loaded ``LearnedGame``: its critic, policy and adversary, and the
-    shield configuration stored in its checkpoint (else ``uncalibrated_config()``)."""
-    config, calibration = shield_config_from_record(game.shield_record, uncalibrated_config())
+    shield configuration stored in its checkpoint (else ``default_config``, by default
+    ``uncalibrated_config()``); the recovery stored with it (key ``recovery``, null for none),
+    else ``default_recovery``."""
+    default = uncalibrated_config() if default_config is None else default_config
+    config, calibration = shield_config_from_record(game.shield_record, default)
     origin = {"value_source": f"{game.scenario.name}/{game.game}",
               "artifacts": {f"{game.scenario.name}/{game.game}": game.provenance()},
               "calibration": calibration}
+    record = game.shield_record or {}
+    recovery = record["recovery"] if "recovery" in record else default_recovery
     return ValueSource(value_function=game, fallback=game, adversary=game,
-                       shield_config=config, origin=origin)
+                       shield_config=config, origin=origin, recovery=recovery)
 
 
 def _learned_value_source(scenario, **kw):
-    return learned_value_source(_isaacs_game(scenario, "deception"))
+    return learned_value_source(_isaacs_game(scenario, "deception"),
+                                default_recovery=DEFAULT_RECOVERY)
+
+
+def _robust_value_source(scenario, **kw):
+    """The learned robust game (the opponent's whole box): its imagined adversary is not
+    projected onto an inferred bound."""
+    import dataclasses
+
+    return learned_value_source(_isaacs_game(scenario, "robust"),
+                                dataclasses.replace(uncalibrated_config(), project=False))
 
 
 _EGOS = (("map", "map", "learned belief policy on the one-hot MAP belief"),
@@ -96,9 +117,17 @@ def register() -> None:
     for name, kind, text in _EGOS:
         register_for_scenarios("ego", name, scenarios, _learned_ego(kind), f"crossing-18d: {text}",
                                artifacts=_artifacts(*_EGO_GAMES[kind]))
+    register_for_scenarios("ego", "deception-game-recovering", scenarios,
+                           recovering_ego_factory("deception-game", "robust"),
+                           "crossing-18d: learned Deception Game policy, the learned robust one "
+                           "while the opponent acts outside the inferred bound",
+                           artifacts=_artifacts("deception", "robust"))
     for name, game, projected, text in _OPPONENTS:
         register_for_scenarios("opponent", name, scenarios, _learned_opponent(game, projected),
                                f"crossing-18d: {text}", artifacts=_artifacts(game))
     register_for_scenarios("value source", "deception-game", scenarios, _learned_value_source,
                            "crossing-18d: the learned Deception Game critic, policy and "
                            "adversary", artifacts=_artifacts("deception"))
+    register_for_scenarios("value source", "robust", scenarios, _robust_value_source,
+                           "crossing-18d: the learned robust (all types) critic, policy and "
+                           "adversary", artifacts=_artifacts("robust"))
