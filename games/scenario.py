@@ -105,6 +105,18 @@ class Scenario:
 
         return replace(self, time_limit_s=float(time_limit_s))
 
+    def with_thresholds(self, thresholds) -> Scenario:
+        """The same game with the families' belief thresholds epsilon replaced (e.g. by
+        ``dgshield calibrate``'s). Values solved or trained for other thresholds do not apply to
+        it: artefacts record the thresholds and loading checks them."""
+        from dataclasses import is_dataclass, replace
+
+        space = self.game.space.with_thresholds([float(t) for t in thresholds])
+        updater = self.game.updater
+        if is_dataclass(updater) and getattr(updater, "space", None) is not None:
+            updater = replace(updater, space=space)
+        return replace(self, game=replace(self.game, space=space, updater=updater))
+
     # --- observation layout -------------------------------------------------------------------
     @property
     def observation_dim(self) -> int:

@@ -3,10 +3,12 @@
 from . import (
     bench,
     build,
+    calibrate,
     calibrate_shield,
     compare,
     demo,
     exploit,
+    record,
     scenarios,
     shield_table,
     solve_grid,
@@ -16,4 +18,4 @@ from . import (
 )
 
 COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table,
-            calibrate_shield, exploit, build)
+            calibrate_shield, exploit, build, record, calibrate)
