@@ -118,16 +118,19 @@ class ViolationTracker:
         live = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
         finite = (np.all(np.isfinite(action), axis=1) & np.all(np.isfinite(physical), axis=1)
                   & np.all(np.isfinite(belief), axis=1))
-        families = np.ones((n, len(self.space.families)), dtype=bool)
-        if finite.any():
-            families[finite] = family_violations(self.space, physical[finite], belief[finite],
-                                                 action[finite], self.config.tol)
-        # the joint test (the bound itself) decides; families say which hypothesis broke
-        violated = ~finite.copy()
+        # the joint test (the bound itself) decides; families say which hypothesis broke (only
+        # computed for the rows that broke it)
+        violated = ~finite
         if finite.any():
             bound = self.space.inferred_bound(physical[finite], belief[finite])
             violated[finite] = ~np.asarray(bound.contains(action[finite], self.config.tol),
                                            dtype=bool)
+        families = np.zeros((n, len(self.space.families)), dtype=bool)
+        families[~finite] = True
+        broke = violated & finite
+        if broke.any():
+            families[broke] = family_violations(self.space, physical[broke], belief[broke],
+                                                action[broke], self.config.tol)
         violated &= live
         self.violation = np.where(live, violated, self.violation)
         self.families = np.where(live[:, None], families & violated[:, None], self.families)

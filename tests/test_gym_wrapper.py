@@ -139,3 +139,27 @@ def test_the_vector_wrapper_restarts_the_belief_of_a_reset_sub_environment():
         if restarts >= 2:
             break
     assert restarts >= 2
+
+
+def test_recovering_shield_reports_violations_in_info():
+    """With a violation monitor the wrapper tells the shield each applied opponent action; the
+    unmodelled adversary leaves the bound, and the step after, info says the row recovers."""
+    from shield.recovery import RecoveringShield, RecoveryConfig
+
+    env = CrossingEnv("crossing-5d", opponent="belief-adversary-unmodeled")
+    primary = Shield(SC, fallback=Brake(), value_function=ThresholdQ(1.0))
+    robust = Shield(SC, fallback=Brake(), value_function=ThresholdQ(-1.0))
+    wrapped = ShieldWrapper(env, RecoveringShield(primary, robust, RecoveryConfig(hold_steps=3)))
+    wrapped.reset(seed=0)
+    seen = []
+    for _ in range(60):
+        _, _, terminated, truncated, info = wrapped.step(np.array([0.5, 0.0]))
+        seen.append((info["bound_violation"], info["shield"]["recovering"],
+                     info["shield"]["reason"]))
+        if terminated or truncated:
+            break
+    violated = [k for k, (v, _, _) in enumerate(seen) if v]
+    assert violated and violated[0] + 1 < len(seen)  # seed 0 leaves the bound early
+    k = violated[0]
+    assert not any(r for _, r, _ in seen[:k + 1])
+    assert seen[k + 1][1] and seen[k + 1][2] == "SWITCHED"  # the robust shield decides

@@ -130,6 +130,40 @@ def _dense_row(game, repeat: int, env: dict) -> dict:
             "nonzero_inputs": int((x != 0).sum()), "target": "(reported)", **env}
 
 
+def _violation_row(sc, switch, z, u_nom, repeat: int, env: dict) -> dict:
+    """One state's decision plus the violation monitor's check of the observed opponent action
+    (``shield.recovery``: the bound test per step, both shields the same value decision so that
+    only the monitor differs), against the decision alone in the same run."""
+    from shield.recovery import RecoveringShield
+
+    guard = RecoveringShield(switch, switch)
+    guard.reset(1)
+    rng = np.random.default_rng(0)
+    m_o = sc.dynamics.opponent
+    u_o = rng.uniform(m_o.control_lower, m_o.control_upper, size=(200, m_o.control_dim))
+    i, j = [0], [0]
+
+    def plain():
+        k = i[0] % 200
+        i[0] += 1
+        switch.filter(z[k], u_nom[k])
+
+    def monitored():
+        k = j[0] % 200
+        j[0] += 1
+        guard.filter(z[k], u_nom[k])
+        guard.observe(None, u_o[k:k + 1])
+
+    time.sleep(0.5)
+    base = latency(plain, repeat=repeat)
+    res = latency(monitored, repeat=repeat)
+    return {"name": "value-decision-violation-monitor", "unit": "us", "p50": res["p50"],
+            "p99": res["p99"], "baseline": "value-decision without the monitor (this run)",
+            "baseline_p50": base["p50"], "overhead_p50_us": res["p50"] - base["p50"],
+            "ratio": res["p50"] / base["p50"], "target": "(reported: the monitor's cost)",
+            **_tail(res), **env}
+
+
 def run(quick: bool = False) -> list[dict]:
     from shield.core import Shield
     from shield.monitors import RolloutMonitor
@@ -196,6 +230,7 @@ def run(quick: bool = False) -> list[dict]:
         rows.append({"name": label, "unit": "us", "p50": res["p50"], "p99": res["p99"],
                      "compiled": one.compiled, "target": "(reported: the two modes of "
                      "value-decision)", **_tail(res), **env})
+    rows.append(_violation_row(sc, switch, z, u_nom, repeat, env))
     rows.append(_dense_row(game, repeat, env))
 
     rejected = np.flatnonzero((q_nom < margin) & (q_fb >= margin))
