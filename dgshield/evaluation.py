@@ -71,6 +71,7 @@ class ComparisonRow:
     # trials in which it acted in recovery, of trials in which it did so without any
     # out-of-bound action (false alarms), and the mean steps from a trial's first out-of-bound
     # action to its first recovering step (1: the next step; over trials with both)
+    violation_rate_by_family: dict = field(default_factory=dict)  # trials, per family
     recovery_rate: float = math.nan
     false_alarm_rate: float = math.nan
     detection_delay_steps: float = math.nan
@@ -94,7 +95,9 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054
 
 
 def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: str, seed: int,
-              distribution: str) -> ComparisonRow:
+              distribution: str, families: tuple[str, ...] | None = None) -> ComparisonRow:
+    """The row of one pair; ``families``: the hypothesis families' names (per-family violation
+    rates)."""
     n = result.num_trials
     done = result.completion_time_s[result.completed]
     steps = int(result.active_steps.sum())
@@ -114,15 +117,19 @@ def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: st
         ego_time_s=float(result.ego_time_s),
         planner_time_s=float((result.ego_timing or {}).get("planner_time_s", math.nan)),
         shield_time_s=float((result.ego_timing or {}).get("shield_time_s", math.nan)),
-        **_violation_rates(result, steps),
+        **_violation_rates(result, steps, families),
     )
 
 
-def _violation_rates(result: SimulationResult, steps: int) -> dict:
+def _violation_rates(result: SimulationResult, steps: int, families=None) -> dict:
     if result.violation_steps is None:
         return {}
     out = {"violation_rate": float((result.violation_steps > 0).mean()),
            "violation_step_rate": float(result.violation_steps.sum() / steps) if steps else 0.0}
+    if result.violation_family_steps is not None and families is not None:
+        out["violation_rate_by_family"] = {
+            name: float((result.violation_family_steps[:, k] > 0).mean())
+            for k, name in enumerate(families)}
     first = result.first_recovery_step
     if first is None:
         return out
@@ -261,7 +268,8 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
             described, ego_files = _record(ego_item, scenario, shield, "ego", ego)
             _, opp_files = _record(opp_item, scenario, shield, "opponent", opp)
             row = summarize(result, scenario=scenario.name, ego=ego_name, opponent=opp_name,
-                            seed=seed, distribution=dist)
+                            seed=seed, distribution=dist,
+                            families=tuple(f.name for f in scenario.hypotheses.families))
             rows.append(replace(row, shield_record=described, artifacts={**ego_files, **opp_files},
                                 library=library))
             if keep_results:

@@ -34,7 +34,7 @@ import numpy as np
 from .joint import JointState
 from .scenario import Scenario
 from .termination import freeze, step_outcome
-from .violation import bound_violation
+from .violation import bound_violation, family_violations
 
 __all__ = ["EgoPolicy", "Opponent", "ControlDecision", "Outcome", "SimulationResult", "simulate",
            "concatenate_results"]
@@ -112,6 +112,7 @@ class SimulationResult:
     violation_steps: np.ndarray | None = None
     first_violation_step: np.ndarray | None = None
     first_recovery_step: np.ndarray | None = None
+    violation_family_steps: np.ndarray | None = None
 
     @property
     def num_trials(self) -> int:
@@ -183,6 +184,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
     min_margin = g0.copy()
     violations = np.zeros(n, dtype=np.int64)
     first_violation = np.full(n, -1, dtype=np.int64)
+    family_steps = np.zeros((n, len(game.space.families)), dtype=np.int64)
     first_recovery = np.full(n, -1, dtype=np.int64)
     reports_recovery = False
     observe = getattr(ego, "observe", None)
@@ -210,6 +212,9 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
         violated = active & (False if opponent.projected else
                              bound_violation(game.space, z.physical, z.belief, u_o))
         violations += violated
+        if np.any(violated):
+            family_steps[violated] += family_violations(
+                game.space, z.physical[violated], z.belief[violated], u_o[violated])
         first_violation = np.where(violated & (first_violation < 0), t, first_violation)
         if observe is not None:
             observe(z, u_o, active.copy())
@@ -250,6 +255,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
                             min_failure_margin=min_margin, dt=scenario.dt, wall_time_s=wall,
                             ego_time_s=ego_time, ego_timing=timing,
                             violation_steps=violations, first_violation_step=first_violation,
+                            violation_family_steps=family_steps,
                             first_recovery_step=first_recovery if reports_recovery else None,
                             **traj)
 
@@ -268,7 +274,7 @@ def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
            for name in ("trials", "outcome", "end_step", "completion_time_s",
                         "intervention_steps", "active_steps", "min_failure_margin")}
     if all(r.violation_steps is not None for r in results):
-        for name in ("violation_steps", "first_violation_step"):
+        for name in ("violation_steps", "first_violation_step", "violation_family_steps"):
             cat[name] = np.concatenate([getattr(r, name) for r in results])
     if all(r.first_recovery_step is not None for r in results):
         cat["first_recovery_step"] = np.concatenate([r.first_recovery_step for r in results])

@@ -164,6 +164,10 @@ def test_simulated_recovery_reacts_the_step_after_the_first_violation(crossing18
     assert hit.any()
     assert np.array_equal(res.first_recovery_step[hit], res.first_violation_step[hit] + 1)
     assert (res.first_recovery_step[~hit] == -1).all()
+    # attribution: acting as the ruled-out type breaks the type family (family 0)
+    fam = res.violation_family_steps
+    assert fam.shape == (20, len(sc.hypotheses.families))
+    assert fam[:, 0].sum() > 0 and np.all(fam <= res.violation_steps[:, None])
     calm = games.simulate.simulate(sc, ego, ScriptedDeceptiveHuman(), seed=0, trials=range(20))
     assert (calm.first_recovery_step == -1).all() and calm.violation_steps.sum() == 0
 

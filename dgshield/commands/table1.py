@@ -102,6 +102,10 @@ def add_arguments(parser) -> None:
                         help="run at most this many rejected starts (default: --trials)")
     parser.add_argument("--no-rejected", action="store_true",
                         help="skip the runs on the rejected starts")
+    parser.add_argument("--recovery", choices=("on", "off"), default="off",
+                        help="on: the Deception Game policy switches to the robust one while the "
+                             "opponent acts outside the inferred bound (shield.recovery; default "
+                             "off: the paper's policy)")
     parser.add_argument("--no-progress", action="store_true", help="no progress output")
 
 
@@ -149,15 +153,24 @@ def make_opponent(values: ValueSet, name: str, ego_baseline: str) -> GridAdversa
 
 def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponents, seed,
               margin, subset, outside="avoid", avoid_margin=DEFAULT_AVOID_MARGIN,
-              progress=True):
+              progress=True, recovery=None):
+    """``recovery``: a ``shield.recovery.RecoveryConfig`` for the Deception Game policy (it
+    switches to the robust policy of the same form while the opponent breaks the bound)."""
+    from shield.recovery import RecoveringPolicy
+
+    def policy(name, form):
+        return GridEgoPolicy(values, name, form, margin=margin, outside=outside,
+                             avoid_margin=avoid_margin,
+                             nominal=LaneKeeper() if form == "least-restrictive" else None)
+
     rows = []
     for form in forms:
         for ego_name in egos:
             for opp_name in opponents:
-                ego = GridEgoPolicy(values, ego_name, form, margin=margin, outside=outside,
-                                    avoid_margin=avoid_margin,
-                                    nominal=LaneKeeper() if form == "least-restrictive"
-                                    else None)
+                ego = policy(ego_name, form)
+                recovering = recovery is not None and ego_name == "deception-game"
+                if recovering:
+                    ego = RecoveringPolicy(ego, policy("robust", form), recovery)
                 opp = make_opponent(values, opp_name, ego_name)
                 tic = time.perf_counter()
                 result = simulate(scenario, ego, opp, seed=seed, trials=ids, initial=initial,
@@ -167,7 +180,8 @@ def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponent
                 own = values.value(ego_name, initial)
                 inside = own >= 0.0
                 row.update(form=form, subset=subset, margin=margin, outside=outside,
-                           avoid_margin=ego.avoid_margin,
+                           avoid_margin=avoid_margin,
+                           recovery=recovery.to_dict() if recovering else None,
                            own_safe_starts=int(inside.sum()),
                            failure_rate_own_safe=float(result.failed[inside].mean())
                            if inside.any() else None)
@@ -249,10 +263,17 @@ def run(args) -> int:
     n_cand = int(ids[-1]) + 1
     print(f"starts: {len(ids)} accepted, {len(rej_ids)} rejected (V_DG < {args.accept_margin}) "
           f"of the first {n_cand} candidates ({100 * len(rej_ids) / n_cand:.1f} % rejected)")
+    recovery = None
+    if args.recovery == "on":
+        from shield.recovery import RecoveryConfig
+
+        from ..registry import DEFAULT_RECOVERY
+
+        recovery = RecoveryConfig(**{k: v for k, v in DEFAULT_RECOVERY.items() if k != "source"})
     rows = run_cells(scenario, values, ids, initial, egos=egos, forms=forms,
                      opponents=opponents, seed=args.seed, margin=args.margin,
                      subset="accepted", outside=args.outside,
-                     avoid_margin=args.avoid_margin, progress=progress)
+                     avoid_margin=args.avoid_margin, progress=progress, recovery=recovery)
     print()
     print(format_table1(rows, egos, opponents, forms))
     print(format_own_safe(rows, egos, opponents, forms))
@@ -263,7 +284,8 @@ def run(args) -> int:
         rej_rows = run_cells(scenario, values, rej_ids[:k], rejected[np.arange(k)], egos=egos,
                              forms=forms[:1], opponents=opponents, seed=args.seed,
                              margin=args.margin, subset="rejected", outside=args.outside,
-                             avoid_margin=args.avoid_margin, progress=progress)
+                             avoid_margin=args.avoid_margin, progress=progress,
+                             recovery=recovery)
         print(f"on {k} rejected starts (outside the Deception Game reach-avoid set):")
         print(format_table1(rej_rows, egos, opponents, forms[:1]))
     if args.json:
