@@ -121,7 +121,8 @@ class ValueSource:
     (artefact paths and hashes, the calibration record); result rows record it.
     ``recovery``: the reaction to a violated inference hypothesis (``shield.recovery``):
     ``{"source": NAME, **RecoveryConfig fields}``, the value source whose shield takes a row over
-    while the opponent acts outside the inferred bound; None: no violation monitor.
+    while the opponent acts outside the inferred bound (``"overrides"``: optional ``ShieldConfig``
+    fields of that shield); None: no violation monitor.
     """
 
     value_function: object
@@ -158,9 +159,10 @@ class ValueSource:
 
         spec = dict(spec)
         name = spec.pop("source")
-        robust = make_value_source(name, scenario).shield(scenario)
+        robust_overrides = dict(spec.pop("overrides", None) or {})
+        robust = make_value_source(name, scenario).shield(scenario, **robust_overrides)
         return RecoveringShield(primary, robust, RecoveryConfig.from_dict(spec),
-                                origin={"source": name})
+                                origin={"source": name, "overrides": robust_overrides})
 
     def _recovery_spec(self, recovery) -> dict | None:
         if recovery is None or recovery is True:
