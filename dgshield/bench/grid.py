@@ -33,6 +33,7 @@ from learned_values.grid.crossing import CrossingGridConfig, build_game
 from learned_values.grid.game import SolverSettings
 from learned_values.grid.io import default_solution_path, read_metadata
 
+from ._targets import target
 from ._timing import environment
 
 SMALL = CrossingGridConfig(opponent_y=(2.0, 3.0), speed_nodes=4,
@@ -162,5 +163,6 @@ def run(quick: bool = False) -> list[dict]:
         rows.append({"name": "grid-solve-default-estimate", "unit": "s",
                      "value": t_full * sum(iters.values()) + rest, "iterations": iters,
                      "belief_less_recorded_s": rest, "variants": sorted(recorded),
-                     "recorded_solve_time_s": total, "target": "value < 600", **env})
+                     "recorded_solve_time_s": total,
+                     **target("value < 600 s", ("value", "<", 600)), **env})
     return rows

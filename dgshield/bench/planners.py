@@ -50,6 +50,7 @@ from planners import (
 )
 from planners.crossing import BicycleRK4, CrossingPathConstraints
 
+from ._targets import target
 from ._timing import environment
 
 DT = 0.1
@@ -197,19 +198,20 @@ def run(quick: bool = False) -> list[dict]:
     baseline = float(np.percentile(1e3 * base[0], 50))
     rows.append(_row("mpc-ipopt-n20", *base, env, baseline=baseline, ratio_to_baseline=1.0))
 
-    def add(name, planner, target=None, **extra):
+    def add(name, planner, goal=None, **extra):
         result = our_planners(planner, scenario, problem, steps)
         row = _row(name, *result, environment(), baseline=baseline, **extra)
         row["ratio_to_baseline"] = row["p50"] / baseline
-        if target:
-            row["target"] = target
+        if goal:
+            row.update(goal)
         rows.append(row)
         return row
 
     n20 = MPCPlanner(problem, MPCConfig(horizon=20, compiled=True))
-    add("mpc-n20", n20, "p50 <= 1 ms, p99 <= 5 ms, 0 failures", compiled=n20.compiled)
+    add("mpc-n20", n20, target("p50 <= 1 ms, p99 <= 5 ms, 0 failures", ("p50", "<=", 1),
+                               ("p99", "<=", 5), ("failures", "==", 0)), compiled=n20.compiled)
     n40 = MPCPlanner(problem, MPCConfig(horizon=40, compiled=True))
-    add("mpc-n40", n40, "p50 <= 2 ms", compiled=n40.compiled)
+    add("mpc-n40", n40, target("p50 <= 2 ms", ("p50", "<=", 2)), compiled=n40.compiled)
     add("mpc-n20-interpreted", MPCPlanner(problem, MPCConfig(horizon=20)), compiled=False)
     add("mpc-n20-sqp", MPCPlanner(problem, MPCConfig(horizon=20, solver="sqp")))
     try:
@@ -218,7 +220,9 @@ def run(quick: bool = False) -> list[dict]:
         row["ratio_to_baseline"] = row["p50"] / baseline
         mpc_row = next(r for r in rows if r["name"] == "mpc-n20")
         row["mpc_n20_speedup"] = row["p50"] / mpc_row["p50"]
-        row["target"] = "mpc-n20 at least 2x faster at p50 with equal or lower closed-loop cost"
+        row["mpc_n20_cost_ratio"] = mpc_row["closed_loop_cost"] / row["closed_loop_cost"]
+        row.update(target("mpc-n20 at least 2x faster at p50 with equal or lower closed-loop "
+                          "cost", ("mpc_n20_speedup", ">=", 2), ("mpc_n20_cost_ratio", "<=", 1)))
         rows.append(row)
     except ImportError as exc:
         rows.append({"name": "do-mpc-n20", "unit": "ms", "error": f"skipped: {exc}", **env})
@@ -235,7 +239,8 @@ def run(quick: bool = False) -> list[dict]:
                    per_iteration_p99=float(np.percentile(per_iteration, 99)))
         row["ratio_to_baseline"] = row["p50"] / baseline
         if horizon == 20:
-            row["target"] = "per_iteration_p50 <= 0.25 ms, p50 <= 0.5 ms"
+            row.update(target("per_iteration_p50 <= 0.25 ms, p50 <= 0.5 ms",
+                              ("per_iteration_p50", "<=", 0.25), ("p50", "<=", 0.5)))
         rows.append(row)
     trials = 4 if quick else 20
     rows.append(_simulation_row("mpc-closed-loop-sim", "mpc", environment(), trials))

@@ -43,6 +43,7 @@ import numpy as np
 
 from games.simulate import simulate
 
+from ._targets import target
 from ._timing import environment, latency
 
 
@@ -127,7 +128,7 @@ def _dense_row(game, repeat: int, env: dict) -> dict:
     base = latency(lambda: np.maximum(x @ w + b, 0.0), repeat=repeat)
     return {"name": "dense-256x256", "unit": "us", "p50": ours["p50"] / 100,
             "baseline": base["p50"], "ratio_to_baseline": ours["p50"] / 100 / base["p50"],
-            "nonzero_inputs": int((x != 0).sum()), "target": "(reported)", **env}
+            "nonzero_inputs": int((x != 0).sum()), **env}
 
 
 def _violation_row(sc, switch, z, u_nom, repeat: int, env: dict) -> dict:
@@ -209,7 +210,9 @@ def run(quick: bool = False) -> list[dict]:
     row = {"name": "value-decision", "unit": "us", "p50": ours["p50"], "p99": ours["p99"],
            "baseline": base["p50"], "ratio_to_baseline": ours["p50"] / base["p50"],
            "compiled": switch.compiled, "rejected_fraction": float(np.mean(q_nom < margin)),
-           "target": "p50 <= 15, p99 <= 30, ratio <= 1.5", **_tail(ours), **env}
+           **target("p50 <= 15 us, p99 <= 30 us, ratio_to_baseline <= 1.5", ("p50", "<=", 15),
+                    ("p99", "<=", 30), ("ratio_to_baseline", "<=", 1.5)),
+           **_tail(ours), **env}
     if kern is not None:
         row.update(kernels_p50=kern["p50"], kernels_p99=kern["p99"],
                    ratio_to_kernels=ours["p50"] / kern["p50"])
@@ -249,10 +252,12 @@ def run(quick: bool = False) -> list[dict]:
         time.sleep(0.5)  # let numpy's BLAS threads settle (see value-decision)
         res = latency(step, repeat=repeat, warmup=50)
         counts = blend.filter(z[rejected], u_nom[rejected]).reasons()
+        goal = (target("p99 <= 50 us", ("p99", "<=", 50)) if backend == "closed-form"
+                else {"target": "(reported: the general QP path, beside the closed form's)"})
         rows.append({"name": label, "unit": "us", "p50": res["p50"], "p99": res["p99"],
                      "compiled": blend.compiled,
                      "blended_fraction": counts.count("BLENDED") / len(counts),
-                     "target": "p99 <= 50 (closed form)", **_tail(res), **env})
+                     **goal, **_tail(res), **env})
 
     monitor = RolloutMonitor(sc, game, game, horizon=20)
     m = [0]
@@ -265,7 +270,8 @@ def run(quick: bool = False) -> list[dict]:
     time.sleep(0.5)
     res = latency(rollout, repeat=max(repeat // 5, 50), warmup=10)
     rows.append({"name": "rollout-monitor-h20", "unit": "us", "p50": res["p50"],
-                 "p99": res["p99"], "compiled": monitor.compiled, "target": "p50 <= 1000",
+                 "p99": res["p99"], "compiled": monitor.compiled,
+                 **target("p50 <= 1000 us", ("p50", "<=", 1000)),
                  **_tail(res), **env})
 
     # the same check imagining the bound strategies too (shield.adversaries): what the
@@ -299,7 +305,7 @@ def run(quick: bool = False) -> list[dict]:
                       trials=range(trials), record=False)
     rows.append({"name": f"eval-shielded-{trials}x100", "unit": "s",
                  "value": time.perf_counter() - t0, "steps": int(result.active_steps.max()),
-                 "target": "value < 1", **env})
+                 **target("value < 1 s", ("value", "<", 1)), **env})
     return rows
 
 

@@ -25,6 +25,7 @@ from games import scenario as make_scenario
 from games.simulate import simulate
 from planners import LaneKeeper, NoisilyRationalHuman
 
+from ._targets import target
 from ._timing import environment, latency
 
 N = 1000
@@ -70,7 +71,7 @@ def run(quick: bool = False) -> list[dict]:
     rows = [
         {"name": "sim-step-18d-1000", "unit": "us", "p50": ours["p50"], "p99": ours["p99"],
          "baseline": base["p50"], "ratio_to_baseline": ours["p50"] / base["p50"],
-         "target": "ratio_to_baseline <= 1.5", **env},
+         **target("ratio_to_baseline <= 1.5", ("ratio_to_baseline", "<=", 1.5)), **env},
         {"name": "joint-step-18d-1000", "unit": "us", "p50": joint["p50"], "p99": joint["p99"],
          "baseline": base["p50"], "ratio_to_baseline": joint["p50"] / base["p50"], **env},
     ]
@@ -78,5 +79,6 @@ def run(quick: bool = False) -> list[dict]:
     for name, label in (("crossing-18d", "18d"), ("crossing-5d", "5d")):
         _closed_loop(name, 10, 5)  # warm-up
         rows.append({"name": f"closed-loop-{label}-{trials}x100", "unit": "s",
-                     "value": _closed_loop(name, trials, 100), "target": "value < 2", **env})
+                     "value": _closed_loop(name, trials, 100),
+                     **target("value < 2 s", ("value", "<", 2)), **env})
     return rows

@@ -46,6 +46,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ._targets import target
 from ._timing import environment, latency, usable_cpus
 
 BATCH = 128
@@ -145,7 +146,8 @@ def _bundled_run() -> dict:
     meta = read_metadata(path)
     wall = float(meta["extra"].get("wall_time_s", float("nan")))
     steps = meta["steps"]
-    return {"name": "train-18d-full", "unit": "s", "value": wall, "target": "value < 7200",
+    return {"name": "train-18d-full", "unit": "s", "value": wall,
+            **target("value < 7200 s", ("value", "<", 7200)),
             "env_steps": steps["env_steps"], "critic_updates": steps["critic_steps"],
             "env_steps_per_s": steps["env_steps"] / wall,
             "critic_updates_per_s": steps["critic_steps"] / wall,
@@ -226,7 +228,8 @@ def _decision_rows(repeat: int) -> list[dict]:
     mine = latency(ours, repeat=repeat)
     return [{"name": "learned-decision-batch1", "unit": "us", "p50": mine["p50"],
              "p99": mine["p99"], "baseline": base["p50"],
-             "ratio_to_baseline": mine["p50"] / base["p50"], "target": "p50 <= 15"}]
+             "ratio_to_baseline": mine["p50"] / base["p50"],
+             **target("p50 <= 15 us", ("p50", "<=", 15))}]
 
 
 def two_threads_row(update, repeat: int) -> dict:
@@ -294,7 +297,8 @@ def run(quick: bool = False) -> list[dict]:
     return [
         {"name": "sac-update", "unit": "ms", "p50": mine["p50"] / 1e3, "p99": mine["p99"] / 1e3,
          "baseline": base["p50"] / 1e3, "ratio_to_baseline": mine["p50"] / base["p50"],
-         "updates_per_s": 1e6 / mine["p50"], "target": "ratio_to_baseline <= 1.3", **info},
+         "updates_per_s": 1e6 / mine["p50"],
+         **target("ratio_to_baseline <= 1.3", ("ratio_to_baseline", "<=", 1.3)), **info},
         info | threads_row,
         adamw | info,
         subnormal | info,
