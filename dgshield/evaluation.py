@@ -319,23 +319,11 @@ class _ParallelRunner:
         self._pool.shutdown()
 
 
-class _NoBar:
-    def update(self, n):
-        pass
-
-    def set_description(self, text):
-        pass
-
-    def close(self):
-        pass
-
-
 def _progress(total: int, enabled: bool):
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
+    # a bar on a terminal, a line per tenth elsewhere (dgshield.progress)
+    from .progress import progress_bar
 
-    return tqdm(total=total, unit="step", leave=False, dynamic_ncols=True)
+    return progress_bar(total, enabled=enabled, unit="step", leave=False)
 
 
 def _fmt_pct(x: float) -> str:

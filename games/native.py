@@ -8,9 +8,11 @@ cache directory is ``$DGSHIELD_CACHE/<kind>``, else ``~/.cache/deception-shield/
 go to a temporary name and are renamed into place, so processes that build the same code at the
 same time never see a half-written library.
 
-Building prints one line to stderr (``deception-shield: compiling NAME once for this machine
-...``) and its time, so that a first call that compiles is never a silent stall; set
-``DGSHIELD_QUIET=1`` to silence it. ``dgshield build`` compiles everything ahead of time.
+Building logs (INFO, on the logger ``games.native``) that it starts (``compiling NAME (KIND)
+once for this machine ...``) and how long it took, so that a first call that compiles need not be
+a silent stall: the ``dgshield`` CLI shows INFO records on stderr, a program of its own shows them
+once it configures logging (e.g. ``logging.basicConfig(level=logging.INFO)``). Set
+``DGSHIELD_QUIET=1`` to leave them out. ``dgshield build`` compiles everything ahead of time.
 
 Returns None when no compiler is available or the build fails; callers keep a slower path and
 report it with ``fallback_notice(what, cost)``: one RuntimeWarning per path per process that says
@@ -21,10 +23,10 @@ MPC and the iLQR) and ``shield.fast_networks`` (the dense-layer kernel).
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 import warnings
@@ -34,6 +36,8 @@ from pathlib import Path
 __all__ = ["cache_directory", "compiler", "build_library", "fallback_notice"]
 
 _NOTICED: set[str] = set()
+
+logger = logging.getLogger(__name__)
 
 
 def cache_directory(kind: str) -> Path:
@@ -79,23 +83,23 @@ def build_library(source: Path, name: str, flags: Sequence[str], kind: str) -> P
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
     os.close(fd)
     start = time.perf_counter()
-    _progress(f"deception-shield: compiling {name} ({kind}) once for this machine ...")
+    _progress("compiling %s (%s) once for this machine ...", name, kind)
     try:
         subprocess.run([cc, *flags, str(source), "-o", tmp], check=True, capture_output=True)
         os.replace(tmp, target)
     except (OSError, subprocess.CalledProcessError):
         Path(tmp).unlink(missing_ok=True)
-        _progress(" failed\n")
+        _progress("compiling %s (%s) failed", name, kind)
         return None
-    _progress(f" done in {time.perf_counter() - start:.1f} s ({target})\n")
+    _progress("compiling %s (%s): done in %.1f s (%s)", name, kind, time.perf_counter() - start,
+              target)
     return target
 
 
-def _progress(text: str) -> None:
+def _progress(message: str, *args) -> None:
     if os.environ.get("DGSHIELD_QUIET", "") not in ("", "0"):
         return
-    sys.stderr.write(text)
-    sys.stderr.flush()
+    logger.info(message, *args)
 
 
 def fallback_notice(what: str, cost: str) -> None:

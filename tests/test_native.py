@@ -1,5 +1,6 @@
 """games.native: a build says so once, a missing compiler is reported once per path."""
 
+import logging
 import warnings
 
 import pytest
@@ -7,19 +8,23 @@ import pytest
 from games import native
 
 
-def test_a_build_prints_its_progress_and_a_cached_build_is_silent(tmp_path, monkeypatch, capsys):
+def test_a_build_logs_its_progress_and_a_cached_build_is_silent(tmp_path, monkeypatch, caplog):
     if native.compiler() is None:
         pytest.skip("no C compiler here")
     monkeypatch.setenv("DGSHIELD_CACHE", str(tmp_path))
     monkeypatch.delenv("DGSHIELD_QUIET", raising=False)
     src = tmp_path / "one.c"
     src.write_text("int one(void) { return 1; }\n")
-    first = native.build_library(src, "one", ("-O1", "-shared", "-fPIC"), "test")
-    assert first is not None and first.exists()
-    err = capsys.readouterr().err
-    assert "compiling one (test) once for this machine" in err and "done in" in err
-    assert native.build_library(src, "one", ("-O1", "-shared", "-fPIC"), "test") == first
-    assert capsys.readouterr().err == ""
+    with caplog.at_level(logging.INFO, logger="games.native"):
+        first = native.build_library(src, "one", ("-O1", "-shared", "-fPIC"), "test")
+        assert first is not None and first.exists()
+        messages = [r.getMessage() for r in caplog.records if r.name == "games.native"]
+        assert len(messages) == 2
+        assert "compiling one (test) once for this machine" in messages[0]
+        assert "done in" in messages[1]
+        caplog.clear()
+        assert native.build_library(src, "one", ("-O1", "-shared", "-fPIC"), "test") == first
+        assert not [r for r in caplog.records if r.name == "games.native"]
 
 
 def test_without_a_compiler_nothing_is_built_and_each_path_says_so_once(tmp_path, monkeypatch):

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import copy
 import json
+import logging
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +38,8 @@ __all__ = ["Learner", "Trainer", "TrainResult", "normalizer_from_starts"]
 RESUME_FILE = "resume.pt"
 LOG_FILE = "log.jsonl"
 ARTIFACT_FILE = "model.safetensors"
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -352,9 +356,31 @@ class _NoBar:
         pass
 
 
+class _LoggedProgress(_NoBar):
+    """Progress where standard error is not a terminal (a log file, a pipe): an INFO record on
+    this module's logger each time another tenth of the schedule's environment steps is done."""
+
+    def __init__(self, total: int, done: int):
+        self.total, self.done = max(int(total), 1), int(done)
+        self._tenths = self._tenth()
+
+    def _tenth(self) -> int:
+        return min(self.done, self.total) * 10 // self.total
+
+    def update(self, n):
+        self.done += int(n)
+        if self._tenth() > self._tenths:
+            self._tenths = self._tenth()
+            logger.info("training: %d %% of the schedule (%d/%d environment steps)",
+                        100 * min(self.done, self.total) // self.total, self.done, self.total)
+
+
 def _progress(total: int, done: int, enabled: bool):
+    """A tqdm bar on a terminal, a log record per tenth elsewhere, nothing when not enabled."""
     if not enabled:
         return _NoBar()
+    if not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()):
+        return _LoggedProgress(total, done)
     from tqdm import tqdm
 
     return tqdm(total=total, initial=done, unit="step", unit_scale=True, dynamic_ncols=True,
