@@ -4,9 +4,9 @@ The library compiles three kinds of native code on first use and caches them on 
 (``$DGSHIELD_CACHE``, else ``~/.cache/deception-shield``): the C dense-layer kernel and the numba
 kernels of the shield's one-state path (``shield.fast_networks``, ``shield.fast``,
 ``games.compiled``), and the CasADi-generated C of the MPC and the iLQR (``planners.codegen``).
-Each first build prints a line to stderr. This command builds all of them now, so that no control
-loop ever waits for a compiler, and reports which paths are compiled here; without a C compiler
-it says which paths fall back and what they cost.
+Each first build is logged (INFO, shown on stderr by the CLI). This command builds all of them
+now, so that no control loop ever waits for a compiler, and reports which paths are compiled
+here; without a C compiler it says which paths fall back and what they cost.
 """
 
 from __future__ import annotations
@@ -15,12 +15,20 @@ import time
 
 NAME = "build"
 HELP = "compile the native code (shield kernels, MPC and iLQR C code) once for this machine"
-DESCRIPTION = __doc__
+DESCRIPTION = """Compile the native code ahead of time, once per machine.
+
+The library compiles native code on first use and caches it on disk ($DGSHIELD_CACHE, else
+~/.cache/deception-shield): the C dense-layer kernel and the numba kernels of the shield's
+one-state path, and the CasADi-generated C of the MPC and the iLQR. Each first build is logged
+on stderr. This command builds all of them now, so that no control loop ever waits for a
+compiler, and reports which paths are compiled here; without a C compiler it says which paths
+fall back and what they cost."""
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--scenario", default="crossing-18d",
-                        help="the scenario whose planners and learned shield are built")
+                        help="the scenario whose planners and learned shield are built "
+                             "(default crossing-18d)")
 
 
 def _timed(label: str, build) -> tuple[str, bool, float]:

@@ -36,7 +36,27 @@ from games import scenario as make_scenario
 
 NAME = "calibrate-shield"
 HELP = "choose a value source's shield configuration on calibration seeds and store it"
-DESCRIPTION = __doc__
+DESCRIPTION = """Choose a value source's shield configuration on calibration seeds and store it.
+
+The rule: every candidate configuration shields --nominal on --trials seeded trials of --seed
+(never the tables' evaluation seed 0) against every --opponents entry. A candidate passes when,
+against every opponent, the upper end of the Wilson 95 % interval of its failure rate is at most
+--alpha. Among the passing candidates the one with the highest worst-case completion rate is
+chosen, ties to the earlier candidate; when none passes, the one with the lowest worst-case upper
+bound is chosen and the record says the target was not met. A candidate that fails the bound
+against one opponent is not run against the others.
+
+Candidates, least to most conservative in each family (--candidates picks a subset by index):
+- learned sources (crossing-18d): the rollout monitor, 20 imagined steps, switch, imagining the
+  source's own adversary or also the bound strategies (source+bound), with a terminal value
+  check of 0.2, 0.5 or 1.0;
+- exact grid sources (crossing-5d, Table 1 starts): the value monitor, switch, margin 0, 0.05,
+  0.1 or 0.2.
+
+--write stores the chosen configuration and the whole calibration record (command, seed,
+trials, rule, every candidate's rates and intervals, library version and commit) with the value
+source (in its checkpoint's metadata, or in the grid sources' calibration file); every command
+that names the source then uses it."""
 
 EVALUATION_SEEDS = (0,)  # the seed of table1, table2, shield-table and the README's rows
 
@@ -54,7 +74,8 @@ def candidates(scenario_name: str) -> list:
 
 def add_arguments(parser) -> None:
     parser.add_argument("--scenario", required=True, help="crossing-18d or crossing-5d")
-    parser.add_argument("--value", default="deception-game", help="value source name")
+    parser.add_argument("--value", default="deception-game",
+                        help="value source name (default deception-game)")
     parser.add_argument("--nominal", default="mpc", help="the nominal ego (default mpc)")
     parser.add_argument("--opponents", default="belief-adversary,deceptive",
                         help="comma-separated calibration opponents (default belief-adversary,"
@@ -67,14 +88,17 @@ def add_arguments(parser) -> None:
     parser.add_argument("--candidates", default=None,
                         help="comma-separated indices into the candidate list (default all)")
     parser.add_argument("--accept-margin", type=float, default=0.02,
-                        help="crossing-5d: starts kept when V_DG >= this (Table 1 protocol)")
+                        help="crossing-5d: starts kept when V_DG >= this, as in Table 1 "
+                             "(default 0.02)")
     parser.add_argument("--distribution", default=None,
                         help="initial-state distribution (default: demo on crossing-18d)")
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes to split the trials over (default 1; same results)")
     parser.add_argument("--write", action="store_true",
                         help="store the chosen configuration with the value source")
-    parser.add_argument("--json", metavar="PATH", help="write the calibration record")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--json", metavar="PATH",
+                        help="write the calibration record (default: not written)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def choose(results: list[dict], alpha: float) -> tuple[int, bool]:

@@ -37,11 +37,14 @@ def add_arguments(parser) -> None:
                         help="initial-state distribution (default: the scenario's)")
     parser.add_argument("--time-limit", type=float, default=None,
                         help="time limit in seconds (default: the scenario's, 10 s)")
-    parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
+    parser.add_argument("--json", metavar="PATH",
+                        help="write the rows as a JSON list (default: not written)")
     parser.add_argument("--plot", metavar="DIR",
-                        help="write a snapshot and a belief figure of trial 0 of each pair")
+                        help="write a snapshot and a belief figure of trial 0 of each pair to DIR "
+                             "(default: no figures)")
     parser.add_argument("--shield", default="none",
-                        help="value source shielding every ego (none = unshielded); the row's ego "
+                        help="value source shielding every ego (default none: unshielded); the "
+                        "row's ego "
                         "is then EGO+SHIELD, with the source's own calibrated shield "
                         "configuration unless the flags below override it. Sources: "
                         + (", ".join(kinds["value"]) or "none yet"))
@@ -54,22 +57,27 @@ def add_arguments(parser) -> None:
 def add_shield_override_arguments(parser) -> None:
     """The flags that override a value source's shield configuration (unset: the source's)."""
     parser.add_argument("--shield-mode", choices=("switch", "blend"), default=None,
-                        help="override the source's mode")
+                        help="override the source's mode (default: the source's)")
     parser.add_argument("--monitor", choices=("value", "rollout"), default=None,
-                        help="override the source's monitor")
+                        help="override the source's monitor (default: the source's)")
     parser.add_argument("--margin", type=float, default=None,
-                        help="override the value-monitor margin (certify when Q >= margin)")
+                        help="override the value-monitor margin, certify when Q >= margin "
+                             "(default: the source's)")
     parser.add_argument("--horizon", type=int, default=None,
-                        help="override the rollout-monitor horizon in steps")
+                        help="override the rollout-monitor horizon in steps (default: the "
+                             "source's)")
     parser.add_argument("--adversaries", choices=("source", "source+bound"), default=None,
                         help="override whom the rollout monitor imagines (source: the value "
-                             "source's adversary; source+bound: also the bound strategies)")
+                             "source's adversary; source+bound: also the bound strategies; "
+                             "default: the source's)")
     parser.add_argument("--terminal-margin", type=float, default=None,
-                        help="override the rollout's final value check (negative: none)")
+                        help="override the rollout's final value check (negative: none; "
+                             "default: the source's)")
     parser.add_argument("--recovery", choices=("on", "off"), default=None,
                         help="override the source's reaction to an opponent action outside the "
                              "inferred bound (on: switch the row to the source's robust shield "
-                             "for a hold time, docs/recovery.md; off: no violation monitor)")
+                             "for a hold time; off: no violation monitor; default: the "
+                             "source's)")
 
 
 def shield_overrides(args) -> dict:

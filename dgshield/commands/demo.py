@@ -33,21 +33,37 @@ from .compare import run_comparison
 
 NAME = "demo"
 HELP = "end-to-end demo: table and figures of the built-in policies on both scenarios"
-DESCRIPTION = __doc__
+DESCRIPTION = """The end-to-end run that best shows the library today.
+
+1. The shield on crossing-5d: the MPC unshielded and shielded by the exact Deception Game value
+   (with that value's calibrated shield: value monitor, switch, margin 0.2), against the
+   modelled belief adversary and the noisily rational human, on the kept starts of the Table 1
+   protocol (--shield-trials). Prints the table and writes, for trial 0 of each pair, the
+   snapshot and belief figures and a value slice with both ego paths. It needs the exact grid
+   values in the cache; without them this part is skipped with a message (--solve-grid solves
+   them first, about 9 minutes on 2 cores).
+2. The same on crossing-18d with the bundled learned values (the shield stored in the
+   checkpoint, as dgshield table2 and compare use it), against the learned belief adversary, on
+   --learned-trials demo starts.
+3. The lane keeper against the three built-in opponents on both scenarios (--trials seeded
+   trials each): table and figures.
+
+Everything goes to the output folder (--out), with results.json holding all rows."""
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--out", default="dgshield-out/demo", help="output folder for figures "
                         "and results.json (default dgshield-out/demo)")
     parser.add_argument("--trials", type=int, default=1000, help="trials per pair (default 1000)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
     parser.add_argument("--shield-trials", type=int, default=200,
                         help="kept crossing-5d starts for the shield part (default 200)")
     parser.add_argument("--learned-trials", type=int, default=100,
                         help="crossing-18d demo starts for the learned shield part (default 100)")
     parser.add_argument("--solve-grid", action="store_true",
                         help="solve the exact crossing-5d values first when not cached")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bars and no progress lines")
 
 
 def run(args) -> int:

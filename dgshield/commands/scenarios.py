@@ -11,7 +11,8 @@ HELP = "list the scenarios with a one-line description each"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--json", metavar="PATH", help="also write the list as JSON")
+    parser.add_argument("--json", metavar="PATH",
+                        help="also write the list as JSON (default: not written)")
 
 
 def run(args) -> int:

@@ -35,7 +35,24 @@ from .compare import shield_overrides
 
 NAME = "shield-table"
 HELP = "a planner unshielded vs shielded by each value (modes x monitors) on the same trials"
-DESCRIPTION = __doc__
+DESCRIPTION = """A nominal planner unshielded and shielded by each value source, on the same trials.
+
+On crossing-5d the starts are those of the Table 1 protocol (the first --trials candidate starts
+whose Deception Game grid value is >= --accept-margin), so that the exact values' guarantee
+applies. Every configuration runs on the same trials against each opponent. Columns: failure
+rate, completion rate, completion time (mean +- std over completed trials), intervention rate,
+and time_vs_unshielded: the mean completion time divided by the unshielded planner's, over the
+trials that both completed.
+
+The intervention rate is split by the kind of trial: interv. | safe is the fraction of steps with
+an intervention over the trials the unshielded planner survives (where a least-restrictive shield
+should stay out of the way), interv. | unsafe over the trials it fails (where the shield must
+act), and untouched the fraction of the unshielded planner's safe trials on which the shield
+never intervened.
+
+The JSON rows are those of dgshield compare plus shield, mode, monitor, margin, horizon,
+time_vs_unshielded, intervention_rate_nominal_safe, intervention_rate_nominal_unsafe and
+untouched_rate_nominal_safe (null where the unshielded planner has no such trials)."""
 
 
 def _names(text: str) -> list[str]:
@@ -58,30 +75,40 @@ def _sweep(text: str, allowed: tuple[str, ...], what: str) -> list[str | None]:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--scenario", default="crossing-5d")
+    parser.add_argument("--scenario", default="crossing-5d",
+                        help="crossing-5d or crossing-18d (default crossing-5d)")
     parser.add_argument("--nominal", default="mpc", help="the nominal ego (default mpc)")
-    parser.add_argument("--opponent", default="belief-adversary,noisily-rational")
-    parser.add_argument("--shields", default="deception-game,map,contingency,robust")
+    parser.add_argument("--opponent", default="belief-adversary,noisily-rational",
+                        help="comma-separated opponents (default belief-adversary,"
+                             "noisily-rational)")
+    parser.add_argument("--shields", default="deception-game,map,contingency,robust",
+                        help="comma-separated value sources (default deception-game,map,"
+                             "contingency,robust)")
     parser.add_argument("--modes", default="source",
                         help="comma-separated modes to sweep (switch, blend), or 'source' (the "
                              "default): each value source's own calibrated configuration")
     parser.add_argument("--monitors", default="source",
-                        help="comma-separated monitors to sweep (value, rollout), or 'source'")
+                        help="comma-separated monitors to sweep (value, rollout), or 'source' (the "
+                             "default)")
     parser.add_argument("--margin", type=float, default=None,
-                        help="override the sources' value-monitor margin")
+                        help="override the sources' value-monitor margin (default: each source's)")
     parser.add_argument("--horizon", type=int, default=None,
-                        help="override the sources' rollout horizon")
+                        help="override the sources' rollout horizon (default: each source's)")
     parser.add_argument("--terminal-margin", type=float, default=None,
-                        help="override the rollout's final value check (negative: none)")
+                        help="override the rollout's final value check (negative: none; default: "
+                             "each source's)")
     parser.add_argument("--recovery", choices=("on", "off"), default=None,
-                        help="override the sources' reaction to a violated inference hypothesis")
-    parser.add_argument("--trials", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=0)
+                        help="override the sources' reaction to a violated inference hypothesis "
+                             "(default: each source's)")
+    parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
     parser.add_argument("--accept-margin", type=float, default=0.02,
                         help="crossing-5d: keep starts with V_DG >= this (default 0.02)")
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--json", metavar="PATH")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes to split the trials over (default 1; same results)")
+    parser.add_argument("--json", metavar="PATH",
+                        help="write the rows as a JSON list (default: not written)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _starts(scenario, args):

@@ -5,8 +5,9 @@ Solves the seven variants (the reach-avoid ``deception-game``, ``pedestrian``, `
 ``learned_values.grid.crossing``) by value iteration, writes them to ``--out`` (default: the
 cache file that ``dgshield table1`` reads, ``learned_values.grid.io.default_solution_path``) and a
 JSON summary (iterations, residual, status, grid size, wall time per variant) to ``--json``.
-A progress bar per variant (tqdm, on stderr; iterations against the cap, with the residual and the
-tolerance) shows where the solve is; a log line goes to stdout every ``--log-every`` iterations
+A progress bar per variant (tqdm on stderr when it is a terminal, else a line per tenth of the
+cap: ``dgshield.progress``; iterations against the cap, with the residual and the tolerance) shows
+where the solve is; a log line goes to stdout every ``--log-every`` iterations
 (0: none), for log files. Checkpoints are written every 10 iterations next to the output and
 resumed from when the same command runs again.
 
@@ -42,9 +43,31 @@ from learned_values.grid.game import SolverSettings
 from learned_values.grid.io import default_solution_path, load_values, read_metadata, save_values
 from learned_values.grid.solve import DEFAULT_SETTINGS, solve_variants
 
+from ..progress import progress_bar
+
 NAME = "solve-grid"
 HELP = "solve the exact belief-space grid values of crossing-5d and save them"
-DESCRIPTION = __doc__
+DESCRIPTION = """Solve the exact grid values of crossing-5d by value iteration and save them.
+
+The variants are the reach-avoid deception-game, pedestrian, segway and robust values and their
+avoid-only counterparts (NAME-avoid). The values go to --out (default: the cache file that
+dgshield table1 reads) and a summary (iterations, residual, status, grid size, wall time per
+variant) to --json. On a terminal a progress bar per variant shows the iterations against the
+cap with the residual; elsewhere a line per tenth of the cap. A log line goes to stdout every
+--log-every iterations (0: none). Checkpoints are written every 10 iterations next to the output
+and resumed from when the same command runs again.
+
+--resolution K splits every cell of the interpolated axes (speed, p_x) of the default grid into
+K: 1 is the default (11 x 52 nodes), 2 gives 21 x 103. --lateral-refine 2 halves the lateral
+spacing (and adds lateral speeds of +-1 m/s). --coarse uses the lighter grid of the sigma sweep
+(6 speed nodes, 4 m/s apart, instead of 11). --sigma sets the likelihood's sigma of the scenario
+(recorded in the file, so dgshield table1 --solution rebuilds the same scenario).
+
+The package bundles the default grid's values (conservative 1e-3 quantisation, about 5 MB), so
+nothing needs solving before the demo or table1. After a solve the new values are checked
+against the bundle (a bundled value above a solved one is an error; the largest gap is printed).
+--bundle rewrites the bundle from the solution; with --from-cache it uses the solution already
+on disk instead of solving."""
 
 
 def add_arguments(parser) -> None:
@@ -55,23 +78,27 @@ def add_arguments(parser) -> None:
     parser.add_argument("--lateral-refine", type=int, default=1,
                         help="lateral refinement factor (default 1: 0.2 m cells)")
     parser.add_argument("--coarse", action="store_true",
-                        help="the lighter grid of the sigma sweep (see --help text above)")
+                        help="the lighter grid of the sigma sweep (6 speed nodes instead of 11)")
     parser.add_argument("--sigma", type=float, default=None,
                         help="likelihood sigma of crossing-5d (default: the scenario's)")
     parser.add_argument("--variants", default=",".join(ALL_VARIANTS),
                         help="comma-separated subset of: " + ", ".join(ALL_VARIANTS))
-    parser.add_argument("--tolerance", type=float, default=DEFAULT_SETTINGS.tolerance)
-    parser.add_argument("--max-iterations", type=int, default=DEFAULT_SETTINGS.max_iterations)
+    parser.add_argument("--tolerance", type=float, default=DEFAULT_SETTINGS.tolerance,
+                        help="stop when the largest change of an iteration is below this "
+                             "(default %(default)s)")
+    parser.add_argument("--max-iterations", type=int, default=DEFAULT_SETTINGS.max_iterations,
+                        help="iterations at most per variant (default %(default)s)")
     parser.add_argument("--out", metavar="PATH", default=None,
                         help="output .npz (default: the cache file table1 reads)")
-    parser.add_argument("--json", metavar="PATH", help="write the solve summary as JSON")
+    parser.add_argument("--json", metavar="PATH",
+                        help="write the solve summary as JSON (default: not written)")
     parser.add_argument("--log-every", type=int, default=10,
                         help="log line on stdout every N iterations (default 10; 0: none)")
     parser.add_argument("--no-progress", action="store_true",
                         help="no progress bar and no log lines")
     parser.add_argument("--bundle", action="store_true",
                         help="also write the solution as the package's bundled values "
-                             "(learned_values/data/grid/, conservative 1e-3 quantisation)")
+                             "(conservative 1e-3 quantisation)")
     parser.add_argument("--from-cache", action="store_true",
                         help="do not solve: use the solution already in --out (or the cache)")
 
@@ -115,13 +142,11 @@ def run(args) -> int:
             return
         bar = bars.get(variant)
         if bar is None:
-            from tqdm import tqdm
-
             for other in bars.values():
                 other.close()
-            bar = bars[variant] = tqdm(total=settings.max_iterations, initial=k - 1,
-                                       desc=f"{variant:<15}", unit="it", dynamic_ncols=True,
-                                       mininterval=1.0)
+            bar = bars[variant] = progress_bar(settings.max_iterations, initial=k - 1,
+                                               desc=f"{variant:<15}", unit="it",
+                                               mininterval=1.0)
         bar.update(k - bar.n)
         bar.set_postfix_str(f"residual {residual:.2e} (tol {settings.tolerance:.0e})",
                             refresh=False)

@@ -30,7 +30,20 @@ from .compare import add_shield_override_arguments, shield_overrides
 
 NAME = "table2"
 HELP = "reproduce the paper's Table 2 on crossing-18d with the bundled learned policies"
-DESCRIPTION = __doc__
+DESCRIPTION = """The paper's Table 2 (crossing-18d, learned policies) on seeded trials.
+
+Ego policies: map, contingency, robust, deception-game (the learned ISAACS policies, as in the
+paper), mpc (the MPC planner unshielded) and mpc+deception-game (the MPC shielded by the learned
+Deception Game value with the shield configuration stored in its checkpoint by dgshield
+calibrate-shield, the same shield as dgshield compare --ego mpc+deception-game; the override
+flags replace parts of it, and every row records what ran). Opponents: belief-adversary
+(learned, projected onto the inferred bound: modelled), belief-adversary-unmodeled (the same,
+unprojected), physical-adversary (the learned non-belief adversary of the robust game) and
+noisily-rational.
+
+Every cell runs the same --trials seeded starts of the demo distribution, with a 10 s time
+limit. The table shows the failure rate (incompletion rate) and the completion time mean +- std;
+the JSON rows are those of dgshield compare."""
 
 EGOS = ("map", "contingency", "robust", "deception-game", "mpc", "mpc+deception-game")
 OPPONENTS = ("belief-adversary", "belief-adversary-unmodeled", "physical-adversary",
@@ -51,17 +64,23 @@ def _subset(text: str | None, allowed: tuple[str, ...], what: str) -> list[str]:
 def add_arguments(parser) -> None:
     parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
-    parser.add_argument("--egos", default=None, help="subset of " + ", ".join(EGOS))
-    parser.add_argument("--opponents", default=None, help="subset of " + ", ".join(OPPONENTS))
+    parser.add_argument("--egos", default=None,
+                        help="comma-separated subset of " + ", ".join(EGOS) + " (default: all)")
+    parser.add_argument("--opponents", default=None,
+                        help="comma-separated subset of " + ", ".join(OPPONENTS)
+                        + " (default: all)")
     parser.add_argument("--distribution", default="demo",
-                        help="initial-state distribution (default demo, as facts 9.2)")
-    parser.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
+                        help="initial-state distribution (default demo, the authors' evaluation "
+                             "starts)")
+    parser.add_argument("--json", metavar="PATH",
+                        help="write the rows as a JSON list (default: not written)")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     add_shield_override_arguments(parser)  # mpc+deception-game: the checkpoint's shield
     parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
                         help="evaluate this checkpoint in place of a bundled one, e.g. "
                              "crossing-18d/deception-game=runs/18d/model.safetensors "
-                             "(repeatable; sets DGSHIELD_CHECKPOINTS for the workers too)")
+                             "(repeatable; sets DGSHIELD_CHECKPOINTS for the workers too; "
+                             "default: the bundled checkpoints)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

@@ -34,20 +34,21 @@ def add_arguments(parser) -> None:
                              "authors; reach-avoid on crossing-5d, as its exact grid value)")
     parser.add_argument("--floor-anchor-only", action="store_true",
                         help="reach-avoid: the target floor only in the discount's anchor term "
-                             "(future collisions stay below safe stops; docs/isaacs.md)")
+                             "(future collisions stay below safe stops)")
     parser.add_argument("--selection", default=None, choices=("safe", "safe-progress"),
                         help="how the leaderboard ranks egos (default safe: worst-case safe "
                              "rate, a time-out counting as safe; safe-progress: egos within the "
                              "failure tolerance first, by how often they reach the target in "
-                             "time; docs/isaacs.md)")
+                             "time)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--optimizer", default="fused", choices=("fused", "foreach"),
                         help="AdamW kernel (default fused; foreach: what runs recorded before "
                              "this option used, e.g. to resume or regenerate them)")
     parser.add_argument("--stop-after-rounds", type=int, default=None,
-                        help="stop (saving the resume state) after this many rounds")
+                        help="stop (saving the resume state) after this many rounds "
+                             "(default: run to the end of the schedule)")
     parser.add_argument("--bundle", action="store_true",
-                        help="copy the trained checkpoint into learned_values/data/isaacs/")
+                        help="copy the trained checkpoint into the package's bundled checkpoints")
     parser.add_argument("--check-grid", action="store_true",
                         help="crossing-5d: compare the trained value and policy with the exact "
                              "grid solution (dgshield solve-grid) and write grid_check.json")
@@ -56,7 +57,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--snapshot", metavar="PATH", default=None,
                         help="write the current networks of the run in --out (from its resume "
                              "state; same command otherwise) as a checkpoint at PATH and exit, "
-                             "without training; evaluate it with dgshield table2 --checkpoint")
+                             "without training; evaluate it with dgshield table2 --checkpoint "
+                             "(default: train)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard scalars")
 
