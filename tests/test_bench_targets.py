@@ -100,7 +100,7 @@ def test_the_bench_command_judges_a_suite_and_check_fails_on_a_miss(monkeypatch,
         _row("b", value=3.0, **target("value < 2 s", ("value", "<", 2))),
         _row("c", value=5.0)])
     monkeypatch.setattr(bench, "suites", lambda: ["fake"])
-    monkeypatch.setattr(bench.importlib, "import_module", lambda name: suite)
+    monkeypatch.setattr(bench, "load_suite", lambda name: suite)
     assert cli.main(["bench", "fake", "--check"]) == 1
     captured = capsys.readouterr()
     rows = json.loads(captured.out)  # stdout stays JSON; the summary goes to stderr

@@ -64,12 +64,17 @@ def pin_cpu(cpu: int) -> None:
     os.sched_setaffinity(0, {cpu})
 
 
+def load_suite(name: str):
+    """The module of the bench suite ``name`` (``dgshield.bench.NAME``)."""
+    return importlib.import_module(f"dgshield.bench.{name}")
+
+
 def run(args) -> int:
     if args.suite not in suites():
         raise ValueError(f"unknown suite {args.suite!r}: expected one of {suites()}")
     if args.cpu is not None:
         pin_cpu(args.cpu)
-    module = importlib.import_module(f"dgshield.bench.{args.suite}")
+    module = load_suite(args.suite)
     rows = judge_rows(module.run(quick=args.quick))
     text = json.dumps(rows, indent=2)
     print(text)
