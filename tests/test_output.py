@@ -182,7 +182,7 @@ INTERNAL = re.compile(r"\bissue \d+|\bfacts \d|module docstring|\bdocs/|"
                       r"\b(games|planners|learned_values|shield|dgshield)\.(?!plugins\b)[a-z_]+")
 # commands whose module other work is changing now: their descriptions are stripped of markup by
 # the CLI but still name a few internal modules and documents (follow-up)
-PENDING_REFERENCES = {"table1", "record", "calibrate"}
+PENDING_REFERENCES: set[str] = set()
 
 
 def test_help_texts_carry_no_markup_or_internal_references():

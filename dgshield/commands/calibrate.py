@@ -19,11 +19,19 @@ from games import scenario as make_scenario
 
 NAME = "calibrate"
 HELP = "choose the belief thresholds epsilon from a dgshield record log (split conformal)"
-DESCRIPTION = __doc__
+DESCRIPTION = """Choose the belief thresholds epsilon from logged opponent behaviour.
+
+Reads a dgshield record log of --scenario and chooses one threshold per hypothesis family so
+that a uniformly drawn step of a fresh trajectory leaves the inferred bound with probability at
+most --alpha: split conformal over one random step per trajectory, on a joint score whose
+threshold sets every family's epsilon as the same fraction of its uniform belief (a guarantee
+for exchangeable trajectories). --holdout reports the out-of-bound rates on another log, at the
+calibrated thresholds and at the scenario's own. Use the result with
+Scenario.with_thresholds in Python."""
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--scenario", required=True)
+    parser.add_argument("--scenario", required=True, help="scenario name (dgshield scenarios)")
     parser.add_argument("--data", required=True, metavar="FILE.npz",
                         help="a dgshield record log of the scenario")
     parser.add_argument("--alpha", type=float, required=True,
@@ -32,7 +40,8 @@ def add_arguments(parser) -> None:
                         help="another log to report the rates on")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the random step drawn per trajectory (default 0)")
-    parser.add_argument("--json", metavar="PATH", default=None)
+    parser.add_argument("--json", metavar="PATH", default=None,
+                        help="write the calibration record as JSON")
 
 
 def _arrays(path, scenario):

@@ -22,18 +22,29 @@ from games import scenario as make_scenario
 
 NAME = "record"
 HELP = "log states, beliefs and opponent actions of seeded trials (for dgshield calibrate)"
-DESCRIPTION = __doc__
+DESCRIPTION = """Log opponent behaviour for calibrating the belief thresholds epsilon.
+
+Runs --ego against --opponent on --trials seeded trials and writes, for every step a trial was
+running, the physical state and belief the opponent acted from, the opponent's applied action,
+the trial and the step, and per trial the opponent's true type and goal when it has them (-1
+otherwise). Record an opponent the simulator does not project onto the inferred bound (a
+projected one never leaves it). The file is a NumPy .npz without pickles, with a metadata entry
+(scenario, families and thresholds, ego, opponent, seed, trials, library version and commit);
+dgshield calibrate reads it."""
 FORMAT = "dgshield-opponent-log-1"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--scenario", required=True)
+    parser.add_argument("--scenario", required=True, help="scenario name (dgshield scenarios)")
     parser.add_argument("--ego", default="lane-keep", help="the ego driving (default lane-keep)")
     parser.add_argument("--opponent", default="noisily-rational",
                         help="the opponent to record (default noisily-rational)")
-    parser.add_argument("--trials", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--out", required=True, metavar="FILE.npz")
+    parser.add_argument("--trials", type=int, default=1000,
+                        help="number of seeded trials (default 1000)")
+    parser.add_argument("--seed", type=int, default=1,
+                        help="seed of the trials (default 1; keep the tables' seed 0 for "
+                             "evaluation)")
+    parser.add_argument("--out", required=True, metavar="FILE.npz", help="the log to write")
 
 
 def record(scenario, ego_name: str, opponent_name: str, *, trials: int, seed: int) -> dict:

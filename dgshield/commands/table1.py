@@ -69,7 +69,24 @@ from ..plugins.grid import grid_adversary
 
 NAME = "table1"
 HELP = "the paper's Table 1 on crossing-5d from the exact grid values"
-DESCRIPTION = __doc__
+DESCRIPTION = """The paper's Table 1 on crossing-5d from the exact grid values.
+
+Ego policies map, contingency, robust and deception-game, each in two forms: least-restrictive
+(the main rows: a lane keeper at the scenario's target speed passed through a value switch at
+--margin) and value-optimal (the argmax of each value). Opponents play the minimiser of a grid
+value given the ego's control: belief-adversary (the Deception Game value's minimiser in the
+epsilon = 0.2 bound, projected onto it: modelled), belief-adversary-unmodeled (the same adversary
+using every type with belief >= 0.05, not projected), and the targeted adversaries, which
+minimise the evaluated policy's own value. Outside its own reach-avoid set each policy follows
+--outside (avoid: stay safe and wait, with the switch margin --avoid-margin; argmax: keep the
+reach-avoid argmax). --recovery on makes the Deception Game policy switch to the robust one while
+the opponent acts outside the inferred bound.
+
+Trials: candidate starts are drawn from the scenario's distribution and kept when the Deception
+Game value at the start is >= --accept-margin (the paper's threshold rule); the rejected
+candidates are run separately (the least-restrictive form) unless --no-rejected. Rows report
+failures, time-outs (no completion within 10 s), completion times, and the failure rate on the
+starts inside each policy's own safe set."""
 
 OPPONENTS = ("belief-adversary", "belief-adversary-unmodeled", "targeted-adversary",
              "targeted-adversary-unmodeled")
@@ -84,7 +101,7 @@ def add_arguments(parser) -> None:
                              "solved first if missing)")
     parser.add_argument("--margin", type=float, default=0.1,
                         help="value-switch margin of the least-restrictive form (default 0.1; "
-                             "see docs/grid_dp.md for why not 0)")
+                             "at 0, interpolation drift turns into failures)")
     parser.add_argument("--accept-margin", type=float, default=0.02,
                         help="keep starts with V_DG >= this (default 0.02)")
     parser.add_argument("--opponents", default=",".join(OPPONENTS),
@@ -97,7 +114,7 @@ def add_arguments(parser) -> None:
                         help="rule outside a policy's own reach-avoid set (default avoid)")
     parser.add_argument("--avoid-margin", type=float, default=DEFAULT_AVOID_MARGIN,
                         help="switch margin on the avoid value outside the reach-avoid set "
-                             "(default 1.0; see docs/grid_dp.md)")
+                             "(default 1.0: covers the avoid value's drift while braking)")
     parser.add_argument("--max-rejected", type=int, default=None,
                         help="run at most this many rejected starts (default: --trials)")
     parser.add_argument("--no-rejected", action="store_true",
