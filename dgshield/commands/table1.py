@@ -121,7 +121,7 @@ def add_arguments(parser) -> None:
                         help="skip the runs on the rejected starts")
     parser.add_argument("--recovery", choices=("on", "off"), default="off",
                         help="on: the Deception Game policy switches to the robust one while the "
-                             "opponent acts outside the inferred bound (shield.recovery; default "
+                             "opponent acts outside the inferred bound (default "
                              "off: the paper's policy)")
     parser.add_argument("--no-progress", action="store_true", help="no progress output")
 
