@@ -9,6 +9,8 @@ hypothesis family for attribution) and keeps, per row, whether the robot is *rec
   react: the action is observed once the step has been taken);
 * it leaves recovery once it has spent ``hold_steps`` steps in it *and* the last ``clear_steps``
   observed actions all lay inside the bound (the belief explains the opponent again);
+  ``hold_steps=None`` never leaves before ``reset`` (the episode's end): an opponent that broke
+  the hypothesis once is not trusted again;
 * an observed action that is not finite (a broken tracker) counts as a violation.
 
 ``RecoveringShield(primary, robust)`` decides rows that are not recovering with ``primary`` (e.g.
@@ -45,18 +47,21 @@ __all__ = ["RecoveryConfig", "ViolationTracker", "RecoveringShield", "Recovering
 
 @dataclass(frozen=True)
 class RecoveryConfig:
-    """hold_steps: the least number of steps a row stays in recovery once it entered;
-    clear_steps: consecutive in-bound observed actions needed before it leaves; tol: an action
-    within this distance of the bound (every axis) counts as inside."""
+    """hold_steps: the least number of steps a row stays in recovery once it entered (None: until
+    the episode ends); clear_steps: consecutive in-bound observed actions needed before it leaves;
+    tol: an action within this distance of the bound (every axis) counts as inside."""
 
-    hold_steps: int = 20
+    hold_steps: int | None = None
     clear_steps: int = 10
     tol: float = VIOLATION_TOL
 
     def __post_init__(self):
         for name in ("hold_steps", "clear_steps"):
             value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < 0:
+            if name == "hold_steps" and value is None:
+                continue
+            if (isinstance(value, bool) or not isinstance(value, (int, np.integer))
+                    or value < 0):
                 raise ValueError(f"{name}: expected an integer >= 0, got {value!r}")
         if not (np.isfinite(self.tol) and self.tol >= 0):
             raise ValueError(f"tol: expected a finite number >= 0, got {self.tol!r}")
@@ -139,9 +144,11 @@ class ViolationTracker:
         self._held = np.where(entering, 0, self._held + (self.recovering & live))
         self._clean = np.where(violated, 0, self._clean + live)
         self.recovering |= violated
-        release = (self.recovering & ~violated & live & (self._held >= self.config.hold_steps)
-                   & (self._clean >= self.config.clear_steps))
-        self.recovering &= ~release
+        if self.config.hold_steps is not None:
+            release = (self.recovering & ~violated & live
+                       & (self._held >= self.config.hold_steps)
+                       & (self._clean >= self.config.clear_steps))
+            self.recovering &= ~release
         return violated
 
 

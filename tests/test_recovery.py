@@ -74,6 +74,13 @@ def test_tracker_enters_on_a_violation_and_leaves_after_hold_and_clear_steps():
     # after >= 3 steps held and 2 clean ones
     assert states == [False, True, True, True, True, False, False, False]
     assert int(t.violations[0]) == 2
+    sticky = ViolationTracker(_space(), RecoveryConfig(hold_steps=None))
+    sticky.reset(1)
+    for u in seq:
+        sticky.update(x, b, u)
+    assert bool(sticky.recovering[0])  # never released before reset
+    sticky.reset_rows([0])
+    assert not sticky.recovering[0]
 
 
 def test_tracker_counts_nonfinite_observations_as_violations_and_skips_finished_rows():
@@ -91,6 +98,10 @@ def test_tracker_counts_nonfinite_observations_as_violations_and_skips_finished_
 def test_recovery_config_refuses_bad_values():
     with pytest.raises(ValueError, match="hold_steps"):
         RecoveryConfig(hold_steps=-1)
+    with pytest.raises(ValueError, match="clear_steps"):
+        RecoveryConfig(clear_steps=None)
+    with pytest.raises(ValueError, match="hold_steps"):
+        RecoveryConfig(hold_steps=2.5)
     with pytest.raises(ValueError, match="tol"):
         RecoveryConfig(tol=float("nan"))
     with pytest.raises(ValueError, match="unknown keys"):
