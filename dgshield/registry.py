@@ -106,8 +106,10 @@ def plugins() -> tuple[str, ...]:
 
 
 # the reaction to a violated inference hypothesis of the belief-space sources (when their artefact
-# stores none): the robust source's shield takes a row over (shield.recovery; docs/recovery.md)
-DEFAULT_RECOVERY = {"source": "robust", "hold_steps": 20, "clear_steps": 10}
+# stores none): the robust source's shield takes a row over until the episode ends
+# (shield.recovery). Chosen on calibration seed 1 among hold 20 / until the end / until the end
+# with a stricter robust shield / the robust fallback alone (docs/recovery.md)
+DEFAULT_RECOVERY = {"source": "robust", "hold_steps": None, "clear_steps": 10}
 
 
 @dataclass(frozen=True)
