@@ -123,3 +123,14 @@ def test_with_thresholds_changes_the_bound_only(crossing18d):
     u = np.zeros((3, crossing18d.hypotheses.control_dim))
     b0 = crossing18d.updater.update(z.belief, z.physical, u)
     assert np.allclose(sc.updater.update(z.belief, z.physical, u), b0)
+
+
+def test_grid_values_of_other_thresholds_are_told_apart(crossing5d):
+    """A scenario rebuilt with calibrated thresholds has another grid fingerprint, so values
+    solved for the old thresholds are not loaded for it."""
+    from learned_values.grid.io import scenario_fingerprint
+
+    calibrated = crossing5d.with_thresholds([0.5])
+    assert scenario_fingerprint(calibrated) != scenario_fingerprint(crossing5d)
+    assert scenario_fingerprint(crossing5d.with_thresholds([0.2])) == scenario_fingerprint(
+        crossing5d)
