@@ -30,6 +30,7 @@ change the learning dynamics the values were computed for, and is not offered.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import asdict, dataclass, fields
 
@@ -43,6 +44,8 @@ from games.violation import VIOLATION_TOL, family_violations
 from .core import Shield, ShieldDecision
 
 __all__ = ["RecoveryConfig", "ViolationTracker", "RecoveringShield", "RecoveringPolicy"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -174,6 +177,7 @@ class RecoveringShield:
         self.tracker = ViolationTracker(self.scenario.hypotheses, self.recovery)
         self.origin = dict(origin or {})
         self._last: JointState | None = None
+        self._observed, self._warned = True, False
 
     # the primary's properties, for code that inspects a shield
     @property
@@ -210,6 +214,7 @@ class RecoveringShield:
         self.robust.reset(num_rows)
         self.tracker.reset(num_rows)
         self._last = None
+        self._observed = True
 
     def reset_rows(self, rows) -> None:
         self.primary.reset_rows(rows)
@@ -218,6 +223,13 @@ class RecoveringShield:
 
     def filter(self, z: JointState, nominal_control) -> ShieldDecision:
         start = time.perf_counter()
+        if not self._observed and not self._warned:
+            self._warned = True
+            log.warning("RecoveringShield: filter called again without observe(z, u_o) for the "
+                        "previous step: the violation monitor sees no opponent actions and never "
+                        "reacts; call observe after each step (the simulator and the Gymnasium "
+                        "wrappers do) or build the shield with recovery off")
+        self._observed = False
         unbatched = np.ndim(z.physical) == 1
         n = 1 if unbatched else int(np.shape(z.physical)[0])
         self.tracker.ensure(n)
@@ -251,6 +263,7 @@ class RecoveringShield:
                 raise RuntimeError("RecoveringShield.observe: expected a state or a filter call "
                                    "before it")
             z = self._last
+        self._observed = True
         return self.tracker.update(z.physical, z.belief, opponent_action, active)
 
 

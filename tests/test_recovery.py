@@ -124,7 +124,7 @@ class _Constant:
         return np.full(np.shape(z.physical)[0], self.v)
 
 
-def test_recovering_rows_are_decided_by_the_robust_shield(crossing5d):
+def test_recovering_rows_are_decided_by_the_robust_shield(crossing5d, caplog):
     """A primary that certifies everything and a robust shield that certifies nothing: rows in
     recovery get the robust fallback, the others the nominal; decisions say which."""
     from shield.core import Shield
@@ -149,6 +149,12 @@ def test_recovering_rows_are_decided_by_the_robust_shield(crossing5d):
     assert np.allclose(second.control[2], robust.filter(z[2:3], u_nom[2:3]).control[0])
     assert np.allclose(second.control[[0, 1, 3]], u_nom[[0, 1, 3]])
     assert second.as_dict()["recovering"] == [False, False, True, False]
+    import logging
+
+    with caplog.at_level(logging.WARNING, logger="shield.recovery"):
+        guard.filter(z, u_nom)  # no observe since the last filter: the monitor is blind
+        guard.filter(z, u_nom)
+    assert sum("without observe" in r.message for r in caplog.records) == 1
     assert guard.describe()["recovery"]["hold_steps"] == 5
 
 
