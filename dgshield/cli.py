@@ -174,6 +174,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TypeError) as exc:  # bad input: a clear message, not a traceback
         print(f"dgshield {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: the command printed what finished
+        print(f"dgshield {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -73,3 +73,36 @@ def test_a_calibration_is_stored_in_the_checkpoint_and_used_by_name(tmp_path, mo
 def test_bad_calibration_arguments_are_clear_errors(flag, value, match, capsys):
     assert main(["calibrate-shield", "--scenario", "crossing-18d", flag, value]) == 2
     assert match in capsys.readouterr().err
+
+
+def test_an_interrupted_calibration_resumes_to_the_record_of_an_uninterrupted_one(tmp_path,
+                                                                                 monkeypatch):
+    """Ctrl-C after the first candidate's cell keeps it in the run log; --resume runs only the
+    second candidate and chooses as the uninterrupted run does."""
+    import functools
+
+    from dgshield import evaluation
+
+    run = ["calibrate-shield", "--scenario", "crossing-18d", "--nominal", "lane-keep",
+           "--opponents", "noisily-rational", "--trials", "6", "--candidates", "0,1",
+           "--alpha", "0.9", "--no-progress"]
+    whole = tmp_path / "whole.json"
+    assert main([*run, "--json", str(whole)]) == 0
+    ran = []
+
+    def on_chunk(ego, opponent, finished, trials, stop=True):
+        ran.append(finished)
+        if stop:
+            raise KeyboardInterrupt
+
+    real = evaluation.compare
+    monkeypatch.setattr(evaluation, "compare", functools.partial(real, on_chunk=on_chunk))
+    out = tmp_path / "cal.json"
+    assert main([*run, "--json", str(out)]) == 130
+    assert not out.exists() and (tmp_path / "cal.log.jsonl").exists()
+    monkeypatch.setattr(evaluation, "compare", functools.partial(
+        real, on_chunk=functools.partial(on_chunk, stop=False)))
+    ran.clear()
+    assert main([*run, "--json", str(out), "--resume"]) == 0
+    assert ran == [6]  # one cell run again: the second candidate's
+    assert json.loads(out.read_text()) == json.loads(whole.read_text())

@@ -98,6 +98,9 @@ def add_arguments(parser) -> None:
                         help="store the chosen configuration with the value source")
     parser.add_argument("--json", metavar="PATH",
                         help="write the calibration record (default: not written)")
+    from ..runlog import add_log_arguments
+
+    add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -133,7 +136,7 @@ def _trials(scenario, args):
 
 
 def run(args) -> int:
-    from ..evaluation import compare, library_info
+    from ..runlog import EvaluationInterrupted, interrupted_message, open_log
 
     if args.seed in EVALUATION_SEEDS:
         raise ValueError(f"--seed: expected a calibration seed other than the evaluation seeds "
@@ -153,6 +156,20 @@ def run(args) -> int:
     if not opponents:
         raise ValueError(f"--opponents: expected at least one name, got {args.opponents!r}")
     ids, initial, dist = _trials(scenario, args)
+    log = open_log(args, NAME, extra={"write": None})  # --write changes no result
+    try:
+        results = _evaluate(scenario, args, indices, pool, opponents, ids, initial, dist, log)
+    except EvaluationInterrupted as exc:
+        print(interrupted_message(exc), file=sys.stderr)
+        raise
+    return _decide(args, scenario, pool, indices, opponents, ids, dist, results)
+
+
+def _evaluate(scenario, args, indices, pool, opponents, ids, initial, dist, log) -> list[dict]:
+    """Every candidate against the opponents (a candidate that fails the bound against one is
+    not run against the others), printed as it goes."""
+    from ..evaluation import compare
+
     ego = f"{args.nominal}+{args.value}"
     results = []
     for k, cfg in zip(indices, pool, strict=True):
@@ -161,7 +178,7 @@ def run(args) -> int:
             (row,), _ = compare(scenario, [ego], [opp], trials=len(ids), seed=args.seed,
                                 distribution=dist, progress=not args.no_progress,
                                 workers=args.workers, shield_config=cfg, trial_ids=ids,
-                                initial=initial)
+                                initial=initial, log=log, chunk=args.chunk)
             cell = {"opponent": opp, "failure_rate": row.failure_rate,
                     "failure_ci95": list(row.failure_ci95),
                     "completion_rate": row.completion_rate,
@@ -178,6 +195,12 @@ def run(args) -> int:
                 break  # fails the bound: the other opponents cannot make it pass
         results.append({"candidate": k, "config": cfg.to_dict(), "cells": cells,
                         "complete": len(cells) == len(opponents)})
+    return results
+
+
+def _decide(args, scenario, pool, indices, opponents, ids, dist, results) -> int:
+    from ..evaluation import library_info
+
     best, met = choose(results, args.alpha)
     chosen = pool[best]
     record = {

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from games import scenario as make_scenario
 
 from ..evaluation import compare, format_table
 from ..registry import describe
+from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
 
 NAME = "compare"
 HELP = "compare ego policies against opponents on the same seeded trials"
@@ -51,6 +53,7 @@ def add_arguments(parser) -> None:
     add_shield_override_arguments(parser)
     parser.add_argument("--workers", type=int, default=1,
                         help="processes to split the trials over (default 1; same results)")
+    add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -100,12 +103,19 @@ def shield_overrides(args) -> dict:
 
 def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None,
                    json_path=None, plot_dir=None, progress=True, workers=1,
-                   shield_config=None, shield_overrides=None):
-    """Shared by ``compare`` and ``demo``: run, print the table, write JSON and figures."""
-    rows, results = compare(scenario, egos, opponents, trials=trials, seed=seed,
-                            distribution=distribution, progress=progress,
-                            keep_results=plot_dir is not None, workers=workers,
-                            shield_config=shield_config, shield_overrides=shield_overrides)
+                   shield_config=None, shield_overrides=None, log=None, chunk=None):
+    """Shared by ``compare`` and ``demo``: run, print the table, write JSON and figures.
+    Interrupted (``EvaluationInterrupted``): prints the partial table and re-raises."""
+    try:
+        rows, results = compare(scenario, egos, opponents, trials=trials, seed=seed,
+                                distribution=distribution, progress=progress,
+                                keep_results=plot_dir is not None, workers=workers,
+                                shield_config=shield_config, shield_overrides=shield_overrides,
+                                log=log, chunk=chunk)
+    except EvaluationInterrupted as exc:
+        print(format_table(exc.rows))
+        print(interrupted_message(exc), file=sys.stderr)
+        raise
     print(format_table(rows))
     if json_path:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
@@ -116,6 +126,10 @@ def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None
         from ..plots import write_pair_figures
 
         for (ego, opp), result in results.items():
+            if result.physical is None:  # resumed from a run log: no trajectories
+                print(f"no figures of {ego} vs {opp}: resumed from the run log, which keeps no "
+                      f"trajectories", file=sys.stderr)
+                continue
             written += write_pair_figures(scenario, result, directory=plot_dir,
                                           stem=f"{scenario.name}_{ego}_vs_{opp}",
                                           title=f"{ego} vs {opp}")
@@ -133,7 +147,8 @@ def run(args) -> int:
                                 trials=args.trials, seed=args.seed,
                                 distribution=args.distribution, json_path=args.json,
                                 plot_dir=args.plot, progress=not args.no_progress,
-                                workers=args.workers, shield_overrides=shield_overrides(args))
+                                workers=args.workers, shield_overrides=shield_overrides(args),
+                                log=open_log(args, NAME), chunk=args.chunk)
     if written:
         print(f"figures written to {args.plot}/ ({len(written)} files)")
     return 0

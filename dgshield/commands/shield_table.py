@@ -24,13 +24,15 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from games import scenario as make_scenario
 
-from ..evaluation import compare
+from ..evaluation import compare, format_ci, format_table
+from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
 from .compare import shield_overrides
 
 NAME = "shield-table"
@@ -108,6 +110,7 @@ def add_arguments(parser) -> None:
                         help="processes to split the trials over (default 1; same results)")
     parser.add_argument("--json", metavar="PATH",
                         help="write the rows as a JSON list (default: not written)")
+    add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -161,7 +164,8 @@ def _fmt(row: dict) -> str:
     ratio = row["time_vs_unshielded"]
     time_text = "   -" if t is None else f"{t:5.2f} +- {0.0 if std is None else std:4.2f}"
     return (f"{row['shield']:<15} {row['mode']:<7} {row['monitor']:<8} {row['opponent']:<26} "
-            f"{100 * row['failure_rate']:6.1f} % {100 * row['completion_rate']:6.1f} % "
+            f"{100 * row['failure_rate']:6.1f} % {format_ci(row['failure_ci95']):>11} "
+            f"{100 * row['completion_rate']:6.1f} % "
             f"{time_text:>14} {100 * row['intervention_rate']:6.1f} % "
             f"{_pct(row.get('intervention_rate_nominal_safe'))} % "
             f"{_pct(row.get('intervention_rate_nominal_unsafe'))} % "
@@ -176,7 +180,20 @@ def run(args) -> int:
         print(f"starts: {args.trials} kept (V_DG >= {args.accept_margin}), {rejected} rejected")
     opponents = _names(args.opponent)
     common = dict(trials=args.trials, seed=args.seed, progress=not args.no_progress,
-                  keep_results=True, workers=args.workers, trial_ids=ids, initial=initial)
+                  keep_results=True, workers=args.workers, trial_ids=ids, initial=initial,
+                  log=open_log(args, NAME), chunk=args.chunk)
+    try:
+        return _run(args, scenario, opponents, common)
+    except EvaluationInterrupted as exc:
+        if exc.rows:  # the configuration cut short (the finished ones are printed above)
+            print("\ninterrupted configuration, finished trials only:")
+            print(format_table(exc.rows))
+        print(interrupted_message(exc), file=sys.stderr)
+        raise
+
+
+def _run(args, scenario, opponents, common) -> int:
+    """The table, printed a row at a time (so that an interrupted run shows what finished)."""
     base_rows, base_results = compare(scenario, [args.nominal], opponents, **common)
     rows = []
     for row in base_rows:
@@ -187,8 +204,8 @@ def run(args) -> int:
         out.update(interventions_by_nominal_outcome(base, base))
         rows.append(out)
     header = (f"{'shield':<15} {'mode':<7} {'monitor':<8} {'opponent':<26} {'fail':>8} "
-              f"{'complete':>8} {'time (s)':>14} {'interv.':>8} {'| safe':>8} {'| unsafe':>8} "
-              f"{'untouched':>8} {'T/T0':>6}")
+              f"{'fail 95% CI':>11} {'complete':>8} {'time (s)':>14} {'interv.':>8} "
+              f"{'| safe':>8} {'| unsafe':>8} {'untouched':>8} {'T/T0':>6}")
     print(header + "\n" + "-" * len(header))
     for r in rows:
         print(_fmt(r), flush=True)

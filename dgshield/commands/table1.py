@@ -42,7 +42,9 @@ rows are those of ``dgshield compare`` plus ``form`` and ``subset``
 from __future__ import annotations
 
 import json
+import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -64,8 +66,17 @@ from learned_values.grid.policies import (
 from learned_values.grid.solve import load_or_solve
 from planners import LaneKeeper
 
-from ..evaluation import summarize
+from ..evaluation import provenance, summarize
 from ..plugins.grid import grid_adversary
+from ..runlog import (
+    EvaluationInterrupted,
+    add_log_arguments,
+    interrupted_message,
+    iter_local,
+    open_log,
+    run_cell,
+    trials_digest,
+)
 
 NAME = "table1"
 HELP = "the paper's Table 1 on crossing-5d from the exact grid values"
@@ -123,6 +134,7 @@ def add_arguments(parser) -> None:
                         help="on: the Deception Game policy switches to the robust one while the "
                              "opponent acts outside the inferred bound (default "
                              "off: the paper's policy)")
+    add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress output")
 
 
@@ -170,9 +182,24 @@ def make_opponent(values: ValueSet, name: str, ego_baseline: str) -> GridAdversa
 
 def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponents, seed,
               margin, subset, outside="avoid", avoid_margin=DEFAULT_AVOID_MARGIN,
-              progress=True, recovery=None):
+              progress=True, recovery=None, log=None, chunk=None):
     """``recovery``: a ``shield.recovery.RecoveryConfig`` for the Deception Game policy (it
-    switches to the robust policy of the same form while the opponent breaks the bound)."""
+    switches to the robust policy of the same form while the opponent breaks the bound).
+    ``log`` / ``chunk``: a ``dgshield.runlog.RunLog`` that keeps each finished chunk of trials
+    (cells it holds are not run again); Ctrl-C raises ``EvaluationInterrupted`` with the rows
+    so far."""
+    rows = []
+    try:
+        return _run_cells(scenario, values, ids, initial, egos=egos, forms=forms,
+                          opponents=opponents, seed=seed, margin=margin, subset=subset,
+                          outside=outside, avoid_margin=avoid_margin, progress=progress,
+                          recovery=recovery, log=log, chunk=chunk, rows=rows)
+    except KeyboardInterrupt:
+        raise EvaluationInterrupted(rows, log=None if log is None else log.path) from None
+
+
+def _run_cells(scenario, values, ids, initial, *, egos, forms, opponents, seed, margin, subset,
+               outside, avoid_margin, progress, recovery, log, chunk, rows):
     from shield.recovery import RecoveringPolicy
 
     def policy(name, form):
@@ -180,7 +207,8 @@ def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponent
                              avoid_margin=avoid_margin,
                              nominal=LaneKeeper() if form == "least-restrictive" else None)
 
-    rows = []
+    where = provenance(scenario)
+    trials = trials_digest(ids, initial)
     for form in forms:
         for ego_name in egos:
             for opp_name in opponents:
@@ -190,10 +218,18 @@ def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponent
                     ego = RecoveringPolicy(ego, policy("robust", form), recovery)
                 opp = make_opponent(values, opp_name, ego_name)
                 tic = time.perf_counter()
-                result = simulate(scenario, ego, opp, seed=seed, trials=ids, initial=initial,
-                                  record=False)
+                key = {"form": form, "ego": ego_name, "opponent": opp_name, "subset": subset,
+                       "seed": int(seed), "trials": trials,
+                       "scenario_fingerprint": where["scenario_fingerprint"]}
+
+                def one(pos, ego=ego, opp=opp):
+                    return simulate(scenario, ego, opp, seed=seed, trials=ids[pos],
+                                    initial=initial[pos], record=False)
+
+                result = run_cell(key, len(ids), iter_local(one), log=log, chunk=chunk)
                 row = summarize(result, scenario=scenario.name, ego=ego_name, opponent=opp_name,
-                                seed=seed, distribution=scenario.default_distribution).as_dict()
+                                seed=seed, distribution=scenario.default_distribution)
+                row = replace(row, **where).as_dict()
                 own = values.value(ego_name, initial)
                 inside = own >= 0.0
                 row.update(form=form, subset=subset, margin=margin, outside=outside,
@@ -226,6 +262,19 @@ def format_own_safe(rows, egos, opponents, forms) -> str:
             lines.append(f"  {form:<17} {opp:<29}" + "".join(
                 f"{e}: {_pct(cells[e]['failure_rate_own_safe'])} ({cells[e]['own_safe_starts']})  "
                 for e in egos if e in cells))
+    return "\n".join(lines)
+
+
+def format_failure_ci(rows, egos, opponents, forms) -> str:
+    """The failure rates' Wilson 95 % intervals, one line per (form, opponent)."""
+    from ..evaluation import format_ci
+
+    lines = ["failure rate, Wilson 95 % interval (%):"]
+    for form in forms:
+        for opp in opponents:
+            cells = {r["ego"]: r for r in rows if r["form"] == form and r["opponent"] == opp}
+            lines.append(f"  {form:<17} {opp:<29}" + "".join(
+                f"{e}: {format_ci(cells[e]['failure_ci95'])}  " for e in egos if e in cells))
     return "\n".join(lines)
 
 
@@ -287,12 +336,20 @@ def run(args) -> int:
         from ..registry import DEFAULT_RECOVERY
 
         recovery = RecoveryConfig(**{k: v for k, v in DEFAULT_RECOVERY.items() if k != "source"})
-    rows = run_cells(scenario, values, ids, initial, egos=egos, forms=forms,
-                     opponents=opponents, seed=args.seed, margin=args.margin,
-                     subset="accepted", outside=args.outside,
-                     avoid_margin=args.avoid_margin, progress=progress, recovery=recovery)
+    log = open_log(args, NAME)
+    try:
+        rows = run_cells(scenario, values, ids, initial, egos=egos, forms=forms,
+                         opponents=opponents, seed=args.seed, margin=args.margin,
+                         subset="accepted", outside=args.outside,
+                         avoid_margin=args.avoid_margin, progress=progress, recovery=recovery,
+                         log=log, chunk=args.chunk)
+    except EvaluationInterrupted as exc:
+        print(format_table1(exc.rows, egos, opponents, forms))
+        print(interrupted_message(exc), file=sys.stderr)
+        raise
     print()
     print(format_table1(rows, egos, opponents, forms))
+    print(format_failure_ci(rows, egos, opponents, forms))
     print(format_own_safe(rows, egos, opponents, forms))
     print()
     rej_rows = []
@@ -302,7 +359,7 @@ def run(args) -> int:
                              forms=forms[:1], opponents=opponents, seed=args.seed,
                              margin=args.margin, subset="rejected", outside=args.outside,
                              avoid_margin=args.avoid_margin, progress=progress,
-                             recovery=recovery)
+                             recovery=recovery, log=log, chunk=args.chunk)
         print(f"on {k} rejected starts (outside the Deception Game reach-avoid set):")
         print(format_table1(rej_rows, egos, opponents, forms[:1]))
     if args.json:

@@ -20,12 +20,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 from games import scenario as make_scenario
 
-from ..evaluation import compare
+from ..evaluation import compare, format_ci
 from ..registry import ego_names
+from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
 from .compare import add_shield_override_arguments, shield_overrides
 
 NAME = "table2"
@@ -81,6 +83,7 @@ def add_arguments(parser) -> None:
                              "crossing-18d/deception-game=runs/18d/model.safetensors "
                              "(repeatable; sets DGSHIELD_CHECKPOINTS for the workers too; "
                              "default: the bundled checkpoints)")
+    add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -96,6 +99,13 @@ def format_table2(rows, egos, opponents) -> str:
             text = "-" if r is None else (f"{100 * r.failure_rate:.1f}% "
                                           f"({100 * r.incompletion_rate:.1f}%)")
             line += f"{text:>{width}}"
+        lines.append(line)
+    lines += ["", "failure rate, Wilson 95 % interval (%)", head, "-" * len(head)]
+    for o in opponents:
+        line = f"{o:<28}"
+        for e in egos:
+            r = cells.get((e, o))
+            line += f"{'-' if r is None else format_ci(r.failure_ci95):>{width}}"
         lines.append(line)
     lines += ["", "completion time (s), mean +- std over completed trials", head, "-" * len(head)]
     for o in opponents:
@@ -141,9 +151,15 @@ def run(args) -> int:
         print(f"skipping {missing}: ego {sorted({e.split('+')[0] for e in missing})} is not "
               f"registered")
         egos = [e for e in egos if e not in missing]
-    rows, _ = compare(scenario, egos, opponents, trials=args.trials, seed=args.seed,
-                      distribution=args.distribution, progress=not args.no_progress,
-                      workers=args.workers, shield_overrides=shield_overrides(args))
+    try:
+        rows, _ = compare(scenario, egos, opponents, trials=args.trials, seed=args.seed,
+                          distribution=args.distribution, progress=not args.no_progress,
+                          workers=args.workers, shield_overrides=shield_overrides(args),
+                          log=open_log(args, NAME), chunk=args.chunk)
+    except EvaluationInterrupted as exc:
+        print(format_table2(exc.rows, egos, opponents))
+        print(interrupted_message(exc), file=sys.stderr)
+        raise
     for row in rows:
         if row.shield_record is not None:
             print(f"{row.ego}: shield {_short(row.shield_record)}")
