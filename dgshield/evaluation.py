@@ -318,6 +318,8 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
     where = provenance(scenario, "local" if workers == 1 else f"workers={int(workers)}")
     cell_key = functools.partial(_cell_key, scenario, where["scenario_fingerprint"], seed, dist,
                                  trial_ids, initial, shield)
+    # before anything runs: a policy object's key is a digest of its state, which running changes
+    keys = [cell_key(ego_item, opp_item) for ego_item, opp_item in pairs]
     rows, results = [], {}
     if workers > 1:
         runner = _ParallelRunner(int(workers), scenario, seed, trial_ids, initial, keep, shield)
@@ -339,7 +341,7 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
             results[(ego_name, opp_name)] = result
 
     try:
-        for ego_item, opp_item in pairs:
+        for (ego_item, opp_item), key in zip(pairs, keys, strict=True):
             ego_name = ego_item if isinstance(ego_item, str) else str(ego_item[0])
             opp_name = opp_item if isinstance(opp_item, str) else str(opp_item[0])
             bar.set_description(f"{ego_name} vs {opp_name}")
@@ -359,7 +361,6 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
                 _, opp = _resolve(opp_item, scenario, make_opponent)
                 run = functools.partial(_run_local, scenario, ego, opp, seed, trial_ids, initial,
                                         keep, bar)
-            key = cell_key(ego_item, opp_item)
             def resumed(k, counted=counted):
                 counted[0] = k
                 bar.update(k)
