@@ -124,7 +124,8 @@ class ValueSource:
     ``recovery``: the reaction to a violated inference hypothesis (``shield.recovery``):
     ``{"source": NAME, **RecoveryConfig fields}``, the value source whose shield takes a row over
     while the opponent acts outside the inferred bound (``"overrides"``: optional ``ShieldConfig``
-    fields of that shield); None: no violation monitor.
+    fields of that shield; ``"calibration"``: how it was chosen, for records); None: no
+    violation monitor.
     """
 
     value_function: object
@@ -162,9 +163,11 @@ class ValueSource:
         spec = dict(spec)
         name = spec.pop("source")
         robust_overrides = dict(spec.pop("overrides", None) or {})
+        chosen_by = spec.pop("calibration", "library default (dgshield.registry.DEFAULT_RECOVERY)")
         robust = make_value_source(name, scenario).shield(scenario, **robust_overrides)
         return RecoveringShield(primary, robust, RecoveryConfig.from_dict(spec),
-                                origin={"source": name, "overrides": robust_overrides})
+                                origin={"source": name, "overrides": robust_overrides,
+                                        "calibration": chosen_by})
 
     def _recovery_spec(self, recovery) -> dict | None:
         if recovery is None or recovery is True:
