@@ -13,7 +13,12 @@ opponent parameters, for every pair):
   unshielded policies);
 * ``ego_time_s``: wall time spent inside the ego policy, ``wall_time_s``: the whole simulation, so
   that planner time is reported apart from simulation time; for shielded egos also
-  ``planner_time_s`` (the nominal) and ``shield_time_s`` (the shield), else null.
+  ``planner_time_s`` (the nominal) and ``shield_time_s`` (the shield), else null;
+* ``mean_squared_jerk``: the per-trial mean squared jerk of the applied longitudinal
+  acceleration ((a_k - a_{k-1}) / dt, m^2/s^6), averaged over the trials of two or more steps;
+* ``steering_sign_changes``: the per-trial number of sign changes of the steering rate (for a
+  point-mass ego, of the rate of its lateral control), averaged over the trials; both defined in
+  ``games.smoothness`` (null when the ego's controls have no such channels).
 """
 
 from __future__ import annotations
@@ -75,6 +80,9 @@ class ComparisonRow:
     recovery_rate: float = math.nan
     false_alarm_rate: float = math.nan
     detection_delay_steps: float = math.nan
+    # smoothness of the applied ego controls (games.smoothness), per trial, averaged
+    mean_squared_jerk: float = math.nan
+    steering_sign_changes: float = math.nan
 
     def as_dict(self) -> dict:
         """JSON-ready: NaN becomes None."""
@@ -118,7 +126,18 @@ def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: st
         planner_time_s=float((result.ego_timing or {}).get("planner_time_s", math.nan)),
         shield_time_s=float((result.ego_timing or {}).get("shield_time_s", math.nan)),
         **_violation_rates(result, steps, families),
+        **_smoothness(result),
     )
+
+
+def _smoothness(result: SimulationResult) -> dict:
+    out = {}
+    jerk = result.mean_squared_jerk
+    if jerk is not None and np.any(~np.isnan(jerk)):
+        out["mean_squared_jerk"] = float(np.nanmean(jerk))
+    if result.steering_sign_changes is not None and result.steering_sign_changes.size:
+        out["steering_sign_changes"] = float(result.steering_sign_changes.mean())
+    return out
 
 
 def _violation_rates(result: SimulationResult, steps: int, families=None) -> dict:

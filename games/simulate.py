@@ -33,6 +33,7 @@ import numpy as np
 
 from .joint import JointState
 from .scenario import Scenario
+from .smoothness import SmoothnessAccumulator
 from .termination import freeze, step_outcome
 from .violation import bound_violation, family_violations
 
@@ -91,6 +92,9 @@ class SimulationResult:
     T is the number of steps run. ``violation_steps`` counts the steps on which the opponent's
     applied action lay outside the inferred bound of the step's belief (``games.violation``:
     never for a projected opponent), ``first_violation_step`` the first such step (-1: none).
+    ``mean_squared_jerk`` and ``steering_sign_changes`` (``(N,)``, ``games.smoothness``: the
+    applied ego controls' jerk and steering-rate chattering) are kept whether or not
+    trajectories are recorded; None for an ego whose controls name no acceleration or steering.
     """
 
     trials: np.ndarray
@@ -113,6 +117,8 @@ class SimulationResult:
     first_violation_step: np.ndarray | None = None
     first_recovery_step: np.ndarray | None = None
     violation_family_steps: np.ndarray | None = None
+    mean_squared_jerk: np.ndarray | None = None
+    steering_sign_changes: np.ndarray | None = None
 
     @property
     def num_trials(self) -> int:
@@ -188,6 +194,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
     first_recovery = np.full(n, -1, dtype=np.int64)
     reports_recovery = False
     observe = getattr(ego, "observe", None)
+    smoothness = SmoothnessAccumulator(ego_model.control_names, n, scenario.dt)
     xs, bs, ues, uos, ints = [z.physical], [z.belief], [], [], []
     start = time.perf_counter()
     ego_time = 0.0
@@ -218,6 +225,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
         first_violation = np.where(violated & (first_violation < 0), t, first_violation)
         if observe is not None:
             observe(z, u_o, active.copy())
+        smoothness.add(u_e, active)
         frozen = ~active
         freeze(z_next, z, active)
         interventions += intervened & active
@@ -257,7 +265,8 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
                             violation_steps=violations, first_violation_step=first_violation,
                             violation_family_steps=family_steps,
                             first_recovery_step=first_recovery if reports_recovery else None,
-                            **traj)
+                            mean_squared_jerk=smoothness.mean_squared_jerk(),
+                            steering_sign_changes=smoothness.sign_changes(), **traj)
 
 
 def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
@@ -278,6 +287,9 @@ def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
             cat[name] = np.concatenate([getattr(r, name) for r in results])
     if all(r.first_recovery_step is not None for r in results):
         cat["first_recovery_step"] = np.concatenate([r.first_recovery_step for r in results])
+    for name in ("mean_squared_jerk", "steering_sign_changes"):
+        if all(getattr(r, name) is not None for r in results):
+            cat[name] = np.concatenate([getattr(r, name) for r in results])
     traj = {}
     if all(r.physical is not None for r in results):
         steps = max(r.physical.shape[1] for r in results)
