@@ -63,7 +63,9 @@ def inside_states(rng, n, value):
 
 
 def call_map(f, n, *args):
-    return np.array(f.map(n)(*[np.asarray(a).T for a in args]))
+    """``f`` on n columns; a 1-D argument (the parameter vector) is broadcast to every call."""
+    return np.array(f.map(n)(*[np.asarray(a).T if np.ndim(a) == 2 else np.asarray(a)
+                               for a in args]))
 
 
 # --- the grid value --------------------------------------------------------------------------
@@ -171,7 +173,7 @@ def random_18d(rng, scenario, n):
 
 def test_networks_equal_the_numpy_networks(learned, networks, crossing18d, rng):
     z, u = random_18d(rng, crossing18d, 64)
-    p = np.tile(networks.parameters, (64, 1))
+    p = networks.parameters
     q = call_map(networks.q, 64, z.physical, z.belief, u, p).ravel()
     np.testing.assert_allclose(q, learned.q_value(z, u), rtol=1e-5, atol=1e-5)
     v = call_map(networks.value, 64, z.physical, z.belief, p).ravel()
@@ -213,8 +215,8 @@ def test_a_checkpoint_swap_needs_no_rebuild(learned, networks, crossing18d, rng)
     other = dataclasses.replace(desc, critic_layers=doubled)
     p2 = networks.parameters_for(other)
     z, u = random_18d(rng, crossing18d, 16)
-    q1 = call_map(networks.q, 16, z.physical, z.belief, u, np.tile(networks.parameters, (16, 1)))
-    q2 = call_map(networks.q, 16, z.physical, z.belief, u, np.tile(p2, (16, 1)))
+    q1 = call_map(networks.q, 16, z.physical, z.belief, u, networks.parameters)
+    q2 = call_map(networks.q, 16, z.physical, z.belief, u, p2)
     np.testing.assert_allclose(q2, 2 * q1, rtol=1e-12, atol=1e-12)
 
 
