@@ -18,6 +18,11 @@ opponent parameters, for every pair):
   runs' result files compare equal with a plain diff of the rest;
 * ``*_ci95``: the Wilson 95 % interval of each rate over trials (failure, completion, time-out,
   incompletion, violation, recovery, false alarm) or over steps (intervention, violation steps).
+* ``mean_squared_jerk``: the per-trial mean squared jerk of the applied longitudinal
+  acceleration ((a_k - a_{k-1}) / dt, m^2/s^6), averaged over the trials of two or more steps;
+* ``steering_sign_changes``: the per-trial number of sign changes of the steering rate (for a
+  point-mass ego, of the rate of its lateral control), averaged over the trials; both defined in
+  ``games.smoothness`` (null when the ego's controls have no such channels).
 
 Each row also says what produced it: the scenario and a fingerprint of its parameters
 (``scenario_digest``), the time limit, ego, shield configuration, opponent, distribution, trials,
@@ -101,6 +106,9 @@ class ComparisonRow:
     violation_step_ci95: tuple[float, float] = (math.nan, math.nan)
     recovery_ci95: tuple[float, float] = (math.nan, math.nan)
     false_alarm_ci95: tuple[float, float] = (math.nan, math.nan)
+    # smoothness of the applied ego controls (games.smoothness), per trial, averaged
+    mean_squared_jerk: float = math.nan
+    steering_sign_changes: float = math.nan
 
     def as_dict(self) -> dict:
         """JSON-ready: NaN becomes None, tuples lists; the timing fields (``*_time_s``) go in a
@@ -182,7 +190,18 @@ def summarize(result: SimulationResult, *, scenario: str, ego: str, opponent: st
         planner_time_s=float((result.ego_timing or {}).get("planner_time_s", math.nan)),
         shield_time_s=float((result.ego_timing or {}).get("shield_time_s", math.nan)),
         **_violation_rates(result, steps, families),
+        **_smoothness(result),
     )
+
+
+def _smoothness(result: SimulationResult) -> dict:
+    out = {}
+    jerk = result.mean_squared_jerk
+    if jerk is not None and np.any(~np.isnan(jerk)):
+        out["mean_squared_jerk"] = float(np.nanmean(jerk))
+    if result.steering_sign_changes is not None and result.steering_sign_changes.size:
+        out["steering_sign_changes"] = float(result.steering_sign_changes.mean())
+    return out
 
 
 def _violation_rates(result: SimulationResult, steps: int, families=None) -> dict:
