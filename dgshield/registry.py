@@ -28,13 +28,15 @@ __all__ = [
     "register_ego", "register_opponent", "make_ego", "make_opponent", "ego_names",
     "opponent_names", "describe", "ValueSource", "register_value_source", "make_value_source",
     "value_source_names", "make_shielded_ego", "make_shield", "describe_shield",
-    "register_for_scenarios", "artifacts", "shield_config_from_record", "load_plugin", "plugins",
+    "register_for_scenarios", "register_ego_shield", "artifacts", "shield_config_from_record",
+    "load_plugin", "plugins",
     "BUILTIN_PLUGINS", "ENTRY_POINT_GROUP",
 ]
 
 
 BUILTIN_PLUGINS = ("dgshield.plugins.builtin", "dgshield.plugins.grid",
-                   "dgshield.plugins.learned", "dgshield.plugins.planners")
+                   "dgshield.plugins.learned", "dgshield.plugins.planners",
+                   "dgshield.plugins.value_constrained")
 ENTRY_POINT_GROUP = "dgshield.plugins"
 
 
@@ -321,13 +323,23 @@ def make_shielded_ego(name: str, scenario: Scenario, *, shield_config=None,
     return ShieldedPolicy(nominal, shield)
 
 
+_SHIELDED_EGOS: dict[str, str] = {}  # ego name -> the value source whose shield it carries
+
+
+def register_ego_shield(name: str, value_name: str) -> None:
+    """Declare that the ego ``name`` (one without '+') carries the shield of the value source
+    ``value_name`` (``make_shield``), so that ``describe_shield`` records it without building
+    the ego (e.g. ``mpc-vc``)."""
+    _SHIELDED_EGOS[name] = value_name
+
+
 def describe_shield(name: str, scenario: Scenario, *, shield_config=None,
                     shield_overrides: dict | None = None) -> dict | None:
     """What ``make_ego(name, ...)`` would shield with (``Shield.describe()``), without building
     the nominal; None for an unshielded name."""
-    if "+" not in name:
+    if "+" not in name and name not in _SHIELDED_EGOS:
         return None
-    _, value_name = _split_shielded(name)
+    value_name = _SHIELDED_EGOS[name] if "+" not in name else _split_shielded(name)[1]
     return make_shield(value_name, scenario, shield_config=shield_config,
                        shield_overrides=shield_overrides).describe()
 

@@ -40,6 +40,8 @@ the machine.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from typing import Literal, get_args
@@ -53,6 +55,7 @@ from .codegen import compile_nlp_dependencies
 from .fallback import check_state, check_warm_start, fallback_plan
 from .ocp import HorizonFunctions, OptimalControlProblem
 from .plan import PlanResult, PlanSource, PlanStatus
+from .value_constraint import FirstStepConstraint, ValueConstraintRecord
 
 __all__ = ["MPCConfig", "MPCPlanner", "MPC_SOLVERS"]
 
@@ -111,24 +114,40 @@ class MPCConfig:
 
 
 class _Layout:
-    """Index bookkeeping of w and g, and the maps that shift a solution by one stage."""
+    """Index bookkeeping of w and g, and the maps that shift a solution by one stage.
 
-    def __init__(self, n: int, m: int, nc: int, horizon: int):
+    With a first-step constraint of ``first_rows`` rows, stage 0 also holds the slack ``s``
+    (after ``u_0``) and the constraint's rows (after stage 0's gap rows): fatrop's stage
+    structure (a stage's rows depend on its own state and controls only)."""
+
+    def __init__(self, n: int, m: int, nc: int, horizon: int, first_rows: int = 0):
         big_n = horizon
         stride = n + m
-        self.size_w = big_n * stride + n
-        self.x_index = np.array([[k * stride + i for i in range(n)] for k in range(big_n + 1)])
-        self.u_index = np.array([[k * stride + n + i for i in range(m)] for k in range(big_n)])
+        extra = 1 if first_rows else 0
+
+        def base(k):
+            return 0 if k == 0 else k * stride + extra
+
+        self.size_w = big_n * stride + n + extra
+        self.x_index = np.array([[base(k) + i for i in range(n)] for k in range(big_n + 1)])
+        self.u_index = np.array([[base(k) + n + i for i in range(m)] for k in range(big_n)])
+        self.slack_index = n + m if first_rows else None
         shift_w = np.empty(self.size_w, dtype=np.int64)
         for k in range(big_n + 1):
             shift_w[self.x_index[k]] = self.x_index[min(k + 1, big_n)]
         for k in range(big_n):
             shift_w[self.u_index[k]] = self.u_index[min(k + 1, big_n - 1)]
+        if first_rows:
+            shift_w[self.slack_index] = self.slack_index
         self.shift_w = shift_w
         gap, path, row = {}, {}, 0
+        self.first_rows = np.zeros(0, dtype=np.int64)
         for k in range(big_n):
             gap[k] = np.arange(row, row + n)
             row += n
+            if k == 0 and first_rows:
+                self.first_rows = np.arange(row, row + first_rows)
+                row += first_rows
             if k >= 1 and nc:
                 path[k] = np.arange(row, row + nc)
                 row += nc
@@ -141,6 +160,7 @@ class _Layout:
             shift_g[rows] = gap[min(k + 1, big_n - 1)]
         for k, rows in path.items():
             shift_g[rows] = path[min(k + 1, big_n)]
+        shift_g[self.first_rows] = self.first_rows
         self.shift_g = shift_g
         self.equality = np.zeros(row, dtype=bool)
         for rows in gap.values():
@@ -171,7 +191,8 @@ class MPCPlanner:
     problem's reference unless ``reference (n,)`` is given.
     """
 
-    def __init__(self, problem: OptimalControlProblem, config: MPCConfig | None = None):
+    def __init__(self, problem: OptimalControlProblem, config: MPCConfig | None = None, *,
+                 first_step: FirstStepConstraint | None = None):
         if not isinstance(problem, OptimalControlProblem):
             raise TypeError(f"problem: expected an OptimalControlProblem, got "
                             f"{type(problem).__name__}")
@@ -180,24 +201,39 @@ class MPCPlanner:
         if not isinstance(self.config, MPCConfig):
             raise TypeError(f"config: expected an MPCConfig, got {type(self.config).__name__}")
         self.horizon = self.config.horizon
+        if first_step is not None:
+            if not isinstance(first_step, FirstStepConstraint):
+                raise TypeError(f"first_step: expected a FirstStepConstraint or None, got "
+                                f"{type(first_step).__name__}")
+            first_step.check_shapes(problem.state_dim, problem.control_dim)
+        self.first_step = first_step
         self.functions = HorizonFunctions(problem, self.horizon)
         self.compiled = self.config.compiled  # set to False if compilation was not possible
         self._build()
 
     # --- construction ---------------------------------------------------------------------
     def _build(self) -> None:
-        pb, big_n = self.problem, self.horizon
+        pb, big_n, fs = self.problem, self.horizon, self.first_step
         n, m, npar = pb.state_dim, pb.control_dim, pb.parameter_dim
         nc = pb.num_path_constraints
-        self.layout = lay = _Layout(n, m, nc, big_n)
+        self.layout = lay = _Layout(n, m, nc, big_n, fs.num_rows if fs is not None else 0)
         xs = [ca.SX.sym(f"x{k}", n) for k in range(big_n + 1)]
         us = [ca.SX.sym(f"u{k}", m) for k in range(big_n)]
         ref = ca.SX.sym("r", n)
         big_p = ca.SX.sym("P", npar, big_n + 1)
         w, g, cost = [], [], 0
+        extra_params = []
         for k in range(big_n):
             w += [xs[k], us[k]]
             g.append(xs[k + 1] - pb.dynamics(xs[k], us[k]))
+            if k == 0 and fs is not None:  # slack after u_0, the rows after stage 0's gaps
+                slack = ca.SX.sym("s")
+                theta = ca.SX.sym("theta", fs.parameter_dim)
+                shared = ca.SX.sym("shared", fs.shared_dim)
+                extra_params = [theta, shared]
+                w.append(slack)
+                g.append(fs.rows(xs[0], us[0], theta, shared) - fs.margin + slack)
+                cost += fs.penalty * slack
             if k >= 1 and nc:
                 g += pb.path_rows(xs[k], big_p[:, k])
             cost += pb.stage_cost(xs[k], us[k], ref)
@@ -206,7 +242,7 @@ class MPCPlanner:
             g += pb.path_rows(xs[big_n], big_p[:, big_n])
         cost += pb.terminal_cost(xs[big_n], ref)
         w, g = ca.vertcat(*w), ca.vertcat(*g)
-        params = ca.vertcat(ref, ca.vec(big_p))
+        params = ca.vertcat(ref, ca.vec(big_p), *extra_params)
         nlp = {"x": w, "f": cost, "g": g, "p": params}
         # bounds that do not change between calls (x_0's entries are set per call)
         lbw, ubw = np.empty(lay.size_w), np.empty(lay.size_w)
@@ -214,6 +250,11 @@ class MPCPlanner:
             lbw[lay.x_index[k]], ubw[lay.x_index[k]] = pb.state_lower, pb.state_upper
         for k in range(big_n):
             lbw[lay.u_index[k]], ubw[lay.u_index[k]] = pb.control_lower, pb.control_upper
+        if fs is not None:
+            lbw[lay.slack_index], ubw[lay.slack_index] = 0.0, np.inf
+            x0, u0 = ca.SX.sym("x0", n), ca.SX.sym("u0", m)
+            self._first_rows = ca.Function("first_step_rows", [x0, u0, *extra_params],
+                                           [fs.rows(x0, u0, *extra_params)])
         self._lbw, self._ubw = lbw, ubw
         self._lbg = ca.DM(np.zeros(lay.size_g))
         self._ubg = ca.DM(np.where(lay.equality, 0.0, np.inf))
@@ -274,17 +315,24 @@ class MPCPlanner:
 
     # --- one call -----------------------------------------------------------------------------
     def plan(self, x0, *, parameters=None, reference=None,
-             warm_start: PlanResult | None = None) -> PlanResult:
-        """Solve from ``x0``; see the class and module docstrings."""
+             warm_start: PlanResult | None = None, constraint_parameters=None) -> PlanResult:
+        """Solve from ``x0``; see the class and module docstrings. ``constraint_parameters``
+        (``(p_row,)``): the first-step constraint's ``theta`` for this solve (required with a
+        ``first_step`` constraint, refused without one)."""
         start = time.perf_counter()
-        pb, lay, big_n = self.problem, self.layout, self.horizon
+        pb, lay, big_n, fs = self.problem, self.layout, self.horizon, self.first_step
         x0 = check_state(x0, pb.state_dim)
         big_p = pb.parameters(parameters, big_n)
         ref = (pb.reference if reference is None
                else check_state(reference, pb.state_dim, "reference"))
         warm = check_warm_start(warm_start, big_n, pb)
-        args = dict(p=np.concatenate([ref, big_p.reshape(-1)]), lbg=self._lbg, ubg=self._ubg)
+        theta = self._check_theta(constraint_parameters)
+        extra = [] if fs is None else [theta, fs.shared]
+        args = dict(p=np.concatenate([ref, big_p.reshape(-1), *extra]), lbg=self._lbg,
+                    ubg=self._ubg)
         duals = warm.duals if warm is not None and isinstance(warm.duals, _Duals) else None
+        if duals is not None and duals.w.size != lay.size_w:
+            duals = None  # a plan of another planner (e.g. the plain MPC's): primal start only
         if duals is not None:  # the solver iterate behind the previous plan, shifted
             shift_w, shift_g = lay.shifts(warm.shifts + 1)
             w0 = duals.w[shift_w]
@@ -295,6 +343,9 @@ class MPCPlanner:
             w0[lay.x_index] = self.functions.rollout_states(x0, U0)
             w0[lay.u_index] = U0
         w0[lay.x_index[0]] = x0
+        if fs is not None:  # the slack that makes the initial u_0 feasible
+            w0[lay.slack_index] = max(0.0, fs.margin - self._first_value(x0, w0[lay.u_index[0]],
+                                                                         theta))
         lbw, ubw = self._lbw.copy(), self._ubw.copy()
         lbw[lay.x_index[0]] = x0
         ubw[lay.x_index[0]] = x0
@@ -309,13 +360,13 @@ class MPCPlanner:
             stats = solver.stats()
         except RuntimeError as exc:  # an exception inside the solver
             return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, 0, start,
-                                  f"solver raised: {exc}")
+                                  f"solver raised: {exc}", theta)
         iterations = int(stats.get("iter_count", 0))
         w = np.asarray(out["x"]).reshape(-1)
         U = w[lay.u_index]
         if not np.all(np.isfinite(w)):
             return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, iterations,
-                                  start, "non-finite solution")
+                                  start, "non-finite solution", theta)
         in_box = not (np.any(U < pb.control_lower - _BOX_TOL)
                       or np.any(U > pb.control_upper + _BOX_TOL))
         U = np.clip(U, pb.control_lower, pb.control_upper)
@@ -328,12 +379,55 @@ class MPCPlanner:
         if budget is not None and elapsed > budget and status is not PlanStatus.INFEASIBLE:
             status, message = PlanStatus.TIME_BUDGET_EXCEEDED, f"{elapsed:.4g} s > {budget} s"
         if status is not PlanStatus.SOLVED:
-            return self._fallback(x0, big_p, ref, warm, status, iterations, start, message)
+            return self._fallback(x0, big_p, ref, warm, status, iterations, start, message,
+                                  theta, float(w[lay.slack_index]) if fs is not None else None)
         duals = _Duals(w, np.asarray(out["lam_x"]).reshape(-1),
                        np.asarray(out["lam_g"]).reshape(-1))
+        record = None
+        if fs is not None:
+            slack = float(w[lay.slack_index])
+            record = self._record(x0, U[0], theta, slack)
+            cost += fs.penalty * slack
         return PlanResult(u0=U[0].copy(), U=U, X=X, status=status, source=PlanSource.OPTIMIZER,
                           cost=cost, constraint_violation=violation, iterations=iterations,
-                          solve_time_s=time.perf_counter() - start, duals=duals, message=message)
+                          solve_time_s=time.perf_counter() - start, duals=duals, message=message,
+                          value_constraint=record)
+
+    # --- the first-step constraint --------------------------------------------------------------
+    def _check_theta(self, theta) -> np.ndarray | None:
+        fs = self.first_step
+        if fs is None:
+            if theta is not None:
+                raise ValueError("constraint_parameters: expected None (this planner has no "
+                                 "first_step constraint), got values")
+            return None
+        if theta is None:
+            raise ValueError(f"constraint_parameters: expected {fs.parameter_dim} values for the "
+                             f"first_step constraint, got None")
+        theta = np.asarray(theta, dtype=np.float64).reshape(-1)
+        if theta.size != fs.parameter_dim or not np.all(np.isfinite(theta)):
+            raise ValueError(f"constraint_parameters: expected {fs.parameter_dim} finite values, "
+                             f"got {theta.size}")
+        return theta
+
+    def first_step_value(self, x0, u0, constraint_parameters) -> float:
+        """``min_i q_i(x0, u0; theta, shared)``: the first-step constraint's game value."""
+        if self.first_step is None:
+            raise ValueError("first_step_value: this planner has no first_step constraint")
+        return self._first_value(check_state(x0, self.problem.state_dim),
+                                 check_state(u0, self.problem.control_dim, "u0"),
+                                 self._check_theta(constraint_parameters))
+
+    def _first_value(self, x0, u0, theta) -> float:
+        rows = self._first_rows(x0, u0, theta, self.first_step.shared)
+        return float(np.min(np.asarray(rows)))
+
+    def _record(self, x0, u0, theta, slack: float) -> ValueConstraintRecord:
+        fs = self.first_step
+        value = self._first_value(x0, u0, theta)
+        return ValueConstraintRecord(value=value, slack=slack, margin=float(fs.margin),
+                                     satisfied=bool(value >= fs.margin
+                                                    - self.config.constraint_tolerance))
 
     def _status(self, stats: dict, violation: float, iterations: int) -> tuple[PlanStatus, str]:
         tol = self.config.constraint_tolerance
@@ -354,6 +448,11 @@ class MPCPlanner:
             return PlanStatus.INFEASIBLE, f"{text}: stopped with violation {violation:.3g}"
         return PlanStatus.SOLVER_ERROR, text
 
-    def _fallback(self, x0, big_p, ref, warm, status, iterations, start, message) -> PlanResult:
-        return fallback_plan(self.functions, x0, big_p, ref, warm, status, iterations, start,
-                             message, self.config.constraint_tolerance)
+    def _fallback(self, x0, big_p, ref, warm, status, iterations, start, message,
+                  theta=None, slack=None) -> PlanResult:
+        result = fallback_plan(self.functions, x0, big_p, ref, warm, status, iterations, start,
+                               message, self.config.constraint_tolerance)
+        if self.first_step is None:
+            return result
+        record = self._record(x0, result.u0, theta, math.nan if slack is None else slack)
+        return dataclasses.replace(result, value_constraint=record)

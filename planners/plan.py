@@ -92,6 +92,9 @@ class PlanResult:
     k: np.ndarray | None = None
     duals: Any = None
     message: str = ""
+    value_constraint: Any = None
+    """``planners.value_constraint.ValueConstraintRecord`` of a value-constrained MPC (the
+    first control's game value, the slack), None for the other planners"""
 
     @property
     def solved(self) -> bool:

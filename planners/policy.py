@@ -18,11 +18,19 @@ the policy can be sent to worker processes, each of which builds its own solver.
 
 ``statistics()`` summarises the calls since ``reset``: counts per (status, source), iterations
 and solve times (p50 / p99 / max).
+
+Value-constrained MPC (``first_step``, docs/value_constraint.md): ``first_step(scenario)`` builds a
+``planners.FirstStepConstraint`` (the first control's game value condition); each step its
+``parameters(z)`` are computed for the running trials and passed to the solve. With
+``hand_failures=True`` a trial whose solve did not succeed (``not plan.solved``) gets a NaN
+control and is flagged in ``planner_errors()``: a shield around the policy
+(``shield.wrappers.ShieldedPolicy``) then applies its fallback with the reason ``PLANNER_ERROR``.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
@@ -62,6 +70,12 @@ class PlannerPolicy:
     """added to the scenario's collision radius in the planner's constraint (m)"""
     road_margin: float = 0.1
     """kept from the road edges by the footprint (m)"""
+    first_step: Callable | None = None
+    """MPC only: ``first_step(scenario) -> FirstStepConstraint``, a value condition on the first
+    control (None: the plain MPC)"""
+    hand_failures: bool = False
+    """give a NaN control (and a ``planner_errors()`` flag) where the solve did not succeed,
+    instead of the plan's own fallback (shifted previous plan or stopping controls)"""
     _planner: object = field(default=None, init=False, repr=False)
     _key: tuple | None = field(default=None, init=False, repr=False)
 
@@ -74,16 +88,23 @@ class PlannerPolicy:
         if not isinstance(self.config, kind):
             raise TypeError(f"config: expected a {kind.__name__} for planner {self.planner!r}, "
                             f"got {type(self.config).__name__}")
+        if self.first_step is not None and (self.planner != "mpc" or not callable(
+                self.first_step)):
+            raise ValueError(f"first_step: expected a callable with planner 'mpc', got "
+                             f"{self.first_step!r} with planner {self.planner!r}")
         if self.prediction not in PREDICTIONS:
             raise ValueError(f"prediction: expected one of {PREDICTIONS}, got "
                              f"{self.prediction!r}")
         self._last: list[PlanResult | None] = []
         self._log: list[tuple[str, str, int, float]] = []
         self._scenario: Scenario | None = None
+        self._constraint = None
+        self._errors = np.zeros(0, dtype=bool)
 
     def __getstate__(self):
         state = dict(self.__dict__)
-        state.update(_planner=None, _key=None, _scenario=None, _last=[], _log=[])
+        state.update(_planner=None, _key=None, _scenario=None, _last=[], _log=[],
+                     _constraint=None)
         return state
 
     @property
@@ -97,8 +118,13 @@ class PlannerPolicy:
             problem = crossing_problem(scenario, weights=self.weights,
                                        collision_margin=self.collision_margin,
                                        road_margin=self.road_margin)
-            kind = MPCPlanner if self.planner == "mpc" else ILQRPlanner
-            self._planner, self._key = kind(problem, self.config), key
+            if self.first_step is not None:
+                self._constraint = self.first_step(scenario)
+                self._planner = MPCPlanner(problem, self.config, first_step=self._constraint)
+            else:
+                kind = MPCPlanner if self.planner == "mpc" else ILQRPlanner
+                self._planner = kind(problem, self.config)
+            self._key = key
         return self._planner
 
     def reset(self, scenario: Scenario, initial: JointState, trials, seed: int) -> None:
@@ -120,19 +146,31 @@ class PlannerPolicy:
         problem = planner.problem
         controls = np.tile(np.clip(0.0, problem.control_lower, problem.control_upper),
                            (physical.shape[0], 1))
+        self._errors = np.zeros(physical.shape[0], dtype=bool)
         running = np.flatnonzero(~ended)
         if running.size == 0:
             return controls
         positions = predict_opponent(sc, z[running], self.horizon, self.prediction)
         parameters = opponent_parameters(positions, present=self.prediction != "none")
+        theta = (None if self._constraint is None
+                 else np.asarray(self._constraint.parameters(z[running]), dtype=np.float64))
         for j, i in enumerate(running):
+            extra = {} if theta is None else {"constraint_parameters": theta[j]}
             result = planner.plan(ego_state[i], parameters=parameters[j],
-                                  warm_start=self._last[i])
+                                  warm_start=self._last[i], **extra)
             self._last[i] = result
             controls[i] = result.u0
+            if self.hand_failures and not result.solved:
+                controls[i] = np.nan
+                self._errors[i] = True
             self._log.append((result.status.value, result.source.value, result.iterations,
                               result.solve_time_s))
         return controls
+
+    def planner_errors(self) -> np.ndarray:
+        """``(N,)``: the trials of the last ``act`` whose control is NaN because their solve
+        did not succeed (``hand_failures``; all False otherwise)."""
+        return self._errors.copy()
 
     def last_plans(self) -> list[PlanResult | None]:
         """The latest plan of every trial (None where none was made)."""

@@ -4,7 +4,10 @@
   evaluation harness. ``nominal`` is an ``EgoPolicy`` or a plain callable ``f(z) -> (N, m)``.
   A nominal that raises, or returns something of the wrong shape, is replaced by the fallback
   for that step with the reason ``PLANNER_ERROR``; the shield's own guards handle NaN or
-  out-of-box nominal controls. ``last_decision`` keeps the latest ShieldDecision. A shield with
+  out-of-box nominal controls. A nominal that reports per-trial failures (a method
+  ``planner_errors() -> (N,) bool``, e.g. ``planners.PlannerPolicy(hand_failures=True)``, which
+  gives those trials a NaN control) gets the fallback on those trials with ``PLANNER_ERROR``
+  too. ``last_decision`` keeps the latest ShieldDecision. A shield with
   a violation monitor (``shield.recovery.RecoveringShield``) is told the observed opponent
   actions through ``observe``, which the simulator calls after every step.
 * ``shielded(controller, shield)``: the same for a single-state callable ``f(z) -> (m,)``; returns
@@ -49,9 +52,13 @@ class ShieldedPolicy:
             u = np.asarray(u, dtype=np.float64)
             if u.shape != (n, m):
                 raise ValueError(f"expected nominal control of shape {(n, m)}, got {u.shape}")
-            return u, False
+            errors = (np.asarray(self.nominal.planner_errors(), dtype=bool)
+                      if hasattr(self.nominal, "planner_errors") else np.zeros(n, dtype=bool))
+            if errors.shape != (n,):
+                raise ValueError(f"expected planner_errors() of shape {(n,)}, got {errors.shape}")
+            return u, errors
         except Exception:  # noqa: BLE001 - a failing planner means the fallback, with a reason
-            return np.full((n, m), np.nan), True
+            return np.full((n, m), np.nan), np.ones(n, dtype=bool)
 
     def timing(self) -> dict:
         """Seconds spent in the nominal planner and in the shield since the last reset."""
@@ -66,9 +73,9 @@ class ShieldedPolicy:
         decision = self.shield.filter(z, u_nom)
         self.nominal_time_s += t1 - t0
         self.shield_time_s += time.perf_counter() - t1
-        if failed:
+        if np.any(failed):
             reason = decision.reason.copy()
-            reason[reason == int(Reason.BAD_NOMINAL)] = int(Reason.PLANNER_ERROR)
+            reason[failed & (reason == int(Reason.BAD_NOMINAL))] = int(Reason.PLANNER_ERROR)
             decision = ShieldDecision(decision.control, decision.intervened, reason,
                                       decision.nominal_value, decision.time_s,
                                       decision.recovering, decision.violation)

@@ -49,7 +49,7 @@ from games.scenarios.crossing5d import CrossingLineMargins
 from .lattice import Grid
 from .value import GridValue
 
-__all__ = ["grid_interpolant", "grid_value_function", "window_of", "METHODS"]
+__all__ = ["grid_interpolant", "grid_value_function", "window_of", "OneStepGridQ", "METHODS"]
 
 METHODS = ("linear",)
 
@@ -119,3 +119,145 @@ def grid_value_function(value: GridValue, method: str = "linear", *, grid: Grid 
     else:
         out = ca.fmin(g, ca.fmax(px - margins.completion_x, raw))
     return ca.Function(f"{label}_value", [x, b], [out], ["x", "b"], ["v"])
+
+
+# --- the one-step game value Q(z, u_0) as constraint rows of an MPC -------------------------------
+_WINDOW = (4, 3, 3)  # nodes of the (p_y, v, p_x) window: covers every one-step successor
+_INACTIVE = 1e3  # added to the rows of an opponent action the game does not admit
+
+
+class OneStepGridQ:
+    """``Q(z, u) = offset + min_j V(F(z, u, u_j))`` of a crossing-5d grid value as CasADi rows
+    whose minimum is Q, for the first control of an MPC (``planners.FirstStepConstraint``).
+
+    Construction (why it needs no 60 M-node interpolant). Over one step the belief and the
+    opponent move independently of the ego's control (the Bayesian update reads the opponent's
+    action only), so for each opponent lattice speed ``u_j`` the successor's ``(log-odds, y_h)``
+    are numbers fixed by z. ``parameters`` interpolates the grid there exactly (multilinear
+    interpolation is separable) at the nodes of a small ``(p_y, v, p_x)`` window (4 x 3 x 3
+    nodes) that holds every successor ego state of any control in the box (p_y moves by at most
+    ``dt * 2`` = 0.2 m, one cell; v by 0.6 m/s, under a 2 m/s cell; p_x by ``dt v`` plus 0.05 m
+    of spread); the rows interpolate that table multilinearly (hat functions of the window's
+    axes, which are parameters too) at the successor of ``(x_0, u_0)``. So the CasADi graph is
+    built once, pure SX (fatrop's ``expand`` and the C code generation take it as it is), and
+    every solve re-parameterises the window around its own state; the result equals
+    ``GridValue.q_value`` to rounding inside the lattice (``tests/test_value_constrained.py``).
+
+    Rows (each >= margin required; their minimum is Q)::
+
+        road:       p_y' - road_lower + offset,  road_upper - p_y' + offset
+        collision:  |(p_x', p_y') - (line_x, y_h'_j)| - radius + offset          (each j)
+        value:      max(l(x') + l_shift, I_j(p_y', v', p_x')) + offset              (each j)
+
+    with ``l_shift = 0`` for a reach-avoid value and ``-1e6`` for an avoid-only value (whose
+    value is ``min(g, I)``), and inactive actions (outside the game's admissible set, or taking
+    the opponent off the grid) shifted up by 1e3 so that they never bind.
+
+    Parameter layout (``theta``): the window axes (4 + 3 + 3), per opponent speed its table
+    (36, C order over (p_y, v, p_x)), ``y_h'`` and ``active``; then ``l_shift``, ``offset``.
+    """
+
+    def __init__(self, value: GridValue):
+        margins = value.scenario.margins
+        if not isinstance(margins, CrossingLineMargins):
+            raise ValueError(f"value: expected a crossing-5d value (CrossingLineMargins), got "
+                             f"{type(margins).__name__}")
+        ego = value.scenario.dynamics.ego
+        self.scenario, self.margins = value.scenario, margins
+        self.dt = float(ego.dt)
+        self.control_lower, self.control_upper = ego.control_lower, ego.control_upper
+        self.speeds = value.opponent_speeds
+        k, (ny, nv, nx) = self.speeds.size, _WINDOW
+        self.table_size = ny * nv * nx
+        self.parameter_dim = ny + nv + nx + k * (self.table_size + 2) + 2
+        x0, u0 = ca.SX.sym("x0", 3), ca.SX.sym("u0", 2)
+        theta = ca.SX.sym("theta", self.parameter_dim)
+        shared = ca.SX.sym("shared", 0)
+        self.rows = ca.Function("grid_q_rows", [x0, u0, theta, shared],
+                                [self._rows(x0, u0, theta)], ["x0", "u0", "theta", "shared"],
+                                ["rows"])
+
+    def _rows(self, x0, u0, theta):
+        h, mg = self.dt, self.margins
+        ny, nv, nx = _WINDOW
+        px = x0[0] + h * x0[2] + 0.5 * h * h * u0[0]
+        py = x0[1] + h * u0[1]
+        v = x0[2] + h * u0[0]
+        ay, av, ax = theta[0:ny], theta[ny:ny + nv], theta[ny + nv:ny + nv + nx]
+        wy, wv, wx = _hats(ay, py), _hats(av, v), _hats(ax, px)
+        weights = [wy[i] * wv[j] * wx[k] for i in range(ny) for j in range(nv)
+                   for k in range(nx)]
+        tail = theta.numel() - 2
+        l_shift, offset = theta[tail], theta[tail + 1]
+        rows = [py - mg.road_lower_y + offset, mg.road_upper_y - py + offset]
+        start = ny + nv + nx
+        for _ in range(self.speeds.size):
+            table = theta[start:start + self.table_size]
+            yh, active = theta[start + self.table_size], theta[start + self.table_size + 1]
+            start += self.table_size + 2
+            raw = sum(table[i] * weights[i] for i in range(self.table_size))
+            idle = (1 - active) * _INACTIVE
+            distance = ca.sqrt((px - mg.line_x) ** 2 + (py - yh) ** 2 + 1e-12)
+            rows.append(distance - mg.collision_radius + offset + idle)
+            rows.append(ca.fmax(px - mg.completion_x + l_shift, raw) + offset + idle)
+        return ca.vertcat(*rows)
+
+    def parameters(self, value: GridValue, z, offset) -> np.ndarray:
+        """``theta (B, parameter_dim)`` at the joint states ``z`` (batch ``(B,)``) for the
+        variant ``value`` (reach-avoid or avoid-only, any lattice of crossing-5d) and the shift
+        ``offset`` (scalar or ``(B,)``) added to its Q."""
+        from games.joint import JointState
+
+        from .crossing import log_odds
+
+        phys = np.atleast_2d(np.asarray(z.physical, dtype=np.float64))
+        bel = np.atleast_2d(np.asarray(z.belief, dtype=np.float64))
+        n, k, h = phys.shape[0], self.speeds.size, self.dt
+        grid = value.grid
+        lo, hi = self.control_lower, self.control_upper
+        px, py, v = phys[:, 0], phys[:, 1], phys[:, 2]
+        ranges = (  # successor ranges of (p_y, v, p_x) over the control box
+            (py + h * lo[1], py + h * hi[1]),
+            (np.clip(v + h * lo[0], 0, None), v + h * hi[0]),
+            (px + h * v + 0.5 * h * h * lo[0], px + h * v + 0.5 * h * h * hi[0]))
+        windows = []
+        for axis_name, size, (low, _) in zip(("ego_y", "speed", "ego_x"), _WINDOW, ranges,
+                                             strict=True):
+            axis = grid.axis(axis_name)
+            first = np.clip(np.searchsorted(axis, low, side="right") - 1, 0, axis.size - size)
+            windows.append(axis[first[:, None] + np.arange(size)])  # (B, size)
+        # successors of the opponent and the belief for every lattice speed (ego-independent)
+        rep = JointState(np.repeat(phys, k, axis=0), np.repeat(bel, k, axis=0))
+        u_o = np.tile(self.speeds, n)[:, None]
+        u_e = np.zeros((n * k, 2))
+        nxt, _ = self.scenario.game.step_unchecked(rep, u_e, u_o, project=False)
+        yh_next = nxt.physical[:, 3].reshape(n, k)
+        s_next = (log_odds(nxt.belief[:, 0]) if value._cache["belief_space"]
+                  else np.zeros(n * k)).reshape(n, k)
+        wy, wv, wx = windows
+        nodes = np.stack(np.broadcast_arrays(wy[:, :, None, None], wv[:, None, :, None],
+                                             wx[:, None, None, :]), axis=-1).reshape(n, -1, 3)
+        points = np.concatenate([
+            np.broadcast_to(s_next[:, :, None, None], (n, k, self.table_size, 1)),
+            np.broadcast_to(yh_next[:, :, None, None], (n, k, self.table_size, 1)),
+            np.broadcast_to(nodes[:, None], (n, k, self.table_size, 3))], axis=-1)
+        tables = grid.interpolate(value.values, points)  # (B, K, 36)
+        mask = value.opponent_mask(JointState(phys, bel)) & np.all(np.isfinite(tables), axis=-1)
+        tables = np.where(mask[:, :, None], tables, 0.0)
+        per_speed = np.concatenate([tables, yh_next[:, :, None], mask[:, :, None]], axis=-1)
+        l_shift = np.full((n, 1), -1e6 if value.objective == "avoid" else 0.0)
+        offset = np.broadcast_to(np.asarray(offset, dtype=np.float64), (n,))[:, None]
+        return np.concatenate([wy, wv, wx, per_speed.reshape(n, -1), l_shift, offset], axis=1)
+
+
+def _hats(axis, x):
+    """The hat-function weights of ``x`` (clamped to the axis ends) on the nodes ``axis``:
+    multilinear interpolation weights, summing to one."""
+    n = axis.numel()
+    x = ca.fmin(ca.fmax(x, axis[0]), axis[n - 1])
+    out = []
+    for i in range(n):
+        rise = (x - axis[i - 1]) / (axis[i] - axis[i - 1]) if i > 0 else 1.0
+        fall = (axis[i + 1] - x) / (axis[i + 1] - axis[i]) if i < n - 1 else 1.0
+        out.append(ca.fmax(0, ca.fmin(rise, fall)))
+    return out

@@ -1,0 +1,171 @@
+"""``mpc-vc``: the value-constrained MPC, shielded by its value source's own shield.
+
+The ego ``mpc-vc`` on crossing-5d and crossing-18d is::
+
+    ShieldedPolicy(PlannerPolicy("mpc", first_step=ValueCondition(...), hand_failures=True),
+                   make_shield("deception-game", scenario))
+
+The MPC's first control must satisfy the one-step game value condition ``Q(z, u_0) >= margin``
+of the Deception Game value source (an exact L1-penalised soft constraint,
+``planners.value_constraint``); the post-hoc shield stays in the loop as the last line of
+defence: a solve that does not succeed hands its step to the shield's fallback (reason
+``PLANNER_ERROR``), and a control whose constraint was relaxed (slack > 0) is checked by the
+shield like any nominal control. So ``mpc-vc`` is never less safe than ``mpc+deception-game``:
+every control it applies passed the same shield.
+
+Q per scenario:
+
+* crossing-5d: the exact grid value (``GridValueSource``, with its rule outside the reach-avoid
+  set: the avoid-only value shifted down by ``avoid_offset`` where it applies), as the rows of
+  ``learned_values.grid.casadi_value.OneStepGridQ`` (a re-parameterised window, no 60 M-node
+  interpolant).
+* crossing-18d: the learned critic ``CasadiNetworkGame.q`` (twin minimum, the opponent actor's
+  action), its weights the constraint's shared parameters; called from the MPC's SX graph as one
+  call node (``never_inline``), so the NLP is not expanded into 350 000 weight symbols.
+
+The margin: the shield's own (``margin`` of a value monitor; for a rollout monitor, whose
+certificate is not a one-step value, its ``terminal_margin``), plus ``margin_offset`` so that a
+solution at the solver's tolerance still passes the shield.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..registry import (
+    artifacts,
+    make_shield,
+    make_value_source,
+    register_ego_shield,
+    register_for_scenarios,
+)
+
+__all__ = ["ValueCondition", "shield_margin", "register"]
+
+SCENARIOS = ("crossing-5d", "crossing-18d")
+
+
+def shield_margin(shield) -> float:
+    """The one-step value the shield asks of a nominal control (see the module docstring)."""
+    config = shield.config
+    if config.monitor == "value" or config.terminal_margin is None:
+        return float(config.margin)
+    return float(config.terminal_margin)
+
+
+@dataclass(frozen=True)
+class ValueCondition:
+    """``ValueCondition(...)(scenario) -> planners.FirstStepConstraint`` for the value source
+    ``value`` (picklable: the policy rebuilds it in each worker)."""
+
+    value: str = "deception-game"
+    margin: float | None = None
+    """None: ``shield_margin`` of the source's shield"""
+    margin_offset: float = 1e-3
+    penalty: float = 1e4
+    """rho of the exact L1 penalty"""
+
+    def __call__(self, scenario):
+        from planners.value_constraint import FirstStepConstraint
+
+        source = make_value_source(self.value, scenario)
+        margin = (shield_margin(source.shield(scenario)) if self.margin is None
+                  else float(self.margin)) + self.margin_offset
+        vf = source.value_function
+        if scenario.name == "crossing-5d":
+            return _grid_constraint(vf, margin, self.penalty, FirstStepConstraint)
+        if hasattr(vf, "network_description"):
+            return _network_constraint(scenario, vf, margin, self.penalty, FirstStepConstraint)
+        raise ValueError(f"mpc-vc: expected the crossing-5d grid value or a network game as the "
+                         f"value function of {self.value!r}, got {type(vf).__name__}")
+
+
+def _grid_constraint(source, margin, penalty, kind):
+    from learned_values.grid.casadi_value import OneStepGridQ
+
+    from .grid_sources import GridValueSource
+
+    if not isinstance(source, GridValueSource):
+        raise ValueError(f"mpc-vc: expected a GridValueSource, got {type(source).__name__}")
+    order = {"map": None, "contingency": None, "robust": "robust",
+             "deception-game": "deception-game"}
+    variant = order[source.baseline]
+    if variant is None:
+        raise ValueError(f"mpc-vc: expected a single-variant baseline (robust, deception-game), "
+                         f"got {source.baseline!r}")
+    values = source.values.values
+    rows = OneStepGridQ(values[variant])
+
+    def parameters(z):
+        ra, av = source._split(z)
+        theta = np.empty((z.physical.shape[0], rows.parameter_dim))
+        if ra.size:
+            theta[ra] = rows.parameters(values[variant], z[ra], 0.0)
+        if av.size:
+            theta[av] = rows.parameters(values[f"{variant}-avoid"], z[av], -source.avoid_offset)
+        return theta
+
+    return kind(rows=rows.rows, margin=margin, parameters=parameters, penalty=penalty,
+                describe={"q": "crossing-5d grid one-step value (OneStepGridQ)",
+                          "variant": variant, "outside": source.outside})
+
+
+def _network_constraint(scenario, game, margin, penalty, kind):
+    import casadi as ca
+
+    from learned_values.isaacs.casadi_networks import CasadiNetworkGame
+
+    net = CasadiNetworkGame(game.network_description(), scenario.hypotheses.belief_dim)
+    q = net.q
+    inputs = [q.mx_in(i) for i in range(4)]
+    called = ca.Function("q_call", inputs, q.call(inputs), {"never_inline": True})
+    n_ego = scenario.dynamics.ego.state_dim
+    n, nb = scenario.dynamics.state_dim, scenario.hypotheses.belief_dim
+    x0, u0 = ca.SX.sym("x0", n_ego), ca.SX.sym("u0", scenario.dynamics.ego.control_dim)
+    theta = ca.SX.sym("theta", n + nb)
+    shared = ca.SX.sym("shared", net.layout.parameter_count)
+    rows = ca.Function("network_q_rows", [x0, u0, theta, shared],
+                       [called(theta[:n], theta[n:], u0, shared)],
+                       ["x0", "u0", "theta", "shared"], ["rows"])
+
+    def parameters(z):
+        return np.concatenate([np.atleast_2d(z.physical), np.atleast_2d(z.belief)], axis=1)
+
+    return kind(rows=rows, margin=margin, parameters=parameters, shared=net.parameters,
+                penalty=penalty, describe={"q": "learned twin critic (CasadiNetworkGame.q)"})
+
+
+def _mpc_vc(scenario, *, value: str = "deception-game", margin: float | None = None,
+            margin_offset: float = 1e-3, penalty: float = 1e4, shield_config=None,
+            shield_overrides: dict | None = None, **options):
+    from planners import PlannerPolicy
+    from shield.wrappers import ShieldedPolicy
+
+    if scenario.name not in SCENARIOS:
+        raise ValueError(f"mpc-vc: expected one of the scenarios {SCENARIOS}, got "
+                         f"{scenario.name!r}")
+    condition = ValueCondition(value, margin, margin_offset, penalty)
+    if scenario.name == "crossing-18d" and options.get("config") is None:
+        # interpreted: CasADi's scalar C code of an NLP with 350 000 weight parameters did not
+        # compile in 10 minutes (cc1 at 3.6 GB); the grid rows of crossing-5d compile in 9 s
+        from planners import MPCConfig
+
+        options["config"] = MPCConfig(compiled=False)
+    nominal = PlannerPolicy(planner="mpc", first_step=condition, hand_failures=True, **options)
+    shield = make_shield(value, scenario, shield_config=shield_config,
+                         shield_overrides=shield_overrides)
+    return ShieldedPolicy(nominal, shield)
+
+
+def register() -> None:
+    """Register ``mpc-vc`` for the crossing scenarios (plug-in entry)."""
+    register_for_scenarios("ego", "mpc-vc", SCENARIOS, _mpc_vc,
+                           "value-constrained MPC: the first control keeps the Deception Game "
+                           "one-step value >= the shield's margin (exact L1 soft constraint), "
+                           "shielded by make_shield('deception-game') as the last line of "
+                           "defence (crossing-5d grid, crossing-18d learned critic)",
+                           artifacts=lambda scenario: artifacts("value source", "deception-game",
+                                                                scenario))
+    register_ego_shield("mpc-vc", "deception-game")
