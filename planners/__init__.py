@@ -15,11 +15,13 @@ from .opponents import NoisilyRationalHuman, RandomInBound, ScriptedDeceptiveHum
 from .plan import Planner, PlanResult, PlanSource, PlanStatus
 from .policy import PlannerPolicy
 from .prediction import opponent_parameters, predict_opponent
+from .value_constraint import FirstStepConstraint, ValueConstraintRecord
 
 __all__ = [
-    "FullSpeedAhead", "ILQRConfig", "ILQRPlanner", "LaneKeeper", "LinearDynamics", "MPCConfig",
+    "FirstStepConstraint", "FullSpeedAhead", "ILQRConfig", "ILQRPlanner", "LaneKeeper",
+    "LinearDynamics", "MPCConfig",
     "MPCPlanner", "NoisilyRationalHuman", "OptimalControlProblem", "Planner", "PlanResult",
     "PlanSource", "PlanStatus",
     "PlannerPolicy", "RandomInBound", "ScriptedDeceptiveHuman", "TrackingWeights",
-    "crossing_problem", "opponent_parameters", "predict_opponent",
+    "ValueConstraintRecord", "crossing_problem", "opponent_parameters", "predict_opponent",
 ]
