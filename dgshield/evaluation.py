@@ -26,10 +26,11 @@ opponent parameters, for every pair):
 
 Each row also says what produced it: the scenario and a fingerprint of its parameters
 (``scenario_digest``), the time limit, ego, shield configuration, opponent, distribution, trials,
-seed, the trained files' hashes, the library's version and commit and the backend (``local`` or
-``workers=N``). With a run log (``dgshield.runlog``) finished chunks of trials are appended to a
-JSONL file as they finish and a resumed run runs only what the log lacks; Ctrl-C raises
-``EvaluationInterrupted`` with the rows finished so far.
+seed, the trained files' hashes, the library's version and commit and the backend (``local``,
+``workers=N``, or with ``backend="ray"`` ``ray`` / ``ray:ADDRESS``: chunks of trials as Ray tasks,
+``dgshield.ray_runner``; the same rows whatever ran them). With a run log (``dgshield.runlog``)
+finished chunks of trials are appended to a JSONL file as they finish and a resumed run runs only
+what the log lacks; Ctrl-C raises ``EvaluationInterrupted`` with the rows finished so far.
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ from . import registry
 from .registry import make_ego, make_opponent
 
 __all__ = ["ComparisonRow", "summarize", "compare", "format_table", "library_info",
-           "wilson_interval", "format_ci", "scenario_digest", "provenance", "TIMING_FIELDS"]
+           "wilson_interval", "format_ci", "scenario_digest", "provenance", "TIMING_FIELDS",
+           "make_runner", "BACKENDS"]
 
 
 @dataclass(frozen=True)
@@ -93,7 +95,7 @@ class ComparisonRow:
     detection_delay_steps: float = math.nan
     # the configuration that produced the row (beside ego, opponent, trials, seed, distribution,
     # shield_record, artifacts and library): the scenario's parameters' fingerprint
-    # (``scenario_digest``), its time limit and where it ran (``local`` or ``workers=N``)
+    # (``scenario_digest``), its time limit and where it ran (``local``, ``workers=N``, ``ray``)
     scenario_fingerprint: str | None = None
     time_limit_s: float = math.nan
     backend: str = "local"
@@ -301,7 +303,7 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
             keep_results: bool = False, workers: int = 1, shield_config=None,
             shield_overrides: dict | None = None, trial_ids=None,
             initial: JointState | None = None, log=None, chunk: int | None = None,
-            on_chunk=None):
+            on_chunk=None, backend: str = "local", ray_address: str | None = None):
     """Run every (ego, opponent) pair on the same ``trials`` seeded trials.
 
     ``egos`` / ``opponents`` are registry names or ``(name, policy)`` pairs (policy objects must
@@ -312,6 +314,9 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
     splits the trials over that many processes; since a trial depends only on (seed, trial
     index), the results equal those of a single process. ``trial_ids`` / ``initial`` give the
     trials explicitly (e.g. starts kept by a filter); ``trials`` must then equal their number.
+    ``backend="ray"`` runs the chunks as Ray tasks (``dgshield.ray_runner``; ``ray_address``:
+    None starts a local instance with ``workers`` CPUs, ``"auto"`` or an address joins a cluster)
+    with the same results.
     ``log`` (a ``dgshield.runlog.RunLog``): append each finished chunk of ``chunk`` trials
     (None: a whole pair, or one part per worker) to it, and run only the trials of a pair that
     it does not hold yet; ``on_chunk(ego, opponent, finished, trials)`` is called after each
@@ -328,20 +333,22 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
         raise ValueError(f"workers: expected >= 1, got {workers}")
     if chunk is not None and int(chunk) < 1:
         raise ValueError(f"chunk: expected >= 1 or None, got {chunk}")
+    _check_backend(backend, ray_address)
     dist = scenario.default_distribution if distribution is None else distribution
     trial_ids, initial = _trials_of(scenario, int(trials), seed, dist, trial_ids, initial)
     pairs = [(e, o) for e in egos for o in opponents]
     keep = record or keep_results
     shield = (shield_config, dict(shield_overrides or {}))
     library = library_info()
-    where = provenance(scenario, "local" if workers == 1 else f"workers={int(workers)}")
+    where = provenance(scenario)
     cell_key = functools.partial(_cell_key, scenario, where["scenario_fingerprint"], seed, dist,
                                  trial_ids, initial, shield)
     # before anything runs: a policy object's key is a digest of its state, which running changes
     keys = [cell_key(ego_item, opp_item) for ego_item, opp_item in pairs]
     rows, results = [], {}
-    if workers > 1:
-        runner = _ParallelRunner(int(workers), scenario, seed, trial_ids, initial, keep, shield)
+    runner = make_runner(backend, int(workers), scenario, seed, trial_ids, initial, keep, shield,
+                         ray_address=ray_address)
+    where["backend"] = "local" if runner is None else runner.backend
     n = int(trials)
     bar = _progress(len(pairs) * n, progress)
     finished: list = []
@@ -373,7 +380,7 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
                 if on_chunk is not None:
                     on_chunk(ego_name, opp_name, counted[0], n)
 
-            if workers > 1:
+            if runner is not None:
                 run = runner.parts(ego_item, opp_item, on_part=lambda pos: bar.update(len(pos)))
             else:
                 _, ego = _resolve(ego_item, scenario, make_ego, **_ego_options(ego_item, shield))
@@ -385,7 +392,8 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
                 bar.update(k)
 
             result = run_cell(key, n, _counting(run, chunk_done), log=log, chunk=chunk,
-                              workers=int(workers), finished=finished, on_resumed=resumed)
+                              workers=1 if runner is None else runner.workers,
+                              finished=finished, on_resumed=resumed)
             finish(ego_item, opp_item, result, ego, opp)
             finished = []
     except KeyboardInterrupt:
@@ -396,7 +404,7 @@ def _compare(scenario: Scenario, egos: Sequence[str | tuple[str, EgoPolicy]],
         raise EvaluationInterrupted(rows, results, None if log is None else log.path) from None
     finally:
         bar.close()
-        if workers > 1:
+        if runner is not None:
             runner.close()
     return rows, results
 
@@ -478,6 +486,34 @@ def compare(*args, **kwargs):
         return _compare(*args, **kwargs)
 
 
+BACKENDS = ("local", "ray")
+
+
+def _check_backend(backend: str, ray_address: str | None) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {list(BACKENDS)}, got {backend!r}")
+    if ray_address is not None and backend != "ray":
+        raise ValueError(f"ray_address: expected backend 'ray' with it, got backend {backend!r}")
+
+
+def make_runner(backend: str, workers: int, scenario, seed, trial_ids, initial, record, shield,
+                *, ray_address: str | None = None):
+    """What runs the parts of a cell's trials away from this process: Ray tasks
+    (``dgshield.ray_runner.RayRunner``), ``workers`` local processes (``_ParallelRunner``), or
+    None (this process). A runner has ``parts(ego, opponent, on_part)`` (the ``run`` of
+    ``runlog.run_cell``), ``close()``, ``backend`` (the rows' field) and ``workers`` (the parts
+    of a cell without a chunk size)."""
+    _check_backend(backend, ray_address)
+    if backend == "ray":
+        from .ray_runner import RayRunner
+
+        return RayRunner(workers, scenario, seed, trial_ids, initial, record, shield,
+                         address=ray_address)
+    if workers > 1:
+        return _ParallelRunner(workers, scenario, seed, trial_ids, initial, record, shield)
+    return None
+
+
 class _ParallelRunner:
     """Runs parts of the trials (position arrays) in spawned processes."""
 
@@ -487,6 +523,7 @@ class _ParallelRunner:
 
         from .threads import limit_blas_threads
 
+        self.backend, self.workers = f"workers={int(workers)}", int(workers)
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=limit_blas_threads)
         self._args = (scenario, seed, trial_ids, initial, record, shield)

@@ -37,7 +37,7 @@ FORMAT = "dgshield/run-log-v1"
 TRAJECTORIES = frozenset({"physical", "belief", "ego_controls", "opponent_controls", "intervened"})
 # arguments that change how a run goes, not what it finds (never compared on --resume)
 NOT_CONFIGURATION = frozenset({"log", "resume", "json", "plot", "workers", "chunk", "no_progress",
-                               "command", "plugin", "_run"})
+                               "command", "plugin", "_run", "backend", "ray_address"})
 
 
 class EvaluationInterrupted(KeyboardInterrupt):

@@ -94,6 +94,9 @@ def add_arguments(parser) -> None:
                         help="initial-state distribution (default: demo on crossing-18d)")
     parser.add_argument("--workers", type=int, default=1,
                         help="processes to split the trials over (default 1; same results)")
+    from .compare import add_backend_arguments
+
+    add_backend_arguments(parser)
     parser.add_argument("--write", action="store_true",
                         help="store the chosen configuration with the value source")
     parser.add_argument("--json", metavar="PATH",
@@ -169,6 +172,7 @@ def _evaluate(scenario, args, indices, pool, opponents, ids, initial, dist, log)
     """Every candidate against the opponents (a candidate that fails the bound against one is
     not run against the others), printed as it goes."""
     from ..evaluation import compare
+    from .compare import backend_options
 
     ego = f"{args.nominal}+{args.value}"
     results = []
@@ -178,7 +182,8 @@ def _evaluate(scenario, args, indices, pool, opponents, ids, initial, dist, log)
             (row,), _ = compare(scenario, [ego], [opp], trials=len(ids), seed=args.seed,
                                 distribution=dist, progress=not args.no_progress,
                                 workers=args.workers, shield_config=cfg, trial_ids=ids,
-                                initial=initial, log=log, chunk=args.chunk)
+                                initial=initial, log=log, chunk=args.chunk,
+                                **backend_options(args))
             cell = {"opponent": opp, "failure_rate": row.failure_rate,
                     "failure_ci95": list(row.failure_ci95),
                     "completion_rate": row.completion_rate,

@@ -53,6 +53,7 @@ def add_arguments(parser) -> None:
     add_shield_override_arguments(parser)
     parser.add_argument("--workers", type=int, default=1,
                         help="processes to split the trials over (default 1; same results)")
+    add_backend_arguments(parser)
     add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -83,6 +84,24 @@ def add_shield_override_arguments(parser) -> None:
                              "source's)")
 
 
+def add_backend_arguments(parser) -> None:
+    """``--backend`` and ``--ray-address``: where the trials run (the same rows either way)."""
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="where the trials run: local (this process, or --workers local "
+                             "processes) or ray (Ray tasks, one chunk of trials each; needs the "
+                             'Ray extra, pip install -e ".[ray]"); the same results either way '
+                             "(default local)")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="with --backend ray: the Ray cluster to join, auto for the one "
+                             "started on this machine by ray start, or HOST:PORT (default: start "
+                             "a Ray instance on this machine with --workers CPUs)")
+
+
+def backend_options(args) -> dict:
+    """The ``compare`` keywords of ``--backend`` and ``--ray-address``."""
+    return {"backend": args.backend, "ray_address": args.ray_address}
+
+
 def shield_overrides(args) -> dict:
     """The ``ShieldConfig`` fields the shield flags set explicitly (unset flags: the value
     source's own configuration)."""
@@ -103,7 +122,8 @@ def shield_overrides(args) -> dict:
 
 def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None,
                    json_path=None, plot_dir=None, progress=True, workers=1,
-                   shield_config=None, shield_overrides=None, log=None, chunk=None):
+                   shield_config=None, shield_overrides=None, log=None, chunk=None,
+                   backend="local", ray_address=None):
     """Shared by ``compare`` and ``demo``: run, print the table, write JSON and figures.
     Interrupted (``EvaluationInterrupted``): prints the partial table and re-raises."""
     try:
@@ -111,7 +131,8 @@ def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None
                                 distribution=distribution, progress=progress,
                                 keep_results=plot_dir is not None, workers=workers,
                                 shield_config=shield_config, shield_overrides=shield_overrides,
-                                log=log, chunk=chunk)
+                                log=log, chunk=chunk, backend=backend,
+                                ray_address=ray_address)
     except EvaluationInterrupted as exc:
         print(format_table(exc.rows))
         print(interrupted_message(exc), file=sys.stderr)
@@ -148,7 +169,8 @@ def run(args) -> int:
                                 distribution=args.distribution, json_path=args.json,
                                 plot_dir=args.plot, progress=not args.no_progress,
                                 workers=args.workers, shield_overrides=shield_overrides(args),
-                                log=open_log(args, NAME), chunk=args.chunk)
+                                log=open_log(args, NAME), chunk=args.chunk,
+                                **backend_options(args))
     if written:
         print(f"figures written to {args.plot}/ ({len(written)} files)")
     return 0

@@ -33,7 +33,7 @@ from games import scenario as make_scenario
 
 from ..evaluation import compare, format_ci, format_table
 from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
-from .compare import shield_overrides
+from .compare import add_backend_arguments, backend_options, shield_overrides
 
 NAME = "shield-table"
 HELP = "a planner unshielded vs shielded by each value (modes x monitors) on the same trials"
@@ -108,6 +108,7 @@ def add_arguments(parser) -> None:
                         help="crossing-5d: keep starts with V_DG >= this (default 0.02)")
     parser.add_argument("--workers", type=int, default=1,
                         help="processes to split the trials over (default 1; same results)")
+    add_backend_arguments(parser)
     parser.add_argument("--json", metavar="PATH",
                         help="write the rows as a JSON list (default: not written)")
     add_log_arguments(parser)
@@ -181,7 +182,7 @@ def run(args) -> int:
     opponents = _names(args.opponent)
     common = dict(trials=args.trials, seed=args.seed, progress=not args.no_progress,
                   keep_results=True, workers=args.workers, trial_ids=ids, initial=initial,
-                  log=open_log(args, NAME), chunk=args.chunk)
+                  log=open_log(args, NAME), chunk=args.chunk, **backend_options(args))
     try:
         return _run(args, scenario, opponents, common)
     except EvaluationInterrupted as exc:

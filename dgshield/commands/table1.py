@@ -66,7 +66,7 @@ from learned_values.grid.policies import (
 from learned_values.grid.solve import load_or_solve
 from planners import LaneKeeper
 
-from ..evaluation import provenance, summarize
+from ..evaluation import make_runner, provenance, summarize
 from ..plugins.grid import grid_adversary
 from ..runlog import (
     EvaluationInterrupted,
@@ -77,6 +77,7 @@ from ..runlog import (
     run_cell,
     trials_digest,
 )
+from .compare import add_backend_arguments, backend_options
 
 NAME = "table1"
 HELP = "the paper's Table 1 on crossing-5d from the exact grid values"
@@ -134,6 +135,10 @@ def add_arguments(parser) -> None:
                         help="on: the Deception Game policy switches to the robust one while the "
                              "opponent acts outside the inferred bound (default "
                              "off: the paper's policy)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes to split each cell's trials over (default 1; same "
+                             "results)")
+    add_backend_arguments(parser)
     add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress output")
 
@@ -182,24 +187,33 @@ def make_opponent(values: ValueSet, name: str, ego_baseline: str) -> GridAdversa
 
 def run_cells(scenario, values: ValueSet, ids, initial, *, egos, forms, opponents, seed,
               margin, subset, outside="avoid", avoid_margin=DEFAULT_AVOID_MARGIN,
-              progress=True, recovery=None, log=None, chunk=None):
+              progress=True, recovery=None, log=None, chunk=None, workers=1, backend="local",
+              ray_address=None):
     """``recovery``: a ``shield.recovery.RecoveryConfig`` for the Deception Game policy (it
     switches to the robust policy of the same form while the opponent breaks the bound).
     ``log`` / ``chunk``: a ``dgshield.runlog.RunLog`` that keeps each finished chunk of trials
     (cells it holds are not run again); Ctrl-C raises ``EvaluationInterrupted`` with the rows
-    so far."""
+    so far. ``workers`` / ``backend`` / ``ray_address``: where the chunks run, as in
+    ``dgshield.evaluation.compare`` (the same rows)."""
+    if int(workers) < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
     rows = []
+    runner = make_runner(backend, int(workers), scenario, seed, ids, initial, False, (None, {}),
+                         ray_address=ray_address)
     try:
         return _run_cells(scenario, values, ids, initial, egos=egos, forms=forms,
                           opponents=opponents, seed=seed, margin=margin, subset=subset,
                           outside=outside, avoid_margin=avoid_margin, progress=progress,
-                          recovery=recovery, log=log, chunk=chunk, rows=rows)
+                          recovery=recovery, log=log, chunk=chunk, rows=rows, runner=runner)
     except KeyboardInterrupt:
         raise EvaluationInterrupted(rows, log=None if log is None else log.path) from None
+    finally:
+        if runner is not None:
+            runner.close()
 
 
 def _run_cells(scenario, values, ids, initial, *, egos, forms, opponents, seed, margin, subset,
-               outside, avoid_margin, progress, recovery, log, chunk, rows):
+               outside, avoid_margin, progress, recovery, log, chunk, rows, runner):
     from shield.recovery import RecoveringPolicy
 
     def policy(name, form):
@@ -207,7 +221,7 @@ def _run_cells(scenario, values, ids, initial, *, egos, forms, opponents, seed, 
                              avoid_margin=avoid_margin,
                              nominal=LaneKeeper() if form == "least-restrictive" else None)
 
-    where = provenance(scenario)
+    where = provenance(scenario, "local" if runner is None else runner.backend)
     trials = trials_digest(ids, initial)
     for form in forms:
         for ego_name in egos:
@@ -226,7 +240,12 @@ def _run_cells(scenario, values, ids, initial, *, egos, forms, opponents, seed, 
                     return simulate(scenario, ego, opp, seed=seed, trials=ids[pos],
                                     initial=initial[pos], record=False)
 
-                result = run_cell(key, len(ids), iter_local(one), log=log, chunk=chunk)
+                if runner is None:
+                    run, parts = iter_local(one), 1
+                else:  # the policies travel to the workers as objects
+                    run = runner.parts((ego_name, ego), (opp_name, opp), on_part=lambda pos: None)
+                    parts = runner.workers
+                result = run_cell(key, len(ids), run, log=log, chunk=chunk, workers=parts)
                 row = summarize(result, scenario=scenario.name, ego=ego_name, opponent=opp_name,
                                 seed=seed, distribution=scenario.default_distribution)
                 row = replace(row, **where).as_dict()
@@ -342,7 +361,8 @@ def run(args) -> int:
                          opponents=opponents, seed=args.seed, margin=args.margin,
                          subset="accepted", outside=args.outside,
                          avoid_margin=args.avoid_margin, progress=progress, recovery=recovery,
-                         log=log, chunk=args.chunk)
+                         log=log, chunk=args.chunk, workers=args.workers,
+                         **backend_options(args))
     except EvaluationInterrupted as exc:
         print(format_table1(exc.rows, egos, opponents, forms))
         print(interrupted_message(exc), file=sys.stderr)
@@ -359,7 +379,8 @@ def run(args) -> int:
                              forms=forms[:1], opponents=opponents, seed=args.seed,
                              margin=args.margin, subset="rejected", outside=args.outside,
                              avoid_margin=args.avoid_margin, progress=progress,
-                             recovery=recovery, log=log, chunk=args.chunk)
+                             recovery=recovery, log=log, chunk=args.chunk,
+                             workers=args.workers, **backend_options(args))
         print(f"on {k} rejected starts (outside the Deception Game reach-avoid set):")
         print(format_table1(rej_rows, egos, opponents, forms[:1]))
     if args.json:

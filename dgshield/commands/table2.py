@@ -28,7 +28,12 @@ from games import scenario as make_scenario
 from ..evaluation import compare, format_ci
 from ..registry import ego_names
 from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
-from .compare import add_shield_override_arguments, shield_overrides
+from .compare import (
+    add_backend_arguments,
+    add_shield_override_arguments,
+    backend_options,
+    shield_overrides,
+)
 
 NAME = "table2"
 HELP = "reproduce the paper's Table 2 on crossing-18d with the bundled learned policies"
@@ -77,6 +82,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", metavar="PATH",
                         help="write the rows as a JSON list (default: not written)")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    add_backend_arguments(parser)
     add_shield_override_arguments(parser)  # mpc+deception-game: the checkpoint's shield
     parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
                         help="evaluate this checkpoint in place of a bundled one, e.g. "
@@ -155,7 +161,8 @@ def run(args) -> int:
         rows, _ = compare(scenario, egos, opponents, trials=args.trials, seed=args.seed,
                           distribution=args.distribution, progress=not args.no_progress,
                           workers=args.workers, shield_overrides=shield_overrides(args),
-                          log=open_log(args, NAME), chunk=args.chunk)
+                          log=open_log(args, NAME), chunk=args.chunk,
+                          **backend_options(args))
     except EvaluationInterrupted as exc:
         print(format_table2(exc.rows, egos, opponents))
         print(interrupted_message(exc), file=sys.stderr)
