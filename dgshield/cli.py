@@ -169,9 +169,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    from .ray_runner import RayNotInstalledError
+
     try:
         return int(args._run(args) or 0)
-    except (ValueError, TypeError) as exc:  # bad input: a clear message, not a traceback
+    except (ValueError, TypeError, RayNotInstalledError) as exc:  # a clear message, no traceback
         print(f"dgshield {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C: the command printed what finished

@@ -22,19 +22,28 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["RayRunner", "require_ray", "INSTALL_HINT"]
+__all__ = ["RayRunner", "RayNotInstalledError", "require_ray", "INSTALL_HINT"]
 
 INSTALL_HINT = 'pip install -e ".[ray]"'
 _ENV_PREFIX = "DGSHIELD_"
 
 
+class RayNotInstalledError(ImportError):
+    """``--backend ray`` without the Ray extra (the CLI prints it as an error, no traceback)."""
+
+
 def require_ray():
-    """The ``ray`` module, or an ``ImportError`` that says how to install it."""
+    """The ``ray`` module, or a ``RayNotInstalledError`` that says how to install it."""
     try:
         import ray
     except ImportError as exc:
-        raise ImportError(f"--backend ray: expected the Ray extra to be installed, got no "
-                          f"module 'ray' ({INSTALL_HINT} installs it)") from exc
+        raise RayNotInstalledError(f"--backend ray: expected the Ray extra to be installed, got "
+                                   f"no module 'ray' ({INSTALL_HINT} installs it)") from exc
+    if not hasattr(ray, "init"):  # e.g. a folder named ray (Ray's /tmp/ray) on the path
+        where = list(getattr(ray, "__path__", [])) or getattr(ray, "__file__", "?")
+        raise RayNotInstalledError(f"--backend ray: expected the Ray package, got a module "
+                                   f"'ray' without ray.init at {where} (not Ray; "
+                                   f"{INSTALL_HINT} installs Ray)")
     return ray
 
 

@@ -158,9 +158,26 @@ def test_backend_arguments_are_checked():
                 progress=False)
 
 
-def test_a_missing_ray_says_how_to_install_it(monkeypatch):
+def test_a_missing_ray_says_how_to_install_it(monkeypatch, capsys):
+    from dgshield.cli import main
+
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
     with pytest.raises(ImportError, match=r'pip install -e "\.\[ray\]"'):
+        compare(make_scenario(SCENARIO), EGOS, OPPONENTS, trials=2, seed=0, backend="ray",
+                progress=False)
+    code = main(["compare", "--scenario", SCENARIO, "--trials", "2", "--backend", "ray",
+                 "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert 'dgshield compare: error: --backend ray' in err and 'pip install -e ".[ray]"' in err
+
+
+def test_a_folder_named_ray_is_not_taken_for_ray(monkeypatch, tmp_path):
+    (tmp_path / "ray").mkdir()  # what Ray leaves in /tmp: a namespace package when on the path
+    monkeypatch.delitem(sys.modules, "ray", raising=False)
+    monkeypatch.setattr(sys, "path", [str(tmp_path)] + [p for p in sys.path if "site-packages"
+                                                        not in p])
+    with pytest.raises(ImportError, match="without ray.init"):
         compare(make_scenario(SCENARIO), EGOS, OPPONENTS, trials=2, seed=0, backend="ray",
                 progress=False)
 
