@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -136,11 +138,18 @@ def test_cli_ray_backend_starts_its_own_instance(ray_cluster, local_rows, tmp_pa
     """Without --ray-address the command starts a Ray instance of --workers CPUs (not the
     cluster of the fixture, which ``ray.init()`` would otherwise join)."""
     out = tmp_path / "rows.json"
-    done = subprocess.run(
-        [sys.executable, "-m", "dgshield.cli", "compare", "--scenario", SCENARIO,
-         "--ego", ",".join(EGOS), "--opponent", ",".join(OPPONENTS), "--trials", str(TRIALS),
-         "--seed", "3", "--backend", "ray", "--workers", "2", "--no-progress",
-         "--json", str(out)], capture_output=True, text=True, timeout=300)
+    # the instance's files in a short folder of its own (Ray's socket paths are limited in
+    # length), not in /tmp/ray
+    ray_tmp = tempfile.mkdtemp(prefix="dgray")
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "dgshield.cli", "compare", "--scenario", SCENARIO,
+             "--ego", ",".join(EGOS), "--opponent", ",".join(OPPONENTS), "--trials",
+             str(TRIALS), "--seed", "3", "--backend", "ray", "--workers", "2", "--no-progress",
+             "--json", str(out)], capture_output=True, text=True, timeout=300,
+            env={**os.environ, "RAY_TMPDIR": ray_tmp})
+    finally:
+        shutil.rmtree(ray_tmp, ignore_errors=True)
     assert done.returncode == 0, done.stderr[-3000:]
     rows = json.loads(out.read_text())
     assert [r.pop("backend") for r in rows] == ["ray", "ray"]
