@@ -12,6 +12,7 @@ i=$(date +%s.%N)
 .venv/bin/dgshield demo --no-progress > /tmp/fresh_demo.txt 2>&1
 d=$(date +%s.%N)
 echo "install_s $(echo "$i - $s" | bc) demo_s $(echo "$d - $i" | bc)"
+.venv/bin/pip install -q -c constraints.txt -e ".[test,ray]"  # the README's test command
 .venv/bin/python -m pytest > /tmp/fresh_tests.txt 2>&1 || echo "tests rc=$?"
 t=$(date +%s.%N)
 echo "tests_s $(echo "$t - $d" | bc)"
