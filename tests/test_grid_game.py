@@ -155,6 +155,35 @@ def test_separable_equals_brute_force_with_interpolated_beliefs(clip):
     np.testing.assert_array_equal(game.separable_backup(values, threads=2), one)
 
 
+@pytest.mark.parametrize("variant", ["deception-game", "robust", "segway-avoid"])
+def test_clamped_low_edge_equals_brute_force_for_a_human_who_only_moves_down(variant):
+    """Issue 17 designs: every type moves down (no u = 0), so the first opponent_y node has no
+    speed inside the axis; ``opponent_low_edge="clamp"`` keeps the human on it."""
+    sc = games.scenario("crossing-5d", pedestrian_box=(-2.0, -1.0), segway_box=(-8.0, -2.0),
+                        likelihood_means=(0.0, -4.0), sigma=math.sqrt(16.0 / math.log(4.0)))
+    cfg = dataclasses.replace(TINY, opponent_y=(-2.2, 0.0), opponent_speed_step=1.0)
+    with pytest.raises(ValueError, match="admissible"):
+        game, _ = build_game(sc, variant, cfg)
+        game.separable_backup(np.zeros(game.grid.shape))
+    game, info = build_game(sc, variant, dataclasses.replace(cfg, opponent_low_edge="clamp"))
+    assert info["belief_exact"]
+    assert info["opponent_speeds"] == [-8.0, -7.0, -6.0, -5.0, -4.0, -3.0, -2.0, -1.0]
+    values = np.random.default_rng(3).normal(size=game.grid.shape)
+    one = game.separable_backup(values)
+    np.testing.assert_allclose(one, game.brute_force_backup(values), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(game.separable_backup(values, threads=2), one)
+
+
+def test_low_edge_option_leaves_the_default_config_dict_unchanged():
+    """The cache and bundle keys digest ``as_dict``: the new field appears only when set."""
+    assert "opponent_low_edge" not in CrossingGridConfig().as_dict()
+    clamp = CrossingGridConfig(opponent_low_edge="clamp")
+    assert clamp.as_dict()["opponent_low_edge"] == "clamp"
+    assert CrossingGridConfig.from_dict(clamp.as_dict()) == clamp
+    with pytest.raises(ValueError, match="opponent_low_edge"):
+        CrossingGridConfig(opponent_low_edge="wrap")
+
+
 def test_default_belief_axis_is_the_exact_lattice():
     sc = games.scenario("crossing-5d")
     game, info = build_game(sc, "deception-game", dataclasses.replace(TINY,

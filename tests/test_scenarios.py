@@ -253,6 +253,31 @@ def test_crossing5d_geometry_options():
         games.scenario("crossing-5d", collision_radius=-1.0)
 
 
+def test_crossing5d_type_options():
+    """Issue 17 options: type boxes (the physical box is their hull), likelihood means, goals and
+    the start range of y_h; the defaults are today's crossing-5d."""
+    import games
+
+    default = games.scenario("crossing-5d")
+    (fam,) = default.hypotheses.families
+    assert [h.likelihood_means for h in fam.hypotheses] == [None, None]
+    assert default.opponent_goals == ((-1.0,), (12.5,))
+    assert default.dynamics.opponent.vy_bounds == (-8.0, 2.0)
+    sc = games.scenario("crossing-5d", pedestrian_box=[-2, -1], segway_box=(-8, -2),
+                        likelihood_means=(0, -4), opponent_goals=[[-4.0]], start_y_h=(6, 14))
+    (fam,) = sc.hypotheses.families
+    assert [(h.control_set.lower, h.control_set.upper) for h in fam.hypotheses] == \
+        [((-2.0,), (-1.0,)), ((-8.0,), (-2.0,))]
+    assert [h.likelihood_means for h in fam.hypotheses] == [((0.0,),), ((-4.0,),)]
+    assert (sc.hypotheses.full_lower, sc.hypotheses.full_upper) == ((-8.0,), (-1.0,))
+    assert sc.dynamics.opponent.vy_bounds == (-8.0, -1.0)
+    assert sc.opponent_goals == ((-4.0,),)
+    x, _ = sc.initial_distributions["default"].draw(np.random.default_rng(0), 500)
+    assert 6.0 <= x[:, 3].min() and x[:, 3].max() <= 14.0
+    with pytest.raises(ValueError, match="segway_box"):
+        games.scenario("crossing-5d", segway_box=(0.0, -8.0))
+
+
 def test_the_road_edge_is_one_formula_in_numpy_casadi_and_numba():
     """``widening_left_edge``: the margins (numpy), the planners' constraints (CasADi) and the
     compiled joint step (numba) evaluate the same formula; known values at the ends."""

@@ -52,6 +52,12 @@ Geometry options (``make(ego_lateral_speed=2, collision_radius=3, road_upper_y=1
 defaults are the values above; docs/grid_dp.md records a sweep over them (why the robust
 reach-avoid set stays small whatever the lateral speed, radius or road width).
 
+Type options (issue 17 exploration, ``make(pedestrian_box=(-2, 2), segway_box=(-8, 0),
+likelihood_means=None, opponent_goals=((-1,), (12.5,)), start_y_h=(2, 16))``): the defaults are
+the values above. docs/grid_redesign_notes.md records designs in which both types move down only
+(e.g. pedestrian [-2, -1], segway [-8, -3], means 0 / -5, sigma sqrt(10 / ln 4), y_h ~ U[6, 14]),
+solved on a 1 m/s opponent lattice with ``CrossingGridConfig(opponent_low_edge="clamp")``.
+
 ``belief_model="floored"`` restores ``games.belief.BayesianUpdater`` (mixing floor) for the same
 scenario, e.g. ``make(sigma=10, belief_model="floored", belief_floor=1e-6)`` is the provisional
 crossing-5d of the foundation issue.
@@ -154,12 +160,13 @@ class ClampedLogOddsUpdater:
         return np.concatenate(parts, axis=-1)
 
 
-def _draw_default(rng: np.random.Generator, k: int, *, floor: float = 0.0):
+def _draw_default(rng: np.random.Generator, k: int, *, floor: float = 0.0,
+                  y_h: tuple[float, float] = (2.0, 16.0)):
     x = np.stack([
         rng.uniform(40.0, 55.0, k),
         rng.uniform(1.0, 5.0, k),
         rng.uniform(10.0, 14.0, k),
-        rng.uniform(2.0, 16.0, k),
+        rng.uniform(y_h[0], y_h[1], k),
     ], axis=-1)
     p = floor + (1.0 - 2.0 * floor) * rng.uniform(0.0, 1.0, k)
     return x, np.stack([p, 1.0 - p], axis=-1)
@@ -173,34 +180,63 @@ def _opponent_position(x: np.ndarray) -> np.ndarray:
     return np.stack([np.full(x.shape[:-1], LINE_X), x[..., 3]], axis=-1)
 
 
+def _pair(value, name: str) -> tuple[float, float]:
+    lo, hi = (float(v) for v in value)
+    if not lo <= hi:
+        raise ValueError(f"{name}: expected lower <= upper, got {tuple(value)}")
+    return lo, hi
+
+
 def make(*, threshold: float = 0.2, sigma: float = DEFAULT_SIGMA, time_limit_s: float = 10.0,
          belief_floor: float = DEFAULT_BELIEF_FLOOR, belief_model: str = "clamped",
          ego_lateral_speed: float = 2.0, collision_radius: float = 3.0,
-         road_upper_y: float = 10.6) -> Scenario:
-    """crossing-5d; see the module docstring for every parameter and why it has its value."""
+         road_upper_y: float = 10.6, pedestrian_box: tuple[float, float] = (-2.0, 2.0),
+         segway_box: tuple[float, float] = (-8.0, 0.0),
+         likelihood_means: tuple[float, float] | None = None,
+         opponent_goals: tuple[tuple[float], ...] = ((-1.0,), (12.5,)),
+         start_y_h: tuple[float, float] = (2.0, 16.0)) -> Scenario:
+    """crossing-5d; see the module docstring for every parameter and why it has its value.
+
+    Type options (issue 17; the defaults are today's crossing-5d): ``pedestrian_box`` and
+    ``segway_box`` are the types' vy intervals (the human's physical box is their hull);
+    ``likelihood_means`` the (pedestrian, segway) means of the Gaussian likelihood (None: the box
+    centres); ``opponent_goals`` the goal-directed human models' destinations (y_h);
+    ``start_y_h`` the interval of the default start distribution's y_h.
+    """
     if belief_model not in ("clamped", "floored"):
         raise ValueError(f"belief_model: expected 'clamped' or 'floored', got {belief_model!r}")
+    ped, seg = _pair(pedestrian_box, "pedestrian_box"), _pair(segway_box, "segway_box")
+    start_y_h = _pair(start_y_h, "start_y_h")
+    if likelihood_means is None:
+        means = (None, None)
+    else:
+        means = tuple(((float(m),),) for m in likelihood_means)
+        if len(means) != 2:
+            raise ValueError(f"likelihood_means: expected (pedestrian, segway), got "
+                             f"{likelihood_means}")
+    goals = tuple((float(g[0]),) for g in opponent_goals)
+    hull = (min(ped[0], seg[0]), max(ped[1], seg[1]))
     types = HypothesisFamily(
         "type",
-        (Hypothesis("pedestrian", BoxSet((-2.0,), (2.0,))),
-         Hypothesis("segway", BoxSet((-8.0,), (0.0,)))),
+        (Hypothesis("pedestrian", BoxSet((ped[0],), (ped[1],)), means[0]),
+         Hypothesis("segway", BoxSet((seg[0],), (seg[1],)), means[1])),
         threshold=threshold, sigma=sigma, observed_axes=(0,))
-    space = HypothesisSpace((types,), (-8.0,), (2.0,))
+    space = HypothesisSpace((types,), (hull[0],), (hull[1],))
     if not ego_lateral_speed > 0:
         raise ValueError(f"ego_lateral_speed: expected > 0, got {ego_lateral_speed}")
     if not collision_radius > 0:
         raise ValueError(f"collision_radius: expected > 0, got {collision_radius}")
     ego = PointMass3D(lateral_speed_bounds=(-float(ego_lateral_speed), float(ego_lateral_speed)))
-    physical = CrossingDynamics(ego, CrossingHuman1D(line_x=LINE_X))
+    physical = CrossingDynamics(ego, CrossingHuman1D(line_x=LINE_X, vy_bounds=hull))
     if belief_model == "clamped":
         updater = ClampedLogOddsUpdater(space, floor=belief_floor)
     else:
         updater = BayesianUpdater(space, floor=belief_floor)
 
     dists = {"default": InitialDistribution(
-        "default", "p_x~U[40,55], p_y~U[1,5], v~U[10,14], y_h~U[2,16], b_pedestrian~U[0,1] "
-        "(then kept in [floor, 1 - floor])",
-        functools.partial(_draw_default, floor=belief_floor))}
+        "default", f"p_x~U[40,55], p_y~U[1,5], v~U[10,14], y_h~U[{start_y_h[0]:g},"
+        f"{start_y_h[1]:g}], b_pedestrian~U[0,1] (then kept in [floor, 1 - floor])",
+        functools.partial(_draw_default, floor=belief_floor, y_h=start_y_h))}
     return Scenario(
         name="crossing-5d",
         description="Paper's low-dimensional case: point-mass ego vs a human on the line "
@@ -217,6 +253,6 @@ def make(*, threshold: float = 0.2, sigma: float = DEFAULT_SIGMA, time_limit_s: 
         observation_belief_index=(0,),
         ego_position=_ego_position,
         opponent_position=_opponent_position,
-        opponent_goals=((-1.0,), (12.5,)),
+        opponent_goals=goals,
         opponent_noise=(0.5,),
     )

@@ -85,6 +85,11 @@ class CrossingGridConfig:
     opponent_speed_step: spacing of the opponent's speed lattice (m/s).
     belief_nodes: nodes of the belief axis when the lattice is not exact (else ignored).
     clip_next_failure: clip interpolated next values to the exact failure margin there.
+    opponent_low_edge: the human moving below the first opponent_y node: ``"exclude"`` (that
+        speed is not admissible there; every node must keep one, e.g. u = 0) or ``"clamp"`` (it
+        stays on the first node: for a human who only moves down, put the first node where it can
+        no longer reach the ego, y <= road_lower_y - collision_radius; the value object then
+        reads a y_h below the axis at the first node).
     """
 
     opponent_y: tuple[float, float] = (-3.0, 17.0)
@@ -96,8 +101,12 @@ class CrossingGridConfig:
     opponent_speed_step: float = 2.0
     belief_nodes: int = 21
     clip_next_failure: bool = True
+    opponent_low_edge: str = "exclude"
 
     def __post_init__(self):
+        if self.opponent_low_edge not in ("exclude", "clamp"):
+            raise ValueError(f"opponent_low_edge: expected 'exclude' or 'clamp', got "
+                             f"{self.opponent_low_edge!r}")
         if not self.opponent_y[0] < self.opponent_y[1]:
             raise ValueError(f"opponent_y: expected lower < upper, got {self.opponent_y}")
         if not self.ego_y[0] < self.ego_y[1]:
@@ -120,7 +129,12 @@ class CrossingGridConfig:
                              f"{self.accelerations}")
 
     def as_dict(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+        """JSON-ready fields; ``opponent_low_edge`` only when not ``"exclude"`` (so the cache and
+        bundle keys of the configs that existed before it are unchanged)."""
+        out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+        if out["opponent_low_edge"] == "exclude":
+            del out["opponent_low_edge"]
+        return out
 
     @classmethod
     def from_dict(cls, data: dict) -> CrossingGridConfig:
@@ -309,5 +323,6 @@ def build_game(scenario: Scenario, variant: str = "deception-game",
                     off_grid_y_value=(float(below), float(above)),
                     speed_bounds=(float(v_lo), float(v_hi)),
                     next_failure=next_failure if config.clip_next_failure else None,
-                    objective=objective)
+                    objective=objective,
+                    opponent_clamp_low=config.opponent_low_edge == "clamp")
     return game, info

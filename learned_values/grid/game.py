@@ -45,6 +45,8 @@ Edges (documented boundary conditions, never extrapolation):
 * ``opponent_y'`` off the grid: that opponent action is not available at that node (the
   opponent is confined to the segment the grid covers). Every node must keep at least one
   admissible action (checked).
+  With ``opponent_clamp_low``, an ``opponent_y'`` below the first node is the first node instead
+  (for an opponent that only moves down and is harmless there).
 
 With ``next_failure`` given, every interpolated next value is clipped to the exact failure
 margin at the next state (``min(V_interp(z'), g(z'))``).
@@ -202,6 +204,18 @@ def _interpolate_plane(v_rows: np.ndarray, blocks, w_rows: np.ndarray) -> None:
                   out=w_rows[:, v, :])
 
 
+def _min_shifted(ob: np.ndarray, row: np.ndarray, k: int, clamp_low: bool) -> None:
+    """``ob[i] = min(ob[i], row[i + k])`` along the first axis where ``i + k`` is on it; with
+    ``clamp_low``, rows with ``i + k < 0`` read ``row[0]`` (the opponent stays on the first
+    node)."""
+    ny = ob.shape[0]
+    dst = slice(max(0, -k), ny - max(0, k))
+    src = slice(max(0, k), ny - max(0, -k))
+    np.minimum(ob[dst], row[src], out=ob[dst])
+    if k < 0 and clamp_low:
+        np.minimum(ob[:-k], row[0:1], out=ob[:-k])
+
+
 def _run(pool: ThreadPoolExecutor | None, fn, parts):
     """``[fn(part) for part in parts]``, on the pool's threads when there is one."""
     if pool is None:
@@ -232,6 +246,7 @@ class LineGame:
     speed_bounds: tuple[float, float]
     next_failure: Callable[..., np.ndarray] | None = None
     objective: str = "reach-avoid"
+    opponent_clamp_low: bool = False
     _derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -395,8 +410,6 @@ class LineGame:
                 ob = o_buf[b]
                 ob.fill(np.inf)
                 for j, k in moves[b]:
-                    dst = slice(max(0, -k), ny - max(0, k))
-                    src = slice(max(0, k), ny - max(0, -k))
                     i0, t = b_index[b, j], b_frac[b, j]
                     if t == 0.0:
                         row = (w_buf if g_next is None else wc_buf)[i0]
@@ -406,7 +419,7 @@ class LineGame:
                         if g_next is not None:
                             np.minimum(tmp, g_next, out=tmp)
                         row = tmp
-                    np.minimum(ob[dst], row[src], out=ob[dst])
+                    _min_shifted(ob, row, k, self.opponent_clamp_low)
                 if np.isinf(ob).any():
                     return False
                 ob_out = out[b]
@@ -447,6 +460,8 @@ class LineGame:
         b_next = np.asarray(self.belief_next, dtype=np.float64)[:, j]
         pts[..., 0] = b_next[:, None, None, None, None]
         pts[..., 1] += self.opponent_speeds[j] * self.dt
+        if self.opponent_clamp_low:
+            pts[..., 1] = np.maximum(pts[..., 1], g.axes[1][0])
         pts[..., 2] += w * self.dt
         ego = np.stack([pts[..., 4], pts[..., 2], pts[..., 3]], axis=-1)
         nxt = self.ego_model().step_unchecked(

@@ -27,7 +27,8 @@ the exact margins at z (interpolation overestimates the convex collision margin,
 pitfall 2; the true value satisfies ``min(g, l) <= V <= g``). The grid game's edge rules apply
 before that clip: beyond the last p_x node (inside the target) the value is ``min(g, l)`` with
 p_x at the last node; with p_y off the ego_y axis it is the road margin (negative); any other
-coordinate off the grid gives NaN.
+coordinate off the grid gives NaN (with the config's ``opponent_low_edge == "clamp"``, a y_h below
+the axis is read at its first node, the grid game's rule).
 
 An avoid-only variant (``*-avoid``, ``objective == "avoid"``) reads ``min(g(x), .)`` instead (no
 target), and beyond the last p_x node the failure margin with p_x at the last node.
@@ -105,6 +106,8 @@ class GridValue:
     # --- values ---------------------------------------------------------------------------------
     def _coordinates(self, physical: np.ndarray, belief: np.ndarray) -> np.ndarray:
         px, py, v, yh = (physical[..., i] for i in range(4))
+        if self.config.opponent_low_edge == "clamp":  # the grid game's edge rule
+            yh = np.maximum(yh, self.grid.axis("opponent_y")[0])
         if self._cache["belief_space"]:
             s = log_odds(belief[..., 0])
         else:
