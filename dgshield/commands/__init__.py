@@ -12,10 +12,11 @@ from . import (
     scenarios,
     shield_table,
     solve_grid,
+    sweep,
     table1,
     table2,
     train,
 )
 
 COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table,
-            calibrate_shield, exploit, build, record, calibrate)
+            calibrate_shield, exploit, sweep, build, record, calibrate)
