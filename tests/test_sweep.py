@@ -167,3 +167,26 @@ def test_the_example_configuration_runs_from_the_cli(tmp_path, capsys):
         (s, o, k) for s in ("crossing-18d", "crossing-5d") for o in ("noisily-rational", "random")
         for k in (0, 1)}
     assert "8 cell(s) in" in capsys.readouterr().out
+
+
+def test_ray_cells_give_the_rows_of_the_local_backend(tmp_path):
+    """Each cell as a Ray task on a two-CPU instance this test starts (and stops): the rows of
+    the local run, whatever order the cells finished in."""
+    ray = pytest.importorskip("ray", reason="the Ray extra is not installed")
+    if ray.is_initialized():
+        pytest.skip("this process is connected to a Ray cluster already")
+    config = parse_config(TINY)
+    local, remote = tmp_path / "local.jsonl", tmp_path / "ray.jsonl"
+    run_sweep(config, local)
+    try:
+        run_sweep(config, remote, backend="ray", workers=2)
+    finally:
+        ray.shutdown()
+
+    def results(path):
+        lines = read_results(path)
+        return sorted((json.dumps(x["sweep_cell"], sort_keys=True),
+                       {k: v for k, v in _result(x).items() if k != "backend"}) for x in lines)
+
+    assert results(remote) == results(local)
+    assert {x["backend"] for x in read_results(remote)} == {"ray"}
