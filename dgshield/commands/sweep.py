@@ -30,6 +30,10 @@ def add_arguments(parser) -> None:
                         help="local processes per cell, or with --backend ray the CPUs of the "
                              "Ray instance started here (default 1; same results)")
     add_backend_arguments(parser)
+    backend = next(a for a in parser._actions if a.dest == "backend")
+    backend.help = ("where the cells run: local (one after another, each over --workers local "
+                    'processes) or ray (one Ray task per cell; needs the Ray extra, pip install '
+                    '-e ".[ray]"); the same rows either way (default local)')
     parser.add_argument("--no-progress", action="store_true",
                         help="no line per finished cell")
 
