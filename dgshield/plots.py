@@ -3,7 +3,7 @@
 ``write_pair_figures(scenario, result, directory=..., stem=...)`` writes, for one trial of a
 ``games.simulate.SimulationResult`` recorded with trajectories (``record=True``):
 
-* ``<stem>_snapshot.png``: the road, the ego and human paths, and a few snapshot times (one panel
+* ``<stem>_snapshot.<fmt>``: the road, the ego and human paths, and a few snapshot times (one panel
   each, top to bottom). At each snapshot the ego footprint (or a marker) and the human are filled
   with that time's colour; earlier snapshots stay as faded ghosts in the same colours. Goal
   hypotheses (families of ``GoalBandSet`` control sets) are circles whose red intensity is the
@@ -13,7 +13,7 @@
   of the only plausible hypothesis, or an orange ``?`` while several stay plausible. The last
   panel shows the collision radius around the human. The title gives the outcome (completed /
   failed, with the failure term, / timed out, and when).
-* ``<stem>_belief.png``: each family's marginal over time (seconds) until the trial's end. Small
+* ``<stem>_belief.<fmt>``: each family's marginal over time (seconds) until the trial's end. Small
   families are lines, with the threshold epsilon dashed, the ruled-out band ``b < epsilon``
   greyed, and the background tinted in a hypothesis's colour while it is the only plausible one.
   Large families (the nine goals) are a heat map in the same colours as the snapshot circles,
@@ -27,6 +27,15 @@ scenario with the same attributes is drawn without changes here): ``right_edge_y
 as its footprint rectangle when the margins have ``footprint = (back, front, right, left)``
 relative to the ego position and the ego is a ``Bicycle5D`` (heading ``psi`` from its state), else
 as a marker.
+
+Where the shield intervened: the steps with ``SimulationResult.intervened`` set are marked, by
+reason when the result carries ``intervention_code`` (a shielded ego's ``shield.Reason`` per
+step): on the snapshot panels a marker at the ego's position at each such step so far, one colour
+and marker per reason (``REASON_STYLES``), named in the legend; on the belief figure a short
+coloured band along the bottom of each panel over the steps' time spans. Results without the
+codes are marked with one style, "intervened". ``select_trials(result, spec)`` turns the
+``--plot-trials`` text (trial numbers ``0,3,7`` or ``failed``, ``completed``, ``timeout``,
+``intervened``) into the trials to draw; ``write_pair_figures(..., fmt=)`` writes png, pdf or svg.
 
 Figures are built as ``matplotlib.figure.Figure`` objects rendered by the Agg canvas: no pyplot,
 no global figure registry, the user's backend choice is never touched, nothing is left open.
@@ -50,8 +59,10 @@ from games.dynamics import Bicycle5D
 from games.hypotheses import PLAUSIBILITY_TOL, GoalBandSet, HypothesisFamily
 from games.scenario import Scenario
 from games.simulate import Outcome, SimulationResult
+from shield.reasons import Reason
 
-__all__ = ["write_pair_figures", "snapshot_figure", "belief_figure", "snapshot_steps"]
+__all__ = ["write_pair_figures", "snapshot_figure", "belief_figure", "snapshot_steps",
+           "select_trials", "interventions", "FIGURE_FORMATS", "TRIAL_SELECTIONS"]
 
 SNAPSHOT_COLOURS = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#a6761d")
 HYPOTHESIS_COLOURS = ("#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#17becf", "#7f7f7f")
@@ -65,6 +76,27 @@ ROAD_EDGE = "#555555"
 LINE_FAMILY_MAX = 4          # families with more hypotheses are drawn as a heat map
 GOAL_RADIUS_M = 1.3
 PANEL_WIDTH_IN = 9.0
+
+FIGURE_FORMATS = ("png", "pdf", "svg")
+TRIAL_SELECTIONS = ("failed", "completed", "timeout", "intervened")
+INTERVENED = "intervened"    # the label of interventions without a recorded reason
+REASON_STYLES = {            # reason name -> (colour, marker)
+    "SWITCHED": ("#d62728", "X"),
+    "LATCHED": ("#ff7f0e", "s"),
+    "BLENDED": ("#17becf", "D"),
+    "BLEND_INFEASIBLE": ("#8c564b", "v"),
+    "BLEND_SOLVER_ERROR": ("#8c564b", "<"),
+    "BLEND_RECHECK_FAILED": ("#8c564b", ">"),
+    "NONFINITE_VALUE": ("#e377c2", "P"),
+    "BAD_NOMINAL": ("#bcbd22", "h"),
+    "BAD_STATE": ("#7f7f7f", "p"),
+    "MONITOR_ERROR": ("#e377c2", "*"),
+    "FALLBACK_ERROR": ("#000000", "*"),
+    "OUTPUT_GUARD": ("#9467bd", "d"),
+    "PLANNER_ERROR": ("#bcbd22", "^"),
+    INTERVENED: ("#d62728", "X"),
+}
+OTHER_REASON_STYLE = ("#555555", "o")
 
 BELIEF_CMAP = ListedColormap(colormaps["Reds"](np.linspace(0.12, 1.0, 256)),
                              name="belief").with_extremes(bad=RULED_OUT)
@@ -83,6 +115,8 @@ class _Trial:
     outcome: Outcome
     end_step: int
     dt: float
+    intervened: np.ndarray | None = None     # (end_step,) bool
+    codes: np.ndarray | None = None          # (end_step,) int, -1: none
 
 
 def _trial(scenario: Scenario, result: SimulationResult, trial: int) -> _Trial:
@@ -105,9 +139,95 @@ def _trial(scenario: Scenario, result: SimulationResult, trial: int) -> _Trial:
     if result.belief.shape != expected:
         raise ValueError(f"result.belief: expected shape {expected}, got {result.belief.shape}")
     end = min(int(result.end_step[trial]), result.physical.shape[1] - 1)
+    intervened = codes = None
+    if result.intervened is not None:
+        intervened = np.asarray(result.intervened[trial, :end], dtype=bool)
+    if result.intervention_code is not None:
+        codes = np.asarray(result.intervention_code[trial, :end], dtype=np.int64)
     return _Trial(index=int(trial), physical=result.physical[trial, :end + 1],
                   belief=result.belief[trial, :end + 1], times=np.arange(end + 1) * result.dt,
-                  outcome=Outcome(int(result.outcome[trial])), end_step=end, dt=float(result.dt))
+                  outcome=Outcome(int(result.outcome[trial])), end_step=end, dt=float(result.dt),
+                  intervened=intervened, codes=codes)
+
+
+def select_trials(result: SimulationResult, spec: str | None = None) -> list[int]:
+    """The trials (indices into ``result``, as in the figure titles) that ``spec`` names:
+    comma-separated trial numbers and/or ``failed``, ``completed``, ``timeout`` (by outcome) and
+    ``intervened`` (a safety layer intervened at least once); None or "" is trial 0. Sorted,
+    without repeats; may be empty (no trial failed)."""
+    if spec is None or not spec.strip():
+        return [0]
+    n = result.num_trials
+    chosen: set[int] = set()
+    for item in (t.strip() for t in spec.split(",")):
+        if not item:
+            continue
+        if item == "failed":
+            chosen.update(np.flatnonzero(result.failed).tolist())
+        elif item == "completed":
+            chosen.update(np.flatnonzero(result.completed).tolist())
+        elif item == "timeout":
+            chosen.update(np.flatnonzero(result.timed_out).tolist())
+        elif item == "intervened":
+            chosen.update(np.flatnonzero(np.asarray(result.intervention_steps) > 0).tolist())
+        elif item.isdigit():
+            k = int(item)
+            if k >= n:
+                raise ValueError(f"plot trials: expected trial numbers in [0, {n}), got {k}")
+            chosen.add(k)
+        else:
+            raise ValueError(f"plot trials: expected trial numbers or one of "
+                             f"{', '.join(TRIAL_SELECTIONS)}, got {item!r}")
+    return sorted(chosen)
+
+
+def _reason_name(code: int) -> str:
+    try:
+        return Reason(int(code)).name
+    except ValueError:
+        return f"code {int(code)}"
+
+
+def interventions(result: SimulationResult, trial: int = 0) -> dict[str, np.ndarray]:
+    """``{reason name: steps}`` of the steps of ``trial`` on which a safety layer intervened,
+    by ``shield.Reason`` name (``"intervened"`` when the result carries no reasons); ``{}`` when
+    nothing intervened or the result has no per-step record."""
+    if result.intervened is None:
+        return {}
+    end = min(int(result.end_step[trial]), result.intervened.shape[1])
+    return _by_reason(np.asarray(result.intervened[trial, :end], dtype=bool),
+                      None if result.intervention_code is None
+                      else np.asarray(result.intervention_code[trial, :end]))
+
+
+def _by_reason(intervened: np.ndarray | None, codes: np.ndarray | None) -> dict[str, np.ndarray]:
+    if intervened is None or not intervened.any():
+        return {}
+    steps = np.flatnonzero(intervened)
+    if codes is None:
+        return {INTERVENED: steps}
+    out: dict[str, list[int]] = {}
+    for s in steps:
+        out.setdefault(_reason_name(codes[s]) if codes[s] >= 0 else INTERVENED, []).append(s)
+    return {name: np.asarray(v, dtype=np.int64) for name, v in out.items()}
+
+
+def _trial_interventions(tr: _Trial) -> dict[str, np.ndarray]:
+    return _by_reason(tr.intervened, tr.codes)
+
+
+def reason_style(name: str) -> tuple[str, str]:
+    """``(colour, marker)`` of a reason name's intervention marks."""
+    return REASON_STYLES.get(name, OTHER_REASON_STYLE)
+
+
+def _reason_handles(names) -> list:
+    return [Line2D([], [], ls="", marker=reason_style(n)[1], ms=8, mfc=reason_style(n)[0],
+                   mec="black", mew=0.6, label=_reason_label(n)) for n in names]
+
+
+def _reason_label(name: str) -> str:
+    return "shield intervened" if name == INTERVENED else f"shield intervened: {name}"
 
 
 def snapshot_steps(end_step: int, count: int) -> np.ndarray:
@@ -293,6 +413,18 @@ def _draw_paths(ax, scenario: Scenario, tr: _Trial, step: int) -> None:
                 gid=f"{name}_path_so_far")
 
 
+def _draw_interventions(ax, scenario, tr: _Trial, step: int) -> None:
+    """A marker at the ego position of each intervention step up to ``step``, per reason."""
+    ego = scenario.ego_position(tr.physical)
+    for name, steps in _trial_interventions(tr).items():
+        steps = steps[steps <= step]
+        if steps.size:
+            colour, marker = reason_style(name)
+            ax.plot(ego[steps, 0], ego[steps, 1], ls="", marker=marker, ms=6, mfc=colour,
+                    mec="black", mew=0.5, zorder=7, gid=f"intervention_{name}",
+                    label=_reason_label(name))
+
+
 def _snapshot_panel(ax, scenario, tr: _Trial, steps, k: int, families, view) -> None:
     goal_families, other_families = families
     step = int(steps[k])
@@ -307,6 +439,7 @@ def _snapshot_panel(ax, scenario, tr: _Trial, steps, k: int, families, view) -> 
     _draw_goals(ax, scenario, goal_families, x, b, "")
     _draw_ego(ax, scenario, x, colour, 1.0, "ego_now")
     _draw_human(ax, scenario, x, colour, 1.0, "human_now")
+    _draw_interventions(ax, scenario, tr, step)
     _annotate_types(ax, scenario, other_families, x, b, step * tr.dt)
     radius = getattr(scenario.margins, "collision_radius", None)
     if radius is not None and k == len(steps) - 1:
@@ -320,7 +453,7 @@ def _snapshot_panel(ax, scenario, tr: _Trial, steps, k: int, families, view) -> 
 
 
 def _snapshot_legend(fig, scenario: Scenario, has_goals: bool, other_names: tuple[str, ...],
-                     panels: int) -> None:
+                     panels: int, reasons=()) -> None:
     margins = scenario.margins
     if _ego_outline(scenario, np.zeros(scenario.dynamics.state_dim)) is None:
         ego_now = Line2D([], [], ls="", marker="s", ms=9, mfc="#bbbbbb", mec="black",
@@ -351,6 +484,7 @@ def _snapshot_legend(fig, scenario: Scenario, has_goals: bool, other_names: tupl
     if other_names:
         handles.append(Line2D([], [], ls="", marker="$?$", ms=9, color=AMBIGUOUS,
                               label=f"several {'/'.join(other_names)} hypotheses plausible"))
+    handles += _reason_handles(reasons)
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
 
 
@@ -376,7 +510,7 @@ def snapshot_figure(scenario: Scenario, result: SimulationResult, *, trial: int 
         fig.colorbar(ScalarMappable(BELIEF_NORM, BELIEF_CMAP), ax=list(axes), shrink=0.6,
                      aspect=30, pad=0.01, label="b(goal)")
     _snapshot_legend(fig, scenario, bool(goal_pts.size), tuple(f.name for f, _ in families[1]),
-                     len(steps))
+                     len(steps), tuple(_trial_interventions(tr)))
     fig.suptitle(_heading(title, scenario, tr, true_type), fontsize=10.5)
     return fig
 
@@ -429,6 +563,18 @@ def _snapshot_ticks(ax, steps: np.ndarray, dt: float) -> None:
                 transform=ax.get_xaxis_transform(), clip_on=False, zorder=10)
 
 
+def _intervention_bands(ax, tr: _Trial) -> None:
+    """A coloured band along the bottom of ``ax`` over each run of intervention steps with one
+    reason (step t covers [t dt, (t + 1) dt])."""
+    for name, steps in _trial_interventions(tr).items():
+        colour = reason_style(name)[0]
+        breaks = np.flatnonzero(np.diff(steps) > 1)
+        for lo, hi in zip(np.r_[steps[0], steps[breaks + 1]], np.r_[steps[breaks], steps[-1]],
+                          strict=True):
+            ax.axvspan(lo * tr.dt, (hi + 1) * tr.dt, ymin=0.0, ymax=0.07, color=colour,
+                       alpha=0.85, lw=0, zorder=6, gid=f"intervention_{name}")
+
+
 def _heatmap_panel(ax, fig, fam: HypothesisFamily, marginal: np.ndarray, times: np.ndarray):
     dt = times[1] - times[0] if times.size > 1 else 1.0
     edges = np.concatenate([times - 0.5 * dt, [times[-1] + 0.5 * dt]])
@@ -460,7 +606,13 @@ def belief_figure(scenario: Scenario, result: SimulationResult, *, trial: int = 
         else:
             _heatmap_panel(ax, fig, fam, marginal, tr.times)
         _snapshot_ticks(ax, steps, tr.dt)
+        _intervention_bands(ax, tr)
         ax.tick_params(labelsize=8)
+    reasons = _trial_interventions(tr)
+    if reasons:
+        fig.legend(handles=[Patch(fc=reason_style(n)[0], label=_reason_label(n) + " (band)")
+                            for n in reasons], loc="outside lower center", ncol=4, fontsize=8,
+                   frameon=False)
     axes[0].set_xlim(tr.times[0], max(tr.times[-1], tr.dt))
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(_heading(title, scenario, tr, None), fontsize=10.5)
@@ -470,9 +622,10 @@ def belief_figure(scenario: Scenario, result: SimulationResult, *, trial: int = 
 # --- files --------------------------------------------------------------------------------------
 def write_pair_figures(scenario: Scenario, result: SimulationResult, *, directory, stem: str,
                        title: str | None = None, trial: int = 0, snapshots: int = 4,
-                       true_type: str | None = None, dpi: int = 150) -> list[Path]:
-    """Write ``<stem>_snapshot.png`` and ``<stem>_belief.png`` of ``trial`` into ``directory``
-    (created if needed); returns the two paths.
+                       true_type: str | None = None, dpi: int = 150,
+                       fmt: str = "png") -> list[Path]:
+    """Write ``<stem>_snapshot.<fmt>`` and ``<stem>_belief.<fmt>`` of ``trial`` into
+    ``directory`` (created if needed; ``fmt`` one of ``FIGURE_FORMATS``); returns the two paths.
 
     ``result`` must be recorded with trajectories (``simulate(..., record=True)``; ValueError
     otherwise). ``true_type``, if known (the opponent's hidden type), is shown in the title.
@@ -481,14 +634,16 @@ def write_pair_figures(scenario: Scenario, result: SimulationResult, *, director
         raise ValueError(f"stem: expected a non-empty file name without separators, got {stem!r}")
     if not isinstance(dpi, int | np.integer) or dpi < 10:
         raise ValueError(f"dpi: expected an integer >= 10, got {dpi!r}")
+    if fmt not in FIGURE_FORMATS:
+        raise ValueError(f"fmt: expected one of {', '.join(FIGURE_FORMATS)}, got {fmt!r}")
     snap = snapshot_figure(scenario, result, trial=trial, title=title, snapshots=snapshots,
                            true_type=true_type)
     belief = belief_figure(scenario, result, trial=trial, title=title, snapshots=snapshots)
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [out / f"{stem}_snapshot.png", out / f"{stem}_belief.png"]
+    paths = [out / f"{stem}_snapshot.{fmt}", out / f"{stem}_belief.{fmt}"]
     for fig, path in zip((snap, belief), paths, strict=True):
-        fig.savefig(path, dpi=dpi, facecolor="white")
+        fig.savefig(path, dpi=dpi, facecolor="white", format=fmt)
         fig.clear()
     return paths
 

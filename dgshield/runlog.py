@@ -34,7 +34,8 @@ __all__ = ["RunLog", "EvaluationInterrupted", "digest", "trials_digest", "add_lo
 
 FORMAT = "dgshield/run-log-v1"
 # trajectories are not logged: a resumed cell's result has per-trial outcomes only
-TRAJECTORIES = frozenset({"physical", "belief", "ego_controls", "opponent_controls", "intervened"})
+TRAJECTORIES = frozenset({"physical", "belief", "ego_controls", "opponent_controls", "intervened",
+                          "intervention_code"})
 # arguments that change how a run goes, not what it finds (never compared on --resume)
 NOT_CONFIGURATION = frozenset({"log", "resume", "json", "plot", "workers", "chunk", "no_progress",
                                "command", "plugin", "_run", "backend", "ray_address"})

@@ -16,6 +16,9 @@ opponent action that was applied from ``z_t`` (what a robot's tracker measures; 
 monitor tests it against the inferred bound, ``shield.recovery``). A policy that reports
 ``ControlDecision.recovering`` gets its first such step per trial recorded
 (``SimulationResult.first_recovery_step``: the reaction to a violated inference hypothesis).
+A policy whose decisions carry ``ControlDecision.code`` (a per-trial integer, e.g. a shield's
+reason) gets it recorded per step with the trajectories (``SimulationResult.intervention_code``);
+what the integers mean is the policy's business (``shield.Reason`` for a shielded ego).
 
 Reproducibility: policies draw their randomness from ``games.rng.counter_uniform(seed, trials,
 step, stream)``, so a trial's outcome depends only on (seed, trial index), not on N or on which
@@ -44,11 +47,13 @@ __all__ = ["EgoPolicy", "Opponent", "ControlDecision", "Outcome", "SimulationRes
 class ControlDecision(NamedTuple):
     """What an ego policy may return instead of a bare control: the control and, per trial,
     whether a safety layer intervened and (optionally) whether it acted in recovery from a
-    violated inference hypothesis."""
+    violated inference hypothesis, and an integer code of why (recorded with the trajectories,
+    never interpreted here)."""
 
     control: np.ndarray
     intervened: np.ndarray
     recovering: np.ndarray | None = None
+    code: np.ndarray | None = None
 
 
 @runtime_checkable
@@ -95,6 +100,8 @@ class SimulationResult:
     ``mean_squared_jerk`` and ``steering_sign_changes`` (``(N,)``, ``games.smoothness``: the
     applied ego controls' jerk and steering-rate chattering) are kept whether or not
     trajectories are recorded; None for an ego whose controls name no acceleration or steering.
+    ``intervention_code (N, T)`` (int16, with the trajectories) is the ego's per-step
+    ``ControlDecision.code``, -1 after the trial ended; None for an ego that gives no codes.
     """
 
     trials: np.ndarray
@@ -119,6 +126,7 @@ class SimulationResult:
     violation_family_steps: np.ndarray | None = None
     mean_squared_jerk: np.ndarray | None = None
     steering_sign_changes: np.ndarray | None = None
+    intervention_code: np.ndarray | None = None
 
     @property
     def num_trials(self) -> int:
@@ -147,6 +155,17 @@ def _check_action(action, size, lower, upper, n, who):
         raise RuntimeError(f"{who}: returned an action outside its box [{lower.tolist()}, "
                            f"{upper.tolist()}]")
     return action
+
+
+def _append_code(codes: list, code, step: int, frozen: np.ndarray) -> None:
+    """Record step ``step``'s decision code (-1 for frozen trials); nothing until a first code,
+    then -1 for the steps before it."""
+    if code is None and not codes:
+        return
+    no_code = np.full(frozen.shape, -1, dtype=np.int16)
+    codes += [no_code] * (step - len(codes))
+    codes.append(no_code if code is None else
+                 np.where(frozen, no_code, np.asarray(code, np.int16).reshape(frozen.shape)))
 
 
 def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: int,
@@ -195,19 +214,21 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
     reports_recovery = False
     observe = getattr(ego, "observe", None)
     smoothness = SmoothnessAccumulator(ego_model.control_names, n, scenario.dt)
-    xs, bs, ues, uos, ints = [z.physical], [z.belief], [], [], []
+    xs, bs, ues, uos, ints, codes = [z.physical], [z.belief], [], [], [], []
     start = time.perf_counter()
     ego_time = 0.0
     for t in range(scenario.max_steps):
         tic = time.perf_counter()
         decision = ego.act(z, t)
         ego_time += time.perf_counter() - tic
+        code = None
         if isinstance(decision, ControlDecision):
             u_e, intervened = decision.control, np.asarray(decision.intervened, dtype=bool)
             if decision.recovering is not None:
                 reports_recovery = True
                 rec = active & np.asarray(decision.recovering, dtype=bool)
                 first_recovery = np.where(rec & (first_recovery < 0), t, first_recovery)
+            code = decision.code
         else:
             u_e, intervened = decision, np.zeros(n, dtype=bool)
         u_e = _check_action(u_e, ego_model.control_dim, ego_model.control_lower,
@@ -244,6 +265,7 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
             ues.append(u_e)
             uos.append(u_o)
             ints.append(intervened & ~frozen)
+            _append_code(codes, code, t, frozen)
         if on_step is not None:
             on_step(t)
         if not np.any(active):
@@ -256,7 +278,8 @@ def simulate(scenario: Scenario, ego: EgoPolicy, opponent: Opponent, *, seed: in
         traj = dict(physical=np.stack(xs, axis=1), belief=np.stack(bs, axis=1),
                     ego_controls=np.stack(ues, axis=1) if ues else None,
                     opponent_controls=np.stack(uos, axis=1) if uos else None,
-                    intervened=np.stack(ints, axis=1) if ints else None)
+                    intervened=np.stack(ints, axis=1) if ints else None,
+                    intervention_code=np.stack(codes, axis=1) if codes else None)
     return SimulationResult(trials=trials, outcome=outcome, end_step=end_step,
                             completion_time_s=completion, intervention_steps=interventions,
                             active_steps=active_steps,
@@ -273,7 +296,7 @@ def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
     """Join results of disjoint trial sets (e.g. from several processes) in the given order.
 
     Trajectories of different lengths are padded with their final (frozen) state; padded steps
-    carry zero controls and no intervention.
+    carry zero controls, no intervention and code -1.
     """
     if not results:
         raise ValueError("expected at least one result, got none")
@@ -307,6 +330,13 @@ def concatenate_results(results: list[SimulationResult]) -> SimulationResult:
             parts = [getattr(r, name) for r in results]
             if all(p is not None for p in parts):
                 traj[name] = np.concatenate([pad(p, steps - 1, True) for p in parts])
+        codes = [r.intervention_code for r in results]
+        if any(c is not None for c in codes):
+            codes = [np.full((r.num_trials, r.physical.shape[1] - 1), -1, np.int16)
+                     if c is None else c for r, c in zip(results, codes, strict=True)]
+            traj["intervention_code"] = np.concatenate(
+                [np.pad(c, ((0, 0), (0, steps - 1 - c.shape[1])), constant_values=-1)
+                 for c in codes])
     timing = None
     if all(r.ego_timing for r in results):
         timing = {k: sum(r.ego_timing[k] for r in results) for k in results[0].ego_timing}

@@ -7,7 +7,8 @@
   out-of-box nominal controls. A nominal that reports per-trial failures (a method
   ``planner_errors() -> (N,) bool``, e.g. ``planners.PlannerPolicy(hand_failures=True)``, which
   gives those trials a NaN control) gets the fallback on those trials with ``PLANNER_ERROR``
-  too. ``last_decision`` keeps the latest ShieldDecision. A shield with
+  too. ``last_decision`` keeps the latest ShieldDecision; each step's ``Reason`` travels as
+  ``ControlDecision.code`` (the simulator records it with the trajectories). A shield with
   a violation monitor (``shield.recovery.RecoveringShield``) is told the observed opponent
   actions through ``observe``, which the simulator calls after every step.
 * ``shielded(controller, shield)``: the same for a single-state callable ``f(z) -> (m,)``; returns
@@ -80,7 +81,8 @@ class ShieldedPolicy:
                                       decision.nominal_value, decision.time_s,
                                       decision.recovering, decision.violation)
         self.last_decision = decision
-        return ControlDecision(decision.control, decision.intervened, decision.recovering)
+        return ControlDecision(decision.control, decision.intervened, decision.recovering,
+                               decision.reason)
 
     def observe(self, z: JointState, opponent_action, active=None) -> None:
         """The opponent actions applied from ``z`` (the simulator calls this after each step);

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from games import JointState
-from games.simulate import ControlDecision, EgoPolicy, Opponent, Outcome, simulate
+from games.simulate import (
+    ControlDecision,
+    EgoPolicy,
+    Opponent,
+    Outcome,
+    concatenate_results,
+    simulate,
+)
 from planners import LaneKeeper, NoisilyRationalHuman, RandomInBound
 
 
@@ -92,6 +99,40 @@ def test_interventions_are_counted_while_active(crossing5d):
                    seed=0, initial=z0)
     assert res.intervention_steps.tolist() == [4, 10]
     assert res.intervened[0].tolist() == [True] * 4 + [False] * 6
+
+
+@dataclass
+class CodedEgo:
+    """Stands still; from step ``first`` on its decisions carry the code ``10 + step``."""
+
+    first: int = 0
+
+    def reset(self, scenario, initial, trials, seed):
+        self.n = len(trials)
+
+    def act(self, z, step):
+        u = np.zeros((self.n, 2))
+        code = None if step < self.first else np.full(self.n, 10 + step)
+        return ControlDecision(u, np.full(self.n, step % 2 == 1), None, code)
+
+
+def test_decision_codes_are_recorded_per_step_with_minus_one_outside(crossing5d):
+    """Trial A completes at step 4 (from x = 96.5 at 10 m/s), B runs the 1 s (10 steps)."""
+    sc = crossing5d.with_time_limit(1.0)
+    z0 = five_d_starts([[96.5, 3.0, 10.0, 15.0], [50.0, 3.0, 0.0, 8.0]])
+    res = simulate(sc, CodedEgo(first=2), ConstantOpponent((0.0,)), seed=0, initial=z0)
+    assert res.intervention_code.dtype == np.int16
+    assert res.intervention_code.shape == res.intervened.shape == (2, 10)
+    assert res.intervention_code[0].tolist() == [-1, -1, 12, 13] + [-1] * 6
+    assert res.intervention_code[1].tolist() == [-1, -1] + [10 + t for t in range(2, 10)]
+    quiet = simulate(sc, CodedEgo(first=99), ConstantOpponent((0.0,)), seed=0, initial=z0)
+    assert quiet.intervention_code is None
+    off = simulate(sc, CodedEgo(), ConstantOpponent((0.0,)), seed=0, initial=z0, record=False)
+    assert off.intervention_code is None
+    joined = concatenate_results([res, quiet])
+    assert joined.intervention_code.shape == (4, 10)
+    assert np.all(joined.intervention_code[2:] == -1)
+    np.testing.assert_array_equal(joined.intervention_code[:2], res.intervention_code)
 
 
 def test_projected_opponent_actions_are_recorded_after_projection(crossing5d):

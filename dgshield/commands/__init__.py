@@ -9,6 +9,7 @@ from . import (
     demo,
     exploit,
     record,
+    replay,
     scenarios,
     shield_table,
     solve_grid,
@@ -18,4 +19,4 @@ from . import (
 )
 
 COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table,
-            calibrate_shield, exploit, build, record, calibrate)
+            calibrate_shield, exploit, build, record, calibrate, replay)

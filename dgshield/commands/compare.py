@@ -9,6 +9,7 @@ from pathlib import Path
 from games import scenario as make_scenario
 
 from ..evaluation import compare, format_table
+from ..plots import FIGURE_FORMATS
 from ..registry import describe
 from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
 
@@ -42,8 +43,19 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", metavar="PATH",
                         help="write the rows as a JSON list (default: not written)")
     parser.add_argument("--plot", metavar="DIR",
-                        help="write a snapshot and a belief figure of trial 0 of each pair to DIR "
+                        help="write a snapshot and a belief figure of the chosen trials of each "
+                             "pair to DIR, and the recorded trajectories for dgshield replay "
                              "(default: no figures)")
+    parser.add_argument("--plot-trials", default=None, metavar="SPEC",
+                        help="with --plot: the trials to draw, comma-separated trial numbers "
+                             "(0,3,7) and/or failed, completed, timeout, intervened (default: "
+                             "trial 0)")
+    parser.add_argument("--plot-format", choices=FIGURE_FORMATS, default="png",
+                        help="with --plot: the figures' file type (default png)")
+    parser.add_argument("--save-trajectories", metavar="PATH.npz", default=None,
+                        help="write the recorded trajectories of every pair to this file, for "
+                             "dgshield replay (default: with --plot, "
+                             "DIR/SCENARIO_trajectories.npz; else not written)")
     parser.add_argument("--shield", default="none",
                         help="value source shielding every ego (default none: unshielded); the "
                         "row's ego "
@@ -123,13 +135,19 @@ def shield_overrides(args) -> dict:
 def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None,
                    json_path=None, plot_dir=None, progress=True, workers=1,
                    shield_config=None, shield_overrides=None, log=None, chunk=None,
-                   backend="local", ray_address=None):
-    """Shared by ``compare`` and ``demo``: run, print the table, write JSON and figures.
+                   backend="local", ray_address=None, plot_trials=None, plot_format="png",
+                   trajectories_path=None):
+    """Shared by ``compare`` and ``demo``: run, print the table, write JSON, figures (of the
+    trials ``plot_trials`` names, ``dgshield.plots.select_trials``) and the trajectories (to
+    ``trajectories_path``, or with figures to ``plot_dir/<scenario>_trajectories.npz``).
     Interrupted (``EvaluationInterrupted``): prints the partial table and re-raises."""
+    if plot_dir is not None and trajectories_path is None:
+        trajectories_path = Path(plot_dir) / f"{scenario.name}_trajectories.npz"
     try:
         rows, results = compare(scenario, egos, opponents, trials=trials, seed=seed,
                                 distribution=distribution, progress=progress,
-                                keep_results=plot_dir is not None, workers=workers,
+                                keep_results=trajectories_path is not None,
+                                workers=workers,
                                 shield_config=shield_config, shield_overrides=shield_overrides,
                                 log=log, chunk=chunk, backend=backend,
                                 ray_address=ray_address)
@@ -144,16 +162,26 @@ def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None
             json.dump([r.as_dict() for r in rows], fh, indent=2)
     written = []
     if plot_dir is not None:
-        from ..plots import write_pair_figures
+        from ..plots import select_trials, write_pair_figures
 
         for (ego, opp), result in results.items():
             if result.physical is None:  # resumed from a run log: no trajectories
                 print(f"no figures of {ego} vs {opp}: resumed from the run log, which keeps no "
                       f"trajectories", file=sys.stderr)
                 continue
-            written += write_pair_figures(scenario, result, directory=plot_dir,
-                                          stem=f"{scenario.name}_{ego}_vs_{opp}",
-                                          title=f"{ego} vs {opp}")
+            stem = f"{scenario.name}_{ego}_vs_{opp}"
+            for trial in select_trials(result, plot_trials):
+                written += write_pair_figures(
+                    scenario, result, directory=plot_dir, trial=trial, fmt=plot_format,
+                    stem=stem if plot_trials is None else f"{stem}_trial{trial}",
+                    title=f"{ego} vs {opp}")
+    recorded = {k: r for k, r in results.items() if r.physical is not None}
+    if trajectories_path is not None and recorded:
+        from ..trajectories import save_trajectories
+
+        path = save_trajectories(trajectories_path, scenario, recorded, seed=seed,
+                                 distribution=distribution)
+        print(f"trajectories written to {path} (dgshield replay {path} --trial K)")
     return rows, written
 
 
@@ -170,6 +198,8 @@ def run(args) -> int:
                                 plot_dir=args.plot, progress=not args.no_progress,
                                 workers=args.workers, shield_overrides=shield_overrides(args),
                                 log=open_log(args, NAME), chunk=args.chunk,
+                                plot_trials=args.plot_trials, plot_format=args.plot_format,
+                                trajectories_path=args.save_trajectories,
                                 **backend_options(args))
     if written:
         print(f"figures written to {args.plot}/ ({len(written)} files)")
