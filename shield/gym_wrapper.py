@@ -54,9 +54,17 @@ class _JointStateReader:
         n = self.scenario.dynamics.state_dim
         self.physical = physical_from_obs or (lambda obs: np.asarray(obs, float)[..., :n])
         self.opponent = opponent_action_from_info or (lambda info: info["opponent_action"])
+        self.custom_opponent = opponent_action_from_info is not None
         space = self.scenario.hypotheses
         self.prior = space.uniform_belief() if prior is None else space.validate_belief(
             np.asarray(prior, float), "prior")
+
+    def observed_action(self, info, custom: bool):
+        """The opponent's applied action for a violation monitor, or None when the environment
+        does not report it (the monitor is then not told, and warns; never a made-up action)."""
+        if not custom and "opponent_action" not in info:
+            return None
+        return np.asarray(self.opponent(info), dtype=float)
 
     def first(self, obs) -> JointState:
         if not self.track_belief:
@@ -102,8 +110,10 @@ class ShieldWrapper(gymnasium.Wrapper):
         decision = self.shield.filter(self._z, np.asarray(action, dtype=np.float64))
         obs, reward, terminated, truncated, info = self.env.step(decision.control)
         info = dict(info)
-        if hasattr(self.shield, "observe"):
-            self.shield.observe(self._z, np.asarray(self._reader.opponent(info), dtype=float))
+        seen = (self._reader.observed_action(info, self._reader.custom_opponent)
+                if hasattr(self.shield, "observe") else None)
+        if seen is not None:
+            self.shield.observe(self._z, seen)
         info["shield"] = decision.as_dict()
         self._z = self._reader.next(obs, info, self._z)
         return obs, reward, terminated, truncated, info
@@ -121,6 +131,7 @@ class ShieldVectorWrapper(gymnasium.vector.VectorWrapper):
         super().__init__(env)
         self.shield = shield
         self.scenario = shield.scenario
+        self._custom_opponent = opponent_action_from_info is not None
         if opponent_action_from_info is None:  # rows that only restarted report no action
             m_o = self.scenario.dynamics.opponent.control_dim
             n_envs = self.num_envs
@@ -160,10 +171,12 @@ class ShieldVectorWrapper(gymnasium.vector.VectorWrapper):
         infos["shield"] = {"control": decision.control, "intervened": decision.intervened,
                            "reason": np.array(decision.reasons()),
                            "nominal_value": decision.nominal_value, "time_s": decision.time_s}
-        if hasattr(self.shield, "observe"):
+        seen = (self._reader.observed_action(infos, self._custom_opponent)
+                if hasattr(self.shield, "observe") else None)
+        if seen is not None:
             # rows that only restarted report no action: their tracker state is reset below
-            self.shield.observe(self._z, np.asarray(self._reader.opponent(infos), dtype=float),
-                                ~self._restarting)
+            self.shield.observe(self._z, seen, ~self._restarting)
+        if decision.recovering is not None:
             infos["shield"]["recovering"] = decision.recovering
             infos["shield"]["violation"] = decision.violation
         z = self._reader.next(obs, infos, self._z)

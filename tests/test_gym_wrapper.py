@@ -163,3 +163,30 @@ def test_recovering_shield_reports_violations_in_info():
     k = violated[0]
     assert not any(r for _, r, _ in seen[:k + 1])
     assert seen[k + 1][1] and seen[k + 1][2] == "SWITCHED"  # the robust shield decides
+
+
+def test_recovering_shield_without_reported_opponent_actions_is_not_fed_made_up_ones(caplog):
+    """An environment whose info lacks the opponent's action: the wrapper does not invent one
+    (no crash, no violation), and the recovering shield warns that it is blind."""
+    import logging
+
+    import gymnasium
+
+    from shield.recovery import RecoveringShield
+
+    class DropAction(gymnasium.Wrapper):
+        def step(self, action):
+            obs, r, term, trunc, info = self.env.step(action)
+            info = {k: v for k, v in info.items() if k != "opponent_action"}
+            return obs, r, term, trunc, info
+
+    env = DropAction(CrossingEnv("crossing-5d", opponent="belief-adversary-unmodeled"))
+    primary = Shield(SC, fallback=Brake(), value_function=ThresholdQ(1.0))
+    robust = Shield(SC, fallback=Brake(), value_function=ThresholdQ(-1.0))
+    wrapped = ShieldWrapper(env, RecoveringShield(primary, robust))
+    wrapped.reset(seed=0)
+    with caplog.at_level(logging.WARNING, logger="shield.recovery"):
+        for _ in range(5):
+            _, _, terminated, truncated, info = wrapped.step(np.array([0.5, 0.0]))
+            assert info["shield"]["recovering"] is False
+    assert any("without observe" in r.message for r in caplog.records)
