@@ -344,16 +344,22 @@ def describe_shield(name: str, scenario: Scenario, *, shield_config=None,
                        shield_overrides=shield_overrides).describe()
 
 
+def default_recovery_config():
+    """``DEFAULT_RECOVERY`` as a ``shield.recovery.RecoveryConfig`` (without its source name)."""
+    from shield.recovery import RecoveryConfig
+
+    return RecoveryConfig(**{k: v for k, v in DEFAULT_RECOVERY.items() if k != "source"})
+
+
 def recovering_ego_factory(primary: str, robust: str):
     """A factory of ``shield.recovery.RecoveringPolicy``: the ego ``primary`` (options go to it),
     and ``robust`` on the trials whose opponent recently left the inferred bound
     (``DEFAULT_RECOVERY``'s hold and clear steps)."""
     def factory(scenario, **options):
-        from shield.recovery import RecoveringPolicy, RecoveryConfig
+        from shield.recovery import RecoveringPolicy
 
-        config = RecoveryConfig(**{k: v for k, v in DEFAULT_RECOVERY.items() if k != "source"})
         return RecoveringPolicy(make_ego(primary, scenario, **options),
-                                make_ego(robust, scenario), config)
+                                make_ego(robust, scenario), default_recovery_config())
     return factory
 
 

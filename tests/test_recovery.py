@@ -215,6 +215,6 @@ def test_shielded_rows_report_recovery_and_detection_delay(crossing5d):
     modelled, free = rows
     assert modelled.violation_rate == 0.0 and modelled.recovery_rate == 0.0
     assert modelled.false_alarm_rate == 0.0
-    if free.violation_rate > 0:
-        assert free.recovery_rate > 0 and free.detection_delay_steps == 1.0
+    assert free.violation_rate > 0  # the unmodelled adversary leaves the bound
+    assert free.recovery_rate > 0 and free.detection_delay_steps == 1.0
     assert free.false_alarm_rate == 0.0

@@ -350,11 +350,9 @@ def run(args) -> int:
           f"of the first {n_cand} candidates ({100 * len(rej_ids) / n_cand:.1f} % rejected)")
     recovery = None
     if args.recovery == "on":
-        from shield.recovery import RecoveryConfig
+        from ..registry import default_recovery_config
 
-        from ..registry import DEFAULT_RECOVERY
-
-        recovery = RecoveryConfig(**{k: v for k, v in DEFAULT_RECOVERY.items() if k != "source"})
+        recovery = default_recovery_config()
     log = open_log(args, NAME)
     try:
         rows = run_cells(scenario, values, ids, initial, egos=egos, forms=forms,
