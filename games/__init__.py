@@ -6,8 +6,16 @@ Sign convention: margins and values >= 0 are safe. Arrays are batch-first ``(...
 
 from . import simulate  # the batched simulator: games.simulate.simulate(...)
 from .belief import BayesianUpdater, BeliefUpdater
-from .dynamics import Bicycle5D, CrossingDynamics, CrossingHuman1D, Human2D, PointMass3D
+from .dynamics import (
+    Bicycle4D,
+    Bicycle5D,
+    CrossingDynamics,
+    CrossingHuman1D,
+    Human2D,
+    PointMass3D,
+)
 from .hypotheses import (
+    BeliefBoxSet,
     BoxSet,
     GoalBandSet,
     Hypothesis,
@@ -22,8 +30,8 @@ from .scenarios import describe_scenarios, register_scenario, scenario, scenario
 from .termination import StepOutcome, freeze, step_outcome
 
 __all__ = [
-    "BayesianUpdater", "BeliefUpdater", "Bicycle5D", "CrossingDynamics", "CrossingHuman1D",
-    "Human2D", "PointMass3D", "BoxSet", "GoalBandSet", "Hypothesis", "HypothesisFamily",
+    "BayesianUpdater", "BeliefUpdater", "BeliefBoxSet", "Bicycle4D", "Bicycle5D",
+    "CrossingDynamics", "CrossingHuman1D", "Human2D", "PointMass3D", "BoxSet", "GoalBandSet", "Hypothesis", "HypothesisFamily",
     "HypothesisSpace", "InferredBound", "project_onto_union", "JointDynamics", "JointState",
     "InitialDistribution", "Scenario", "describe_scenarios", "register_scenario", "scenario",
     "scenario_names", "simulate", "StepOutcome", "freeze", "step_outcome",

@@ -91,4 +91,5 @@ class BayesianUpdater:
             post = np.exp(logit)
             post /= np.sum(post, axis=-1, keepdims=True)
             parts.append(self.floor + (1.0 - fam.size * self.floor) * post)
+        parts.append(belief[..., self.space.num_marginals:])  # belief parameters: unchanged
         return np.concatenate(parts, axis=-1)

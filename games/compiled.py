@@ -157,8 +157,9 @@ def joint_program(scenario) -> JointProgram:
     comp_mu = np.zeros((n_f, k_max, c_max, 2))
     for f, (fam, sl) in enumerate(zip(fams, space.slices(), strict=True)):
         stacked = fam.stacked_sets
-        if stacked is None:
-            raise _unsupported(f"family {fam.name!r} with mixed or unequal sets")
+        if stacked is None or stacked[0] not in ("box", "band"):
+            raise _unsupported(f"family {fam.name!r} with mixed, unequal or belief-dependent "
+                               f"sets")
         fam_i[f, 1:5] = (fam.size, sl.start, int(fam.uses_set_centres), len(fam.observed_axes))
         fam_f[f, :2] = (fam.threshold, fam.sigma)
         axes[f, :len(fam.observed_axes)] = fam.observed_axes

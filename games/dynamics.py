@@ -14,6 +14,11 @@ in closed form. The step is split at those times (at most three sub-steps), the 
 zeroed for the rest of the step, and the saturated coordinate is set to its bound at t* (the value
 the exact flow has there). No clipping afterwards. ``psi`` is wrapped to [-pi, pi).
 
+Kinematic bicycle with steering-angle control (``Bicycle4D``, both cars of
+``intersection-neural``), state ``[x, y, v, psi]``, control ``[a, delta]``: the same equations
+with ``delta`` an input held over the step instead of a state. It reuses the same RK4 segment
+(``bicycle_rk4`` with ``omega = 0``) and the same exact split at the time v reaches a bound.
+
 Ego point mass (``PointMass3D``), state ``[x, y, v]``, control ``[a, w]`` (longitudinal
 acceleration, lateral velocity)::
 
@@ -44,6 +49,7 @@ from .errors import checked
 
 __all__ = [
     "Bicycle5D",
+    "Bicycle4D",
     "PointMass3D",
     "Human2D",
     "CrossingHuman1D",
@@ -208,6 +214,50 @@ class Bicycle5D(_ControlBox):
 
 
 @dataclass(frozen=True)
+class Bicycle4D(_ControlBox):
+    """Kinematic bicycle at the rear axle with the steering angle as control (see the module
+    docstring); defaults are ``intersection-neural``'s (the paper's bounds)."""
+
+    wheelbase: float = 2.7
+    dt: float = 0.1
+    accel_bounds: tuple[float, float] = (-5.0, 5.0)
+    steer_bounds: tuple[float, float] = (-0.5, 0.5)
+    speed_bounds: tuple[float, float] = (0.0, 10.0)
+    state_names: tuple[str, ...] = field(default=("x", "y", "v", "psi"), init=False)
+    control_names: tuple[str, ...] = field(default=("a", "delta"), init=False)
+    _BOX: ClassVar[tuple[str, ...]] = ("accel_bounds", "steer_bounds")
+
+    def __post_init__(self):
+        for name in ("accel_bounds", "steer_bounds", "speed_bounds"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"{name}: expected lower <= upper, got {(lo, hi)}")
+        if not (self.steer_bounds[0] > -np.pi / 2 and self.steer_bounds[1] < np.pi / 2):
+            raise ValueError(f"steer_bounds: expected inside (-pi/2, pi/2), got "
+                             f"{self.steer_bounds}")
+        if self.wheelbase <= 0 or self.dt <= 0:
+            raise ValueError(f"expected wheelbase > 0 and dt > 0, got {self.wheelbase}, {self.dt}")
+
+    def step_unchecked(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
+        x, y, v, psi = (state[..., i] for i in range(4))
+        a, delta = control[..., 0], control[..., 1]
+        inv_l, dt = 1.0 / self.wheelbase, self.dt
+        zero = np.zeros_like(a)
+        v_lo, v_hi = self.speed_bounds
+        t_v = _time_to_bound(v, a, v_lo, v_hi)
+        if not np.any(t_v < dt):
+            x, y, v, psi, _ = bicycle_rk4(x, y, v, psi, delta, a, zero, dt, inv_l)
+        else:  # accelerate until v reaches its bound at t_v, then hold it there
+            h1 = np.minimum(t_v, dt)
+            x, y, v, psi, _ = bicycle_rk4(x, y, v, psi, delta, a, zero, h1, inv_l)
+            hit = t_v < dt
+            v = np.where(hit, np.where(a > 0, v_hi, v_lo), v)
+            x, y, v, psi, _ = bicycle_rk4(x, y, v, psi, delta, zero, zero, dt - h1, inv_l)
+        psi = np.mod(psi + np.pi, 2.0 * np.pi) - np.pi
+        return np.stack([x, y, v, psi], axis=-1)
+
+
+@dataclass(frozen=True)
 class PointMass3D(_ControlBox):
     """Point mass with longitudinal acceleration and lateral velocity (crossing-5d ego)."""
 
@@ -277,8 +327,8 @@ class CrossingHuman1D(_ControlBox):
 class CrossingDynamics:
     """Ego and opponent stacked: ``x = [ego state, opponent state]``."""
 
-    ego: Bicycle5D | PointMass3D
-    opponent: Human2D | CrossingHuman1D
+    ego: Bicycle5D | Bicycle4D | PointMass3D
+    opponent: Human2D | CrossingHuman1D | Bicycle4D
 
     def __post_init__(self):
         if abs(self.ego.dt - self.opponent.dt) > 1e-12:

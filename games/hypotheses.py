@@ -2,9 +2,11 @@
 
 Vocabulary
 ----------
-* A *control set* maps the physical state ``x (..., n)`` to a box ``lo, hi (..., m)``. It may be
-  constant (``BoxSet``, a type's physical capability) or state dependent (``GoalBandSet``, the
-  velocities of a human walking toward a goal).
+* A *control set* maps the physical state ``x (..., n)`` (and, for sets that read it, the belief
+  ``b (..., nb)``) to a box ``lo, hi (..., m)``. It may be constant (``BoxSet``, a type's physical
+  capability), state dependent (``GoalBandSet``, the velocities of a human walking toward a goal)
+  or belief dependent (``BeliefBoxSet``, a box around a nominal action that the learning dynamics
+  keep in the belief, e.g. one per mode of a trajectory predictor).
 * A *hypothesis* is a named control set plus the component means of its likelihood (by default the
   centre of its box; see ``games.belief``).
 * A *family* groups the hypotheses of one latent variable (type, or goal) with its belief threshold
@@ -12,6 +14,10 @@ Vocabulary
 * A *joint hypothesis* picks one hypothesis per family; its control set is the intersection of its
   families' boxes (possibly empty). ``HypothesisSpace`` enumerates them in row-major order of the
   families (last family fastest).
+* *Belief parameters* (``HypothesisSpace.parameter_names``): entries of the belief after the
+  families' marginals that are not probabilities: the parameters of belief-dependent sets (a mode's
+  nominal action) and whatever memory an updater keeps (a predictor's observation history). They
+  are checked for finiteness only, and the Bayesian updater carries them unchanged.
 
 Inferred bound
 --------------
@@ -44,6 +50,7 @@ import numpy as np
 __all__ = [
     "BoxSet",
     "GoalBandSet",
+    "BeliefBoxSet",
     "Hypothesis",
     "HypothesisFamily",
     "HypothesisSpace",
@@ -73,12 +80,13 @@ class BoxSet:
     def dim(self) -> int:
         return len(self.lower)
 
-    def box(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def box(self, state: np.ndarray, belief: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
         shape = state.shape[:-1] + (self.dim,)
         return (np.broadcast_to(np.asarray(self.lower, float), shape),
                 np.broadcast_to(np.asarray(self.upper, float), shape))
 
-    def centre(self, state: np.ndarray) -> np.ndarray:
+    def centre(self, state: np.ndarray, belief: np.ndarray | None = None) -> np.ndarray:
         lo, hi = self.box(state)
         return 0.5 * (lo + hi)
 
@@ -109,13 +117,49 @@ class GoalBandSet:
         v = np.asarray(self.gain) * (p - np.asarray(self.goal))
         return np.clip(v, self.full_lower, self.full_upper)
 
-    def box(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def box(self, state: np.ndarray, belief: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
         v = self.nominal(state)
         w = np.asarray(self.half_width)
         return np.maximum(v - w, self.full_lower), np.minimum(v + w, self.full_upper)
 
-    def centre(self, state: np.ndarray) -> np.ndarray:
+    def centre(self, state: np.ndarray, belief: np.ndarray | None = None) -> np.ndarray:
         return self.nominal(state)
+
+
+@dataclass(frozen=True)
+class BeliefBoxSet:
+    """A box around a nominal action kept in the belief: ``belief[..., centre_index] +-
+    half_width``. It is not clipped here; the space intersects every set with the opponent's
+    physical box (``HypothesisSpace.joint_boxes``), so a nominal action outside that box gives a
+    smaller (or, more than ``half_width`` outside, an empty and hence inactive) set.
+    """
+
+    centre_index: tuple[int, ...]
+    half_width: tuple[float, ...]
+
+    def __post_init__(self):
+        if len(self.centre_index) != len(self.half_width) or not self.centre_index:
+            raise ValueError(f"expected centre_index and half_width of equal non-zero length, got "
+                             f"{self.centre_index}, {self.half_width}")
+        if not all(w >= 0 for w in self.half_width):
+            raise ValueError(f"half_width: expected >= 0, got {self.half_width}")
+
+    @property
+    def dim(self) -> int:
+        return len(self.centre_index)
+
+    def centre(self, state: np.ndarray, belief: np.ndarray | None = None) -> np.ndarray:
+        if belief is None:
+            raise ValueError("BeliefBoxSet: expected the belief (its box is read from belief "
+                             "entries), got None; call with (state, belief)")
+        return belief[..., list(self.centre_index)]
+
+    def box(self, state: np.ndarray, belief: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+        c = self.centre(state, belief)
+        w = np.asarray(self.half_width, float)
+        return c - w, c + w
 
 
 @dataclass(frozen=True)
@@ -128,13 +172,13 @@ class Hypothesis:
     """
 
     name: str
-    control_set: BoxSet | GoalBandSet
+    control_set: BoxSet | GoalBandSet | BeliefBoxSet
     likelihood_means: tuple[tuple[float, ...], ...] | None = None
 
-    def means(self, state: np.ndarray) -> np.ndarray:
+    def means(self, state: np.ndarray, belief: np.ndarray | None = None) -> np.ndarray:
         """Likelihood component means, shape ``(..., K, m)``."""
         if self.likelihood_means is None:
-            return self.control_set.centre(state)[..., None, :]
+            return self.control_set.centre(state, belief)[..., None, :]
         mu = np.asarray(self.likelihood_means, dtype=float)
         return np.broadcast_to(mu, state.shape[:-1] + mu.shape)
 
@@ -168,8 +212,9 @@ class HypothesisFamily:
     @functools.cached_property
     def stacked_sets(self) -> tuple | None:
         """The family's control sets stacked into arrays when they are all boxes (``("box",
-        lower, upper)``) or all goal bands (``("band", goals, gain, half, lo, hi, positions)``),
-        for vectorised and compiled evaluation; None for mixed sets."""
+        lower, upper)``), all goal bands (``("band", goals, gain, half, lo, hi, positions)``) or
+        all belief boxes (``("belief", centre_index (K, m), half_width (K, m))``), for vectorised
+        and compiled evaluation; None for mixed sets."""
         return _stack_sets([h.control_set for h in self.hypotheses])
 
     @property
@@ -180,9 +225,13 @@ class HypothesisFamily:
     def names(self) -> tuple[str, ...]:
         return tuple(h.name for h in self.hypotheses)
 
-    def boxes(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-hypothesis boxes, ``(..., K, m)`` each."""
+    def boxes(self, state: np.ndarray, belief: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """Per-hypothesis boxes, ``(..., K, m)`` each (``belief`` for belief-dependent sets)."""
         stacked = self.stacked_sets
+        if stacked is not None and stacked[0] == "belief":
+            centre = self.centres(state, belief)
+            return centre - stacked[2], centre + stacked[2]
         if stacked is not None and stacked[0] == "box":
             shape = state.shape[:-1] + stacked[1].shape
             return np.broadcast_to(stacked[1], shape), np.broadcast_to(stacked[2], shape)
@@ -190,16 +239,21 @@ class HypothesisFamily:
             _, goals, gain, half, lo, hi, pos = stacked
             v = np.clip(gain * (state[..., None, list(pos)] - goals), lo, hi)
             return np.maximum(v - half, lo), np.minimum(v + half, hi)
-        los, his = zip(*(h.control_set.box(state) for h in self.hypotheses), strict=True)
+        los, his = zip(*(h.control_set.box(state, belief) for h in self.hypotheses), strict=True)
         return np.stack(los, axis=-2), np.stack(his, axis=-2)
 
-    def centres(self, state: np.ndarray) -> np.ndarray:
+    def centres(self, state: np.ndarray, belief: np.ndarray | None = None) -> np.ndarray:
         """Per-hypothesis set centres (goal bands: the saturated nominal velocity), (..., K, m)."""
         stacked = self.stacked_sets
+        if stacked is not None and stacked[0] == "belief":
+            if belief is None:
+                raise ValueError(f"family {self.name!r}: expected the belief (its sets are read "
+                                 f"from belief entries), got None")
+            return belief[..., stacked[1]]
         if stacked is not None and stacked[0] == "band":
             _, goals, gain, _, lo, hi, pos = stacked
             return np.clip(gain * (state[..., None, list(pos)] - goals), lo, hi)
-        return np.stack([h.control_set.centre(state) for h in self.hypotheses], axis=-2)
+        return np.stack([h.control_set.centre(state, belief) for h in self.hypotheses], axis=-2)
 
     @property
     def uses_set_centres(self) -> bool:
@@ -213,6 +267,9 @@ def _stack_sets(sets) -> tuple | None:
     if all(isinstance(c, BoxSet) for c in sets):
         return ("box", np.array([c.lower for c in sets], float),
                 np.array([c.upper for c in sets], float))
+    if all(isinstance(c, BeliefBoxSet) for c in sets) and len({c.dim for c in sets}) == 1:
+        return ("belief", np.array([c.centre_index for c in sets], np.int64),
+                np.array([c.half_width for c in sets], float))
     if all(isinstance(c, GoalBandSet) for c in sets):
         first = sets[0]
         keys = ("gain", "half_width", "full_lower", "full_upper", "position_index")
@@ -285,12 +342,14 @@ class HypothesisSpace:
     """Families combined into joint hypotheses; belief layout is the families' marginals in order.
 
     ``full_lower/full_upper`` is the opponent's physical control box (used when every family is
-    relaxed, and for unmodelled opponents).
+    relaxed, and for unmodelled opponents). ``parameter_names`` names the belief entries after
+    the marginals that are not probabilities (see the module docstring); none by default.
     """
 
     families: tuple[HypothesisFamily, ...]
     full_lower: tuple[float, ...]
     full_upper: tuple[float, ...]
+    parameter_names: tuple[str, ...] = ()
 
     def __post_init__(self):
         if not self.families:
@@ -307,8 +366,13 @@ class HypothesisSpace:
 
     # --- layout -------------------------------------------------------------------------------
     @property
-    def belief_dim(self) -> int:
+    def num_marginals(self) -> int:
+        """Belief entries that are family marginals (the first ones)."""
         return sum(f.size for f in self.families)
+
+    @property
+    def belief_dim(self) -> int:
+        return self.num_marginals + len(self.parameter_names)
 
     @property
     def num_joint(self) -> int:
@@ -326,7 +390,8 @@ class HypothesisSpace:
         return tuple(out)
 
     def belief_names(self) -> tuple[str, ...]:
-        return tuple(f"b_{f.name}[{h}]" for f in self.families for h in f.names)
+        return tuple(f"b_{f.name}[{h}]" for f in self.families for h in f.names
+                     ) + tuple(self.parameter_names)
 
     def joint_names(self) -> tuple[str, ...]:
         return tuple(
@@ -338,6 +403,7 @@ class HypothesisSpace:
 
     def uniform_belief(self, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
         parts = [np.full(batch_shape + (f.size,), 1.0 / f.size) for f in self.families]
+        parts.append(np.zeros(batch_shape + (len(self.parameter_names),)))  # parameters: zeros
         return np.concatenate(parts, axis=-1)
 
     def validate_belief(self, belief, name: str = "belief", tol: float = 1e-6) -> np.ndarray:
@@ -347,9 +413,10 @@ class HypothesisSpace:
             raise ValueError(f"{name}: expected shape (..., {self.belief_dim}), got {belief.shape}")
         if not np.all(np.isfinite(belief)):
             raise ValueError(f"{name}: expected finite values, got NaN or inf")
-        if np.any(belief < -tol):
+        marginals = belief[..., :self.num_marginals]
+        if np.any(marginals < -tol):
             raise ValueError(f"{name}: expected non-negative probabilities, got min "
-                             f"{belief.min():.3g}")
+                             f"{marginals.min():.3g}")
         for fam, sl in zip(self.families, self.slices(), strict=True):
             total = belief[..., sl].sum(axis=-1)
             if np.any(np.abs(total - 1.0) > tol):
@@ -359,17 +426,20 @@ class HypothesisSpace:
         return belief
 
     # --- sets --------------------------------------------------------------------------------
-    def family_boxes(self, state: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        return [f.boxes(state) for f in self.families]
+    def family_boxes(self, state: np.ndarray, belief: np.ndarray | None = None
+                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [f.boxes(state, belief) for f in self.families]
 
-    def joint_boxes(self, state: np.ndarray, num_families: int | None = None):
-        """Intersections over the first ``num_families`` families, ``(..., J, m)`` each."""
+    def joint_boxes(self, state: np.ndarray, num_families: int | None = None,
+                    belief: np.ndarray | None = None):
+        """Intersections over the first ``num_families`` families, ``(..., J, m)`` each, inside
+        the physical box (``belief`` for belief-dependent sets)."""
         k = len(self.families) if num_families is None else num_families
         shape = state.shape[:-1] + (self.num_joint, self.control_dim)
         lo = np.broadcast_to(np.asarray(self.full_lower, float), shape)
         hi = np.broadcast_to(np.asarray(self.full_upper, float), shape)
         for f in range(k):
-            f_lo, f_hi = self.families[f].boxes(state)
+            f_lo, f_hi = self.families[f].boxes(state, belief)
             idx = self._index[:, f]
             lo = np.maximum(lo, f_lo[..., idx, :])
             hi = np.minimum(hi, f_hi[..., idx, :])
@@ -397,14 +467,14 @@ class HypothesisSpace:
         batch = np.broadcast_shapes(state.shape[:-1], belief.shape[:-1])
         state = np.broadcast_to(state, batch + state.shape[-1:])
         belief = np.broadcast_to(belief, batch + belief.shape[-1:])
-        lower, upper = space.joint_boxes(state)
+        lower, upper = space.joint_boxes(state, belief=belief)
         active = space.plausible(belief) & np.all(lower <= upper, axis=-1)
         level = np.full(batch, n_fam, dtype=np.int64)
         empty = ~np.any(active, axis=-1)
         for k in range(n_fam - 1, -1, -1):
             if not np.any(empty):
                 break
-            lo_k, hi_k = space.joint_boxes(state, k)
+            lo_k, hi_k = space.joint_boxes(state, k, belief)
             act_k = space.plausible(belief, k) & np.all(lo_k <= hi_k, axis=-1)
             lower = np.where(empty[..., None, None], lo_k, lower)
             upper = np.where(empty[..., None, None], hi_k, upper)
@@ -419,7 +489,7 @@ class HypothesisSpace:
         fams = tuple(
             HypothesisFamily(f.name, f.hypotheses, float(t), f.sigma, f.observed_axes)
             for f, t in zip(self.families, thresholds, strict=True))
-        return HypothesisSpace(fams, self.full_lower, self.full_upper)
+        return HypothesisSpace(fams, self.full_lower, self.full_upper, self.parameter_names)
 
     def full_box(self, batch_shape: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
         shape = batch_shape + (self.control_dim,)
@@ -427,8 +497,8 @@ class HypothesisSpace:
                 np.broadcast_to(np.asarray(self.full_upper, float), shape))
 
 
-def make_family(name: str, sets: Sequence[tuple[str, BoxSet | GoalBandSet]], threshold: float,
-                sigma: float, observed_axes: Sequence[int],
+def make_family(name: str, sets: Sequence[tuple[str, BoxSet | GoalBandSet | BeliefBoxSet]],
+                threshold: float, sigma: float, observed_axes: Sequence[int],
                 means: Callable[[str], tuple | None] | None = None) -> HypothesisFamily:
     """Small convenience to build a family from ``(name, set)`` pairs."""
     hyps = tuple(Hypothesis(n, s, None if means is None else means(n)) for n, s in sets)

@@ -55,7 +55,7 @@ def family_scores(space: HypothesisSpace, physical: np.ndarray, belief: np.ndarr
                                                                   space.full_upper))
     out = np.empty((action.shape[0], len(space.families)))
     for f, (fam, sl) in enumerate(zip(space.families, space.slices(), strict=True)):
-        lo, hi = fam.boxes(physical)
+        lo, hi = fam.boxes(physical, belief)
         lo, hi = np.maximum(lo, full_lo), np.minimum(hi, full_hi)
         inside = np.all((action[:, None, :] >= lo - tol) & (action[:, None, :] <= hi + tol),
                         axis=-1)

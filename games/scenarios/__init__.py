@@ -5,13 +5,14 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from ..scenario import Scenario
-from . import crossing5d, crossing18d
+from . import crossing5d, crossing18d, intersection
 
 __all__ = ["scenario", "scenario_names", "describe_scenarios", "register_scenario"]
 
 _REGISTRY: dict[str, Callable[..., Scenario]] = {
     "crossing-18d": crossing18d.make,
     "crossing-5d": crossing5d.make,
+    "intersection-neural": intersection.make,
 }
 
 
