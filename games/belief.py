@@ -61,19 +61,22 @@ class BayesianUpdater:
         if not 0.0 <= self.floor < 1.0 / worst:
             raise ValueError(f"floor: expected 0 <= floor < 1/{worst}, got {self.floor}")
 
-    def log_likelihood(self, state: np.ndarray, opponent_action: np.ndarray) -> list[np.ndarray]:
+    def log_likelihood(self, state: np.ndarray, opponent_action: np.ndarray,
+                       belief: np.ndarray | None = None) -> list[np.ndarray]:
         """Per family, ``(..., K)`` log-likelihoods, up to a constant common to the family (it
-        may depend on the action: the -|u|^2 / (2 sigma^2) term is dropped, see above)."""
+        may depend on the action: the -|u|^2 / (2 sigma^2) term is dropped, see above).
+        ``belief`` is read by belief-dependent sets only (``BeliefBoxSet``)."""
         out = []
         for fam in self.space.families:
             axes = list(fam.observed_axes)
             observed = opponent_action[..., None, axes]
             if fam.uses_set_centres:  # one Gaussian per hypothesis, all at once
-                out.append(_exponent(observed, fam.centres(state)[..., axes], fam.sigma))
+                out.append(_exponent(observed, fam.centres(state, belief)[..., axes], fam.sigma))
                 continue
             per_hypothesis = []
             for hyp in fam.hypotheses:
-                expo = _exponent(observed, hyp.means(state)[..., axes], fam.sigma)  # (..., C)
+                expo = _exponent(observed, hyp.means(state, belief)[..., axes],
+                                 fam.sigma)  # (..., C)
                 top = np.max(expo, axis=-1)
                 per_hypothesis.append(
                     top + np.log(np.mean(np.exp(expo - top[..., None]), axis=-1)))
@@ -84,7 +87,8 @@ class BayesianUpdater:
                opponent_action: np.ndarray) -> np.ndarray:
         parts = []
         for fam, sl, ll in zip(self.space.families, self.space.slices(),
-                               self.log_likelihood(state, opponent_action), strict=True):
+                               self.log_likelihood(state, opponent_action, belief),
+                               strict=True):
             with np.errstate(divide="ignore"):
                 logit = np.log(belief[..., sl]) + ll
             logit = logit - np.max(logit, axis=-1, keepdims=True)

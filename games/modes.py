@@ -37,7 +37,7 @@ mean path P (positions at 0.1, 0.2, ... s ahead)::
 
     d     = arc length of P over the next tau = n dt seconds (from p)
     a     = (2 / tau) (d / tau - v)                 (the constant acceleration that covers d in tau)
-    q     = first point of P whose arc length from p is >= max(l_min, v t_la)
+    q     = first point of P whose arc length from p is >= max(l_min, v t_la)   (3 m, 0.7 s)
     delta = atan(2 L sin(alpha) / |q - p|)          (pure pursuit; alpha = bearing of q)
 
 both clipped to the physical box. Pure pursuit is exact on a circle (delta = atan(L / r) for any
@@ -165,8 +165,8 @@ class ProportionalTracker:
 
     vehicle: Bicycle4D
     speed_horizon_steps: int = 10
-    lookahead_time: float = 1.1
-    min_lookahead: float = 4.0
+    lookahead_time: float = 0.7
+    min_lookahead: float = 3.0
 
     def __post_init__(self):
         if self.speed_horizon_steps < 1 or self.lookahead_time < 0 or self.min_lookahead <= 0:

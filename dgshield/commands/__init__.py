@@ -17,7 +17,8 @@ from . import (
     table1,
     table2,
     train,
+    train_predictor,
 )
 
 COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table,
-            calibrate_shield, exploit, sweep, build, record, calibrate, replay)
+            calibrate_shield, exploit, sweep, build, record, calibrate, replay, train_predictor)

@@ -7,11 +7,13 @@ Opponent behaviours (``BEHAVIOURS``, probabilities ``BEHAVIOUR_PROBABILITIES``) 
 (``games.scenarios.intersection.ROUTES``):
 
 * ``straight`` (0.25): the straight route, free IDM;
-* ``left`` (0.25): the left turn, across the ego's lane, without looking at the ego;
+* ``left`` (0.25): the left turn, across the ego's lane; within 10 m of the stop line the driver
+  checks that the ego is *clear* with 0.6 x its gap time and otherwise stops at the line until it
+  is (the check is latched once passed);
 * ``right`` (0.15): the right turn;
-* ``yield`` (0.20): the left turn, stopping at the stop line until the ego is *clear* (its rear
-  axle beyond y = 6 m, past the conflict zone, or its front more than the driver's gap time away
-  from the zone's start y = -6 m), then turning (the release is latched);
+* ``yield`` (0.20): the left turn, always coming to a stop at the stop line, then waiting until
+  the ego is *clear* (its rear axle beyond y = 6 m, past the conflict zone, or its front more than
+  the driver's gap time away from the zone's start y = -6 m), then turning (latched);
 * ``stop`` (0.15): the straight route, stopping at the stop line and staying there.
 
 Speed law (IDM, Treiber et al. 2000), with a virtual stopped obstacle at the stop line for
@@ -23,9 +25,11 @@ Speed law (IDM, Treiber et al. 2000), with a virtual stopped obstacle at the sto
 braking curve ``sqrt(v_curve^2 + 2 b d)`` at distance d before it. The ego (northbound, straight)
 treats the opponent as its leader while the opponent's body centre is within 3 m of the ego's
 lane centre and ahead (a car turning across its lane), with dv = v - (the opponent's northward
-speed).
+speed), and, while the opponent has turned left by more than 0.1 rad and not yet left its lane,
+as a stopped obstacle at the conflict zone's start (its front at y = -6 m) if it is still before
+it.
 
-Steering: pure pursuit of the route point at arc length ``s + l``, ``l = clip(v t_la, 4, 20)``
+Steering: pure pursuit of the route point at arc length ``s + l``, ``l = clip(v t_la, 3, 20)``
 m: ``delta = atan(2 L sin(alpha) / |q - p|)``. Controls are clipped to the physical box.
 
 Noise: per driver, a bounded first-order filtered noise ``n' = 0.5 n + 0.5 amp (2 u - 1)`` (|n|
@@ -35,8 +39,8 @@ clipped. The *nominal* action (without noise) is what the learned bound should c
 Parameters (``PARAMETER_RANGES``, uniform): v0 [6, 10] m/s (urban speeds under the 10 m/s
 bound), a_max [1, 2.5] m/s^2 and b [1.5, 3] m/s^2 (IDM's comfortable ranges), T [1, 2] s, s0 [1,
 2.5] m, a_lat [1.5, 3] m/s^2 (comfortable lateral acceleration: turning speeds 3.4-5.9 m/s),
-t_la [0.8, 1.4] s, the noise amplitudes above, gap time [2.5, 5] s (accepted gaps of human
-drivers).
+t_la [0.5, 0.9] s (short enough not to cut the 7.9 m right-turn arc onto the kerb), the noise
+amplitudes above, gap time [5, 8] s (a standing start needs about 4 s to clear the ego's lane).
 
 Randomness: ``DriverOpponent`` / ``DriverEgo`` (the simulator's policy protocol) draw from
 ``games.rng.counter_uniform(seed, trial, step, stream)``, so a trial's drivers depend only on
@@ -145,7 +149,11 @@ def opponent_nominal(drv: Drivers, released: np.ndarray, ego: np.ndarray, opp: n
     ego's and the opponent's ``[x, y, v, psi]`` ``(N, 4)``."""
     gap_time = np.where(drv.behaviour == BEHAVIOURS.index("left"), LEFT_GAP_FACTOR, 1.0
                         ) * drv["gap_time"]
-    deciding = ROUTES["left"].project(opp[:, 0:2]) >= STOP_LINE_S - DECISION_DISTANCE
+    s_left = ROUTES["left"].project(opp[:, 0:2])
+    deciding = s_left >= STOP_LINE_S - DECISION_DISTANCE
+    # a yielding driver decides only once stopped at the line (it always stops)
+    stopped = (opp[:, 2] < 0.5) & (s_left >= STOP_LINE_S - 4.0)
+    deciding &= (drv.behaviour != BEHAVIOURS.index("yield")) | stopped
     released = released | (deciding & _ego_clear(ego, gap_time))
     accel = np.zeros(opp.shape[0])
     steer = np.zeros(opp.shape[0])
