@@ -31,7 +31,8 @@ from .termination import StepOutcome, freeze, step_outcome
 
 __all__ = [
     "BayesianUpdater", "BeliefUpdater", "BeliefBoxSet", "Bicycle4D", "Bicycle5D",
-    "CrossingDynamics", "CrossingHuman1D", "Human2D", "PointMass3D", "BoxSet", "GoalBandSet", "Hypothesis", "HypothesisFamily",
+    "CrossingDynamics", "CrossingHuman1D", "Human2D", "PointMass3D", "BoxSet", "GoalBandSet",
+    "Hypothesis", "HypothesisFamily",
     "HypothesisSpace", "InferredBound", "project_onto_union", "JointDynamics", "JointState",
     "InitialDistribution", "Scenario", "describe_scenarios", "register_scenario", "scenario",
     "scenario_names", "simulate", "StepOutcome", "freeze", "step_outcome",

@@ -17,12 +17,12 @@ frozen with the trial by the simulator, and saved with the joint state.
 
 Update (``TrajectoryModeUpdater.update(b_t, x_t, u_o_t)``, exactly once per step)::
 
-    frames    = [past frames of b_t, x_t]                       H frames
-    P, w      = predictor.predict(frames)                       P (N, K, T, 2): opponent positions
-                                                                at t+1 .. t+T; w (N, K) on the simplex
-    x_o'      = opponent.step(x_o_t, u_o_t)                     the opponent at t+1 (exact; the ego's
-                                                                action is not needed)
-    u_k       = tracker(x_o', P[:, k, 1:])                      the action at t+1 that follows mode k
+    frames    = [past frames of b_t, x_t]            H frames
+    P, w      = predictor.predict(frames)            P (N, K, T, 2): opponent positions at
+                                                     t+1 .. t+T; w (N, K) on the simplex
+    x_o'      = opponent.step(x_o_t, u_o_t)          the opponent at t+1 (exact; the ego's
+                                                     action is not needed)
+    u_k       = tracker(x_o', P[:, k, 1:])           the action at t+1 that follows mode k
     b_{t+1}   = [w, u, frames[1:]]
 
 Inferred bound (``make_mode_space``): mode k's set is the box ``u_k +- half_width`` (the paper:

@@ -113,8 +113,8 @@ def evaluate(predictor: NeuralPredictor, windows: Windows, *, baselines: bool = 
 
 def _lr(cfg: TrainConfig, epoch: int) -> float:
     frac = epoch / max(cfg.epochs - 1, 1)
-    return cfg.final_learning_rate + 0.5 * (cfg.learning_rate - cfg.final_learning_rate) * (
-        1.0 + np.cos(np.pi * frac))
+    return float(cfg.final_learning_rate + 0.5 * (cfg.learning_rate - cfg.final_learning_rate) * (
+        1.0 + np.cos(np.pi * frac)))
 
 
 def _write(path: Path, record: dict) -> None:
