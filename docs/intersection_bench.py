@@ -9,7 +9,9 @@ Prints one JSON object: the median / 90th percentile wall time at batch 1 of ``u
 (features, MLP, interpolation, NMS, tracker), of ``inferred_bound`` + ``project`` and of both
 together; and, on the test split (seed 0, all 1000 episodes, every step from 1.1 s on), the
 fraction of steps whose bound contains the driver's nominal (noise-free) action, per behaviour,
-for the neural updater and for the kinematic (constant turn-rate) one. Results are in
+for the neural updater and for the kinematic (constant turn-rate) one, at steps 11-70 (the range
+the predictor's training windows cover: their last history frame is at step 10 to 70) and at
+steps 71-149 (beyond it: positions the predictor has never seen as input). Results are in
 docs/intersection.md.
 """
 
@@ -36,12 +38,12 @@ def timed(fn, repeats=2000):
             "p90_ms": round(float(np.percentile(times, 90)), 4)}
 
 
-def containment(scenario, episodes, step_every=1):
+def containment(scenario, episodes, steps):
     upd = scenario.updater
     lay = upd.layout
     inside, kinds = [], []
     n = episodes.states.shape[0]
-    for t in range(11, episodes.states.shape[1] - 1, step_every):
+    for t in steps:
         prior = lay.pack(np.full((n, lay.num_modes), 1.0 / lay.num_modes),
                          np.zeros((n, lay.num_modes, 2)), episodes.states[:, t - 11:t - 1])
         b = upd.update(prior, episodes.states[:, t - 1], episodes.opponent_actions[:, t - 1])
@@ -79,8 +81,10 @@ def main():
     episodes = generate_episodes(GeneratorConfig(), "test")
     report = {"latency_batch1": {"update": timed(update), "bound_and_project": timed(bound),
                                  "update_bound_project": timed(both)},
-              "bound_contains_nominal": {"neural": containment(neural, episodes),
-                                         "kinematic": containment(kinematic, episodes)}}
+              "bound_contains_nominal": {
+                  f"{name}, steps {lo}-{hi - 1}": containment(sc, episodes, range(lo, hi))
+                  for lo, hi in ((11, 71), (71, 150)) for name, sc in (("neural", neural),
+                                                                        ("kinematic", kinematic))}}
     print(json.dumps(report, indent=1))
 
 

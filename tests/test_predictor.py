@@ -333,7 +333,7 @@ def test_the_bound_contains_the_generators_nominal_action_in_most_steps(updater)
     ep = generate_episodes(GeneratorConfig(seed=12345), "test", episodes=range(60))
     sc = games.scenario("intersection-neural", updater=updater)
     inside = []
-    for t in range(11, 150, 3):
+    for t in range(11, 71, 3):  # the steps the training windows cover (docs/intersection.md)
         b = _beliefs_along(updater, ep, t)
         bound = sc.hypotheses.inferred_bound(ep.states[:, t], b)
         inside.append(bound.contains(ep.opponent_nominal[:, t]))
