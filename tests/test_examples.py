@@ -20,3 +20,10 @@ def test_example_runs(name, capsys):
 def test_slow_example_runs(name, capsys):
     runpy.run_path(str(EXAMPLES / name), run_name="__main__")
     assert "scenario" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_value_constrained_gym_example_runs(capsys):
+    runpy.run_path(str(EXAMPLES / "gym_value_constrained.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    assert out.count("episode") == 3 and "post-hoc shield changed" in out

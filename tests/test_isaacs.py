@@ -667,6 +667,10 @@ def test_table2_subsets_and_layout():
     assert table2._subset("map, robust", table2.EGOS, "egos") == ["map", "robust"]
     with pytest.raises(ValueError, match="expected a comma-separated subset"):
         table2._subset("map,lane-keep", table2.EGOS, "egos")
+    # mpc-vc only on request: not in the default set, accepted by name
+    opt = table2.OPTIONAL_EGOS
+    assert "mpc-vc" not in table2._subset(None, table2.EGOS, "egos", opt)
+    assert table2._subset("mpc,mpc-vc", table2.EGOS, "egos", opt) == ["mpc", "mpc-vc"]
     row = ComparisonRow(scenario="crossing-18d", ego="map", opponent="noisily-rational",
                         trials=10, seed=0, distribution="demo", failure_rate=0.1,
                         completion_rate=0.8, timeout_rate=0.1, incompletion_rate=0.2,

@@ -32,6 +32,7 @@ import numpy as np
 from games import scenario as make_scenario
 
 from ..evaluation import compare, format_ci, format_table
+from ..plugins.value_constrained import VALUE_SOURCE as VALUE_CONSTRAINED_SOURCE
 from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
 from .compare import add_backend_arguments, backend_options, shield_overrides
 
@@ -102,6 +103,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--recovery", choices=("on", "off"), default=None,
                         help="override the sources' reaction to a violated inference hypothesis "
                              "(default: each source's)")
+    parser.add_argument("--value-constrained", action="store_true",
+                        help="add the rows of mpc-vc (the MPC whose first control must keep the "
+                             "Deception Game value's Q >= margin, the same post-hoc shield behind "
+                             "it; shield column vc+deception-game): its interventions are the "
+                             "post-hoc layer's (default: off; needs --nominal mpc)")
     parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
     parser.add_argument("--accept-margin", type=float, default=0.02,
@@ -164,7 +170,7 @@ def _fmt(row: dict) -> str:
     std = row["completion_time_std"]
     ratio = row["time_vs_unshielded"]
     time_text = "   -" if t is None else f"{t:5.2f} +- {0.0 if std is None else std:4.2f}"
-    return (f"{row['shield']:<15} {row['mode']:<7} {row['monitor']:<8} {row['opponent']:<26} "
+    return (f"{row['shield']:<17} {row['mode']:<7} {row['monitor']:<8} {row['opponent']:<26} "
             f"{100 * row['failure_rate']:6.1f} % {format_ci(row['failure_ci95']):>11} "
             f"{100 * row['completion_rate']:6.1f} % "
             f"{time_text:>14} {100 * row['intervention_rate']:6.1f} % "
@@ -175,6 +181,9 @@ def _fmt(row: dict) -> str:
 
 
 def run(args) -> int:
+    if args.value_constrained and args.nominal != "mpc":
+        raise ValueError(f"--value-constrained: expected --nominal mpc (mpc-vc is the MPC with "
+                         f"the value condition), got --nominal {args.nominal}")
     scenario = make_scenario(args.scenario)
     ids, initial, rejected = _starts(scenario, args)
     if rejected is not None:
@@ -204,13 +213,30 @@ def _run(args, scenario, opponents, common) -> int:
         base = base_results[(args.nominal, row.opponent)]
         out.update(interventions_by_nominal_outcome(base, base))
         rows.append(out)
-    header = (f"{'shield':<15} {'mode':<7} {'monitor':<8} {'opponent':<26} {'fail':>8} "
+    header = (f"{'shield':<17} {'mode':<7} {'monitor':<8} {'opponent':<26} {'fail':>8} "
               f"{'fail 95% CI':>11} {'complete':>8} {'time (s)':>14} {'interv.':>8} "
               f"{'| safe':>8} {'| unsafe':>8} {'untouched':>8} {'T/T0':>6}")
     print(header + "\n" + "-" * len(header))
     for r in rows:
         print(_fmt(r), flush=True)
     fixed = shield_overrides(args)
+
+    def shielded(ego, label, overrides):
+        part, results = compare(scenario, [ego], opponents, shield_overrides=overrides, **common)
+        for row in part:
+            out = row.as_dict()
+            ran = row.shield_record["config"]
+            result = results[(ego, row.opponent)]
+            base = base_results[(args.nominal, row.opponent)]
+            ratio = _time_ratio(result, base)
+            out.update(shield=label, mode=ran["mode"], monitor=ran["monitor"],
+                       margin=ran["margin"], horizon=ran["horizon"],
+                       terminal_margin=ran["terminal_margin"],
+                       time_vs_unshielded=None if math.isnan(ratio) else ratio)
+            out.update(interventions_by_nominal_outcome(result, base))
+            rows.append(out)
+            print(_fmt(out), flush=True)
+
     for value in _names(args.shields):
         for mode in _sweep(args.modes, ("switch", "blend"), "modes"):
             for monitor in _sweep(args.monitors, ("value", "rollout"), "monitors"):
@@ -219,22 +245,9 @@ def _run(args, scenario, opponents, common) -> int:
                     overrides["mode"] = mode
                 if monitor is not None:
                     overrides["monitor"] = monitor
-                ego = f"{args.nominal}+{value}"
-                part, results = compare(scenario, [ego], opponents, shield_overrides=overrides,
-                                        **common)
-                for row in part:
-                    out = row.as_dict()
-                    ran = row.shield_record["config"]
-                    result = results[(ego, row.opponent)]
-                    base = base_results[(args.nominal, row.opponent)]
-                    ratio = _time_ratio(result, base)
-                    out.update(shield=value, mode=ran["mode"], monitor=ran["monitor"],
-                               margin=ran["margin"], horizon=ran["horizon"],
-                               terminal_margin=ran["terminal_margin"],
-                               time_vs_unshielded=None if math.isnan(ratio) else ratio)
-                    out.update(interventions_by_nominal_outcome(result, base))
-                    rows.append(out)
-                    print(_fmt(out), flush=True)
+                shielded(f"{args.nominal}+{value}", value, overrides)
+    if args.value_constrained:  # the interventions are the post-hoc layer's behind the MPC's own
+        shielded("mpc-vc", "vc+" + VALUE_CONSTRAINED_SOURCE, dict(fixed))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")

@@ -43,7 +43,9 @@ Ego policies: map, contingency, robust, deception-game (the learned ISAACS polic
 paper), mpc (the MPC planner unshielded) and mpc+deception-game (the MPC shielded by the learned
 Deception Game value with the shield configuration stored in its checkpoint by dgshield
 calibrate-shield, the same shield as dgshield compare --ego mpc+deception-game; the override
-flags replace parts of it, and every row records what ran). Opponents: belief-adversary
+flags replace parts of it, and every row records what ran) and, when named in --egos, mpc-vc
+(the MPC whose first control must keep the learned Q(z, u_0) >= margin, with the same shield
+behind it; slow: about 0.8 s per step). Opponents: belief-adversary
 (learned, projected onto the inferred bound: modelled), belief-adversary-unmodeled (the same,
 unprojected), physical-adversary (the learned non-belief adversary of the robust game) and
 noisily-rational.
@@ -53,13 +55,18 @@ limit. The table shows the failure rate (incompletion rate) and the completion t
 the JSON rows are those of dgshield compare."""
 
 EGOS = ("map", "contingency", "robust", "deception-game", "mpc", "mpc+deception-game")
+# on request only: the value-constrained MPC embeds the 346 k-weight networks in its NLP
+# (about 0.8 s per solve interpreted, docs/value_constraint.md), hours for a 1000-trial cell
+OPTIONAL_EGOS = ("mpc-vc",)
 OPPONENTS = ("belief-adversary", "belief-adversary-unmodeled", "physical-adversary",
              "noisily-rational")
 
 
-def _subset(text: str | None, allowed: tuple[str, ...], what: str) -> list[str]:
+def _subset(text: str | None, allowed: tuple[str, ...], what: str,
+            optional: tuple[str, ...] = ()) -> list[str]:
     if text is None:
         return list(allowed)
+    allowed = allowed + optional
     names = [t.strip() for t in text.split(",") if t.strip()]
     bad = [n for n in names if n not in allowed]
     if bad or not names:
@@ -72,7 +79,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
     parser.add_argument("--egos", default=None,
-                        help="comma-separated subset of " + ", ".join(EGOS) + " (default: all)")
+                        help="comma-separated subset of " + ", ".join(EGOS + OPTIONAL_EGOS)
+                        + " (default: all but " + ", ".join(OPTIONAL_EGOS) + ", which "
+                        "embeds the value networks in the MPC and takes about 0.8 s per step)")
     parser.add_argument("--opponents", default=None,
                         help="comma-separated subset of " + ", ".join(OPPONENTS)
                         + " (default: all)")
@@ -149,7 +158,7 @@ def run(args) -> int:
     if args.checkpoint:
         for name, path in use_checkpoints(args.checkpoint).items():
             print(f"{name}: {path}")
-    egos = _subset(args.egos, EGOS, "egos")
+    egos = _subset(args.egos, EGOS, "egos", OPTIONAL_EGOS)
     opponents = _subset(args.opponents, OPPONENTS, "opponents")
     known = set(ego_names())
     missing = [e for e in egos if e.split("+")[0] not in known]

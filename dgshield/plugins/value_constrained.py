@@ -45,6 +45,7 @@ from ..registry import (
 __all__ = ["ValueCondition", "shield_margin", "register"]
 
 SCENARIOS = ("crossing-5d", "crossing-18d")
+VALUE_SOURCE = "deception-game"  # the value source mpc-vc constrains by and is shielded by
 
 
 def shield_margin(shield) -> float:
@@ -137,7 +138,7 @@ def _network_constraint(scenario, game, margin, penalty, kind):
                 penalty=penalty, describe={"q": "learned twin critic (CasadiNetworkGame.q)"})
 
 
-def _mpc_vc(scenario, *, value: str = "deception-game", margin: float | None = None,
+def _mpc_vc(scenario, *, value: str = VALUE_SOURCE, margin: float | None = None,
             margin_offset: float = 1e-3, penalty: float = 1e4, shield_config=None,
             shield_overrides: dict | None = None, **options):
     from planners import PlannerPolicy
@@ -168,4 +169,4 @@ def register() -> None:
                            "defence (crossing-5d grid, crossing-18d learned critic)",
                            artifacts=lambda scenario: artifacts("value source", "deception-game",
                                                                 scenario))
-    register_ego_shield("mpc-vc", "deception-game")
+    register_ego_shield("mpc-vc", VALUE_SOURCE)

@@ -43,6 +43,15 @@ DESIGNS = {
                            likelihood_means=(0.0, -5.0), sigma=math.sqrt(10.0 / math.log(4.0)),
                            opponent_goals=((-4.0,),), start_y_h=(6.0, 14.0)),
               config=dict(opponent_y=(-2.2, 14.0), opponent_speed_step=1.0)),
+    # B with an ego that outruns the pedestrian laterally (3 m/s against 2 m/s), so that passing
+    # above or below a pedestrian is no longer a knife edge (docs/grid_redesign_notes.md, full
+    # resolution); the 0.3 m lateral cells need an ego_y range of whole cells
+    "C": dict(options=dict(pedestrian_box=(-2.0, -1.0), segway_box=(-8.0, -3.0),
+                           likelihood_means=(0.0, -5.0), sigma=math.sqrt(10.0 / math.log(4.0)),
+                           opponent_goals=((-4.0,),), start_y_h=(6.0, 14.0),
+                           ego_lateral_speed=3.0),
+              config=dict(opponent_y=(-2.2, 14.0), opponent_speed_step=1.0,
+                          ego_y=(0.9, 10.8))),
 }
 
 
