@@ -134,3 +134,25 @@ def test_grid_values_of_other_thresholds_are_told_apart(crossing5d):
     assert scenario_fingerprint(calibrated) != scenario_fingerprint(crossing5d)
     assert scenario_fingerprint(crossing5d.with_thresholds([0.2])) == scenario_fingerprint(
         crossing5d)
+
+
+def test_solve_grid_threshold_builds_the_calibrated_scenario(crossing5d):
+    """``dgshield solve-grid --threshold EPS`` records ``threshold`` in the scenario options, so
+    the solution's scenario (rebuilt by ``table1 --solution``) is the one ``with_thresholds``
+    gives; thresholds outside (0, 1) are refused."""
+    import argparse
+
+    import games
+    from dgshield.commands import solve_grid
+    from learned_values.grid.io import scenario_fingerprint
+
+    parser = argparse.ArgumentParser()
+    solve_grid.add_arguments(parser)
+    options = solve_grid.scenario_options(parser.parse_args(["--threshold", "0.5"]))
+    assert options == {"threshold": 0.5}
+    rebuilt = games.scenario("crossing-5d", **options)
+    assert scenario_fingerprint(rebuilt) == scenario_fingerprint(crossing5d.with_thresholds([0.5]))
+    assert solve_grid.scenario_options(parser.parse_args([])) == {}
+    for bad in ("0", "1", "1.5"):
+        with pytest.raises(ValueError, match="--threshold"):
+            solve_grid.scenario_options(parser.parse_args(["--threshold", bad]))

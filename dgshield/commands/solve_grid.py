@@ -15,8 +15,9 @@ resumed from when the same command runs again.
 the default grid into K: 1 is the default (11 x 52 nodes), 2 gives 21 x 103.
 ``--lateral-refine 2`` halves the lateral spacing (and adds lateral speeds +-1 m/s).
 ``--coarse`` uses the lighter grid of the sigma sweep (``COARSE``: the default grid with 6 speed
-nodes, 4 m/s apart, instead of 11). ``--sigma`` sets the likelihood's sigma of the scenario
-(recorded in the file, so ``dgshield table1 --solution`` rebuilds the same scenario).
+nodes, 4 m/s apart, instead of 11). ``--sigma`` sets the likelihood's sigma of the scenario and
+``--threshold`` its belief threshold epsilon, e.g. a calibrated one (recorded in the file, so
+``dgshield table1 --solution`` rebuilds the same scenario).
 
 The package bundles the default grid's values (``learned_values.grid.bundle``: conservative 1e-3
 quantisation, about 5 MB), so nothing needs solving before the demo or ``table1``. After a solve,
@@ -61,7 +62,8 @@ and resumed from when the same command runs again.
 K: 1 is the default (11 x 52 nodes), 2 gives 21 x 103. --lateral-refine 2 halves the lateral
 spacing (and adds lateral speeds of +-1 m/s). --coarse uses the lighter grid of the sigma sweep
 (6 speed nodes, 4 m/s apart, instead of 11). --sigma sets the likelihood's sigma of the scenario
-(recorded in the file, so dgshield table1 --solution rebuilds the same scenario).
+and --threshold its belief threshold epsilon (recorded in the file, so dgshield table1
+--solution rebuilds the same scenario).
 
 The package bundles the default grid's values (conservative 1e-3 quantisation, about 5 MB), so
 nothing needs solving before the demo or table1. After a solve the new values are checked
@@ -81,6 +83,10 @@ def add_arguments(parser) -> None:
                         help="the lighter grid of the sigma sweep (6 speed nodes instead of 11)")
     parser.add_argument("--sigma", type=float, default=None,
                         help="likelihood sigma of crossing-5d (default: the scenario's)")
+    parser.add_argument("--threshold", type=float, default=None,
+                        help="belief threshold epsilon of the type family, e.g. the one dgshield "
+                             "calibrate chose (default: the scenario's, 0.2); recorded like "
+                             "--sigma")
     parser.add_argument("--variants", default=",".join(ALL_VARIANTS),
                         help="comma-separated subset of: " + ", ".join(ALL_VARIANTS))
     parser.add_argument("--tolerance", type=float, default=DEFAULT_SETTINGS.tolerance,
@@ -120,6 +126,17 @@ def config_for(resolution: int, lateral_refine: int = 1) -> CrossingGridConfig:
                               lateral_refine=int(lateral_refine))
 
 
+def scenario_options(args) -> dict:
+    """The crossing-5d factory options the flags set (recorded in the solution file)."""
+    options = {} if args.sigma is None else {"sigma": float(args.sigma)}
+    if args.threshold is not None:
+        if not 0.0 < args.threshold < 1.0:
+            raise ValueError(f"--threshold: expected a belief threshold in (0, 1), got "
+                             f"{args.threshold}")
+        options["threshold"] = float(args.threshold)
+    return options
+
+
 def run(args) -> int:
     if args.scenario != "crossing-5d":
         raise ValueError(f"scenario: expected crossing-5d (the only scenario with a grid game), "
@@ -127,7 +144,7 @@ def run(args) -> int:
     variants = tuple(v.strip() for v in args.variants.split(",") if v.strip())
     if not variants or any(v not in ALL_VARIANTS for v in variants):
         raise ValueError(f"variants: expected a subset of {ALL_VARIANTS}, got {args.variants!r}")
-    options = {} if args.sigma is None else {"sigma": float(args.sigma)}
+    options = scenario_options(args)
     scenario = make_scenario(args.scenario, **options)
     config = COARSE if args.coarse else config_for(args.resolution, args.lateral_refine)
     settings = SolverSettings(tolerance=args.tolerance, max_iterations=args.max_iterations,
