@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 
+import numpy as np
 import pytest
 
 from dgshield.bench._timing import cpu_times, latency, steal_fraction
@@ -124,3 +125,17 @@ def test_two_threads_row_is_skipped_on_one_cpu_and_leaves_one_thread():
             torch.set_num_threads(before)
         assert "skipped" not in row and row["p50"] > 0 and row["baseline"] > 0
         assert set(calls) == {1, 2}
+
+
+def test_where_the_time_goes_splits_wall_time_into_cpu_and_waiting():
+    """Hand-made calls: 99 that compute 1 ms and one that computes 1 ms but waits 9 ms."""
+    from dgshield.bench.planners import where_the_time_goes
+
+    clock = np.array([(1e-3, 1e-3)] * 99 + [(10e-3, 1e-3)])
+    out = where_the_time_goes(clock)
+    assert out["cpu_p50"] == pytest.approx(1.0) and out["cpu_p99"] == pytest.approx(1.0)
+    assert out["off_cpu_share"] == pytest.approx(9.0 / 109.0)
+    assert out["slowest_1pct_wall_mean"] == pytest.approx(10.0)
+    assert out["slowest_1pct_off_cpu_mean"] == pytest.approx(9.0)
+    # a CPU clock a hair above the wall clock (different clocks) never gives negative waiting
+    assert where_the_time_goes(np.array([(1e-3, 1.001e-3)]))["off_cpu_share"] == 0.0

@@ -25,7 +25,11 @@ Every latency row has ``p50``, ``p99``, ``max``, ``failures`` (solves not ``solv
 ``outcomes`` (counts per status/source), ``iterations_p50/max``, ``closed_loop_cost`` (mean over
 the three episodes of sum_t (x_t - r)'Q(x_t - r) + u_t'R u_t with the MPC's weights),
 ``collisions`` (steps with the rear axle within 3 m of the human), ``baseline`` (p50 of
-``mpc-ipopt-n20``) and ``ratio_to_baseline``, and the machine's load average.
+``mpc-ipopt-n20``) and ``ratio_to_baseline``, the machine's load average, and where the time
+goes (``where_the_time_goes``): the thread's CPU time per call (``cpu_p50`` / ``cpu_p99``), the
+share of the wall time spent waiting for a CPU (``off_cpu_share``), and the mean wall and off-CPU
+time of the slowest 1 % of calls. On a shared machine a p99 far above ``cpu_p99`` with the
+slowest calls mostly off the CPU is the scheduler, not the solver.
 """
 
 from __future__ import annotations
@@ -65,13 +69,19 @@ def _prediction(position, velocity, horizon):
 
 
 def _episodes(solve, horizon, scenario, problem, steps):
-    """Run the closed loops; ``solve(x, positions, k) -> (u0, solved, seconds, iters, label)``."""
+    """Run the closed loops; ``solve(x, positions, k) -> (u0, solved, seconds, iters, label)``.
+    Each call's wall time and this thread's CPU time around it are kept too (``clock``: the
+    planners run in the calling thread), so that a slow day's tail can be told apart into time
+    spent computing and time spent waiting for a CPU."""
     ego = scenario.dynamics.ego
-    times, iters, labels, costs, collisions = [], [], [], [], 0
+    times, iters, labels, costs, collisions, clock = [], [], [], [], 0, []
     for position, velocity in HUMANS:
         x, human, cost = START.copy(), np.array(position), 0.0
         for k in range(steps):
-            u, _, seconds, iterations, label = solve(x, _prediction(human, velocity, horizon), k)
+            prediction = _prediction(human, velocity, horizon)
+            wall, cpu = time.perf_counter(), time.thread_time()
+            u, _, seconds, iterations, label = solve(x, prediction, k)
+            clock.append((time.perf_counter() - wall, time.thread_time() - cpu))
             times.append(seconds)
             iters.append(iterations)
             labels.append(label)
@@ -81,10 +91,24 @@ def _episodes(solve, horizon, scenario, problem, steps):
             human = human + DT * np.asarray(velocity)
             collisions += int(np.hypot(*(x[:2] - human)) < 3.0)
         costs.append(cost)
-    return np.array(times), np.array(iters), labels, float(np.mean(costs)), collisions
+    return (np.array(times), np.array(iters), labels, float(np.mean(costs)), collisions,
+            np.array(clock))
 
 
-def _row(name, times, iters, labels, cost, collisions, env, **extra):
+def where_the_time_goes(clock: np.ndarray) -> dict:
+    """From ``(wall, cpu)`` seconds per call: the CPU time's p50 / p99 (ms), the share of the
+    wall time spent off the CPU (preempted: another process had the core), and for the slowest
+    1 % of calls by wall time their mean wall and off-CPU time (ms)."""
+    wall, cpu = 1e3 * clock[:, 0], 1e3 * clock[:, 1]
+    off = np.maximum(wall - cpu, 0.0)
+    slow = wall >= np.percentile(wall, 99)
+    return {"cpu_p50": float(np.percentile(cpu, 50)), "cpu_p99": float(np.percentile(cpu, 99)),
+            "off_cpu_share": float(off.sum() / wall.sum()),
+            "slowest_1pct_wall_mean": float(wall[slow].mean()),
+            "slowest_1pct_off_cpu_mean": float(off[slow].mean())}
+
+
+def _row(name, times, iters, labels, cost, collisions, clock, env, **extra):
     ms = 1e3 * times
     outcomes = {k: labels.count(k) for k in sorted(set(labels))}
     failures = sum(v for k, v in outcomes.items() if k != "solved/optimizer")
@@ -92,7 +116,8 @@ def _row(name, times, iters, labels, cost, collisions, env, **extra):
             "p99": float(np.percentile(ms, 99)), "max": float(ms.max()), "solves": int(ms.size),
             "failures": int(failures), "outcomes": outcomes,
             "iterations_p50": float(np.median(iters)), "iterations_max": int(iters.max()),
-            "closed_loop_cost": cost, "collisions": int(collisions), **extra, **env}
+            "closed_loop_cost": cost, "collisions": int(collisions),
+            **where_the_time_goes(clock), **extra, **env}
 
 
 def our_planners(planner, scenario, problem, steps):
@@ -231,9 +256,11 @@ def run(quick: bool = False) -> list[dict]:
                      **env})
     for horizon in (20, 40):
         planner = ILQRPlanner(problem, ILQRConfig(horizon=horizon))
-        times, iters, labels, cost, collisions = our_planners(planner, scenario, problem, steps)
+        times, iters, labels, cost, collisions, clock = our_planners(planner, scenario, problem,
+                                                                     steps)
         per_iteration = 1e3 * times / np.maximum(iters, 1)
-        row = _row(f"ilqr-n{horizon}", times, iters, labels, cost, collisions, environment(),
+        row = _row(f"ilqr-n{horizon}", times, iters, labels, cost, collisions, clock,
+                   environment(),
                    baseline=baseline, compiled=planner.compiled,
                    per_iteration_p50=float(np.percentile(per_iteration, 50)),
                    per_iteration_p99=float(np.percentile(per_iteration, 99)))
