@@ -1,5 +1,6 @@
-"""``dgshield sweep``: the grid of a TOML configuration, its rows equal ``compare``'s, its names
-checked up front, and ``--resume`` runs only the cells the results file lacks."""
+"""``dgshield sweep``: the grid of a TOML configuration, its rows equal ``compare``'s, its
+trainings ``dgshield train``'s, its names checked up front, and ``--resume`` runs only the cells
+the results file lacks."""
 
 from __future__ import annotations
 
@@ -16,6 +17,10 @@ from games import scenario as make_scenario
 ROOT = Path(__file__).resolve().parent.parent
 TINY = {"sweep": {"scenarios": ["crossing-18d"], "egos": ["lane-keep"],
                   "opponents": ["noisily-rational", "random"], "seeds": [3, 4], "trials": 4}}
+TRAIN = {"scenarios": ["crossing-18d"], "games": ["deception"], "budget": "smoke",
+         "seeds": [0, 1], "out": "trained", "tensorboard": False}
+# what a training summary measures about how long it ran, and where it wrote the checkpoint
+SUMMARY_RUN_FIELDS = ("artifact", "wall_time_s", "env_steps_per_s", "critic_steps_per_s")
 
 
 def _result(line: dict) -> dict:
@@ -81,8 +86,31 @@ BAD = [
     ({"sweep": {k: v for k, v in TINY["sweep"].items() if k != "seeds"}},
      r"sweep\.seeds: required"),
     ({**TINY, "extra": 1}, r"unknown table or key 'extra'"),
-    ({**TINY, "train": {"seeds": [0, 1]}}, r"\[train\]: training seeds are not part"),
-    ({}, r"expected a \[sweep\] table"),
+    ({}, r"expected a \[sweep\] or a \[train\] table, got neither"),
+    ({"sweep": [1]}, r"sweep: expected a \[sweep\] table, got \[1\]"),
+    ({**TINY, "train": {k: v for k, v in TRAIN.items() if k != "seeds"}},
+     r"train\.seeds: required"),
+    ({"train": {**TRAIN, "epochs": 3}}, r"train\.epochs: unknown key"),
+    ({"train": {**TRAIN, "bundle": True}}, r"train\.bundle: unknown key"),
+    ({"train": {**TRAIN, "scenarios": ["crossing-7d"]}},
+     r"train\.scenarios: unknown name 'crossing-7d'"),
+    ({"train": {**TRAIN, "games": ["deception", "chess"]}},
+     r"train\.games: expected one of \['deception', 'robust'\], got 'chess'"),
+    ({"train": {**TRAIN, "budget": "tiny"}},
+     r"train\.budget: expected one of \['full', 'authors', 'smoke'\], got 'tiny'"),
+    ({"train": {**TRAIN, "seeds": [0, -1]}}, r"train\.seeds: expected integers >= 0, got -1"),
+    ({"train": {**TRAIN, "seeds": [0, 0]}}, r"train\.seeds: expected distinct items"),
+    ({"train": {**TRAIN, "out": ""}}, r"train\.out: expected a folder name, got ''"),
+    ({"train": {**TRAIN, "selection": "best"}},
+     r"train\.selection: expected one of \['safe', 'safe-progress'\], got 'best'"),
+    ({"train": {**TRAIN, "mode": "reach"}}, r"train\.mode: expected one of"),
+    ({"train": {**TRAIN, "optimizer": "sgd"}}, r"train\.optimizer: expected one of"),
+    ({"train": {**TRAIN, "floor_anchor_only": 1}},
+     r"train\.floor_anchor_only: expected true or false, got 1"),
+    ({"train": {**TRAIN, "threads": 0}}, r"train\.threads: expected an integer >= 1, got 0"),
+    ({"train": {**TRAIN, "tensorboard": "no"}},
+     r"train\.tensorboard: expected true or false, got 'no'"),
+    ({"train": [1]}, r"train: expected a \[train\] table"),
     (_tiny(shields=["robust"], overrides=[{"mode": "mix"}]),
      r"sweep\.overrides\[0\]\.mode: expected one of \['switch', 'blend'\], got 'mix'"),
     (_tiny(shields=["robust"], overrides=[{"mode": "blend"}, {"margins": 1.0}]),
@@ -100,6 +128,160 @@ BAD = [
 def test_bad_configurations_are_refused_naming_the_key(data, message):
     with pytest.raises(SweepError, match=message):
         parse_config(data)
+
+
+def test_a_scenario_without_a_training_preset_is_refused(monkeypatch):
+    import learned_values.isaacs as isaacs
+
+    real = isaacs.preset
+
+    def preset(scenario, *args, **options):
+        if scenario == "crossing-5d":
+            raise ValueError("scenario: expected 'crossing-18d', got 'crossing-5d'")
+        return real(scenario, *args, **options)
+
+    monkeypatch.setattr(isaacs, "preset", preset)
+    with pytest.raises(SweepError, match=r"train\.scenarios: expected scenarios with a training "
+                                         r"preset, got 'crossing-5d'"):
+        parse_config({"train": {**TRAIN, "scenarios": ["crossing-18d", "crossing-5d"]}})
+
+
+def test_a_training_table_is_a_grid_of_train_commands():
+    config = parse_config({**TINY, "train": {**TRAIN, "games": ["deception", "robust"],
+                                             "selection": "safe-progress", "threads": 2}})
+    assert len(cells(config)) == 4
+    grid = sweep.train_cells(config)
+    assert [(c.scenario, c.game, c.seed, c.out) for c in grid] == [
+        ("crossing-18d", g, k, f"trained/crossing-18d-{g}-seed{k}")
+        for g in ("deception", "robust") for k in (0, 1)]
+    assert grid[1].argv() == [
+        "--scenario", "crossing-18d", "--game", "deception", "--budget", "smoke", "--seed", "1",
+        "--out", "trained/crossing-18d-deception-seed1", "--threads", "2", "--no-progress",
+        "--selection", "safe-progress", "--optimizer", "fused", "--no-tensorboard"]
+    # the configuration: the train command's options at their defaults, not how it runs
+    assert grid[1].key() == {"kind": "train", "scenario": "crossing-18d", "game": "deception",
+                             "budget": "smoke", "seed": 1, "selection": "safe-progress",
+                             "mode": None, "floor_anchor_only": False, "optimizer": "fused",
+                             "out": "trained/crossing-18d-deception-seed1"}
+    only = parse_config({"train": TRAIN})
+    assert cells(only) == [] and len(sweep.train_cells(only)) == 2
+
+
+@pytest.fixture
+def micro_preset(monkeypatch):
+    """Every preset the micro configuration of the training tests (a second or so a seed)."""
+    from test_isaacs_training import micro_config
+
+    import learned_values.isaacs as isaacs
+
+    def preset(scenario, game="deception", budget="full", *, seed=0, **options):
+        return micro_config(game, seed)
+
+    monkeypatch.setattr(isaacs, "preset", preset)
+
+
+def _summary(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in SUMMARY_RUN_FIELDS}
+
+
+def _weights(path):
+    from safetensors.numpy import load_file
+
+    return load_file(str(path))
+
+
+def _same_weights(a, b) -> bool:
+    wa, wb = _weights(a), _weights(b)
+    return wa.keys() == wb.keys() and all((wa[k] == wb[k]).all() for k in wa)
+
+
+def test_trainings_by_seed_are_the_train_commands(tmp_path, monkeypatch, micro_preset, capsys):
+    """Two seeds: two lines, in the folders OUT/S-G-seedK, each the summary and networks that
+    ``dgshield train`` gives for its seed, with the checkpoint's hash."""
+    from learned_values.isaacs.checkpoint import content_hash
+
+    monkeypatch.chdir(tmp_path)
+    config = parse_config({"train": TRAIN})
+    results = run_sweep(config, "train.jsonl")
+    lines = read_results("train.jsonl")
+    assert [line["sweep_cell"] for line in lines] == [c.key() for c in sweep.train_cells(config)]
+    assert results == [{k: v for k, v in x.items() if k != "sweep_cell"} for x in lines]
+    for seed, line in enumerate(lines):
+        folder = tmp_path / "trained" / f"crossing-18d-deception-seed{seed}"
+        assert sweep.is_train_line(line) and line["backend"] == "local"
+        assert line["checkpoint"] == {"path": str(folder / "model.safetensors"),
+                                      "sha256": content_hash(folder / "model.safetensors")}
+        assert line["summary"] == json.loads((folder / "summary.json").read_text())
+    assert _summary(lines[0]["summary"]) != _summary(lines[1]["summary"])
+    assert not _same_weights(lines[0]["checkpoint"]["path"], lines[1]["checkpoint"]["path"])
+    capsys.readouterr()
+    assert cli.main(["train", "--scenario", "crossing-18d", "--budget", "smoke", "--seed", "1",
+                     "--out", "alone", "--no-progress", "--no-tensorboard"]) == 0
+    alone = json.loads((tmp_path / "alone" / "summary.json").read_text())
+    assert json.loads(capsys.readouterr().out) == alone
+    assert _summary(alone) == _summary(lines[1]["summary"])
+    assert _same_weights(alone["artifact"], lines[1]["checkpoint"]["path"])
+
+
+def test_resume_skips_finished_trainings_and_resumes_an_interrupted_one(tmp_path, monkeypatch,
+                                                                        micro_preset):
+    from learned_values.isaacs import trainer
+
+    monkeypatch.chdir(tmp_path)
+    run_sweep(parse_config({"train": TRAIN}), "whole.jsonl")
+    whole = read_results("whole.jsonl")
+    # an interrupted sweep: seed 0 trained (its line), seed 1 killed mid-training (the resume
+    # state in its folder, no line but one cut short)
+    config = parse_config({"train": {**TRAIN, "out": "partial"}})
+    _, second = sweep.train_cells(config)
+    run_sweep(parse_config({"train": {**TRAIN, "out": "partial", "seeds": [0]}}), "partial.jsonl")
+    assert cli.main(["train", *second.argv(), "--stop-after-rounds", "3"]) == 0
+    with open("partial.jsonl", "a") as fh:
+        fh.write('{"kind": "train", "summ')
+    ran, resumed = [], []
+    real_cell, real_resume = sweep.run_train_cell, trainer.Trainer._resume
+
+    def counted(cell, **options):
+        ran.append(cell.key())
+        return real_cell(cell, **options)
+
+    def resuming(self):
+        resumed.append(self.out.resolve())
+        return real_resume(self)
+
+    monkeypatch.setattr(sweep, "run_train_cell", counted)
+    monkeypatch.setattr(trainer.Trainer, "_resume", resuming)
+    run_sweep(config, "partial.jsonl", resume=True)
+    assert ran == [second.key()]
+    assert resumed == [(tmp_path / second.out).resolve()]
+    lines = read_results("partial.jsonl")
+    assert [line["sweep_cell"]["seed"] for line in lines] == [0, 1]
+    for line, uninterrupted in zip(lines, whole, strict=True):
+        assert _summary(line["summary"]) == _summary(uninterrupted["summary"])
+        assert _same_weights(line["checkpoint"]["path"], uninterrupted["checkpoint"]["path"])
+    # a finished sweep resumed runs nothing
+    ran.clear()
+    run_sweep(config, "partial.jsonl", resume=True)
+    assert ran == [] and len(read_results("partial.jsonl")) == 2
+
+
+def test_a_sweep_with_trainings_and_a_grid_from_the_cli(tmp_path, monkeypatch, micro_preset,
+                                                        capsys):
+    """The trainings run first; the command prints a table of each kind of cell."""
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "both.toml"
+    path.write_text('[sweep]\nscenarios = ["crossing-18d"]\negos = ["lane-keep"]\n'
+                    'opponents = ["random"]\nseeds = [0]\ntrials = 2\n\n'
+                    '[train]\nscenarios = ["crossing-18d"]\ngames = ["robust"]\n'
+                    'budget = "smoke"\nseeds = [5]\nout = "runs"\ntensorboard = false\n')
+    assert cli.main(["sweep", str(path), "--out", "both.jsonl"]) == 0
+    out, err = capsys.readouterr()
+    lines = read_results("both.jsonl")
+    assert [sweep.is_train_line(line) for line in lines] == [True, False]
+    assert lines[0]["sweep_cell"]["game"] == "robust" and lines[1]["ego"] == "lane-keep"
+    assert "[1/2] train crossing-18d robust seed 5: ego worst-case safe" in err
+    assert "ego worst safe" in out and "runs/crossing-18d-robust-seed5/model.safetensors" in out
+    assert "lane-keep" in out and "2 cell(s) in both.jsonl" in out
 
 
 def test_a_bad_file_is_refused_by_the_cli_without_running(tmp_path, capsys):
@@ -169,24 +351,56 @@ def test_the_example_configuration_runs_from_the_cli(tmp_path, capsys):
     assert "8 cell(s) in" in capsys.readouterr().out
 
 
-def test_ray_cells_give_the_rows_of_the_local_backend(tmp_path):
+def test_ray_cells_give_the_rows_of_the_local_backend(tmp_path, monkeypatch):
     """Each cell as a Ray task on a two-CPU instance this test starts (and stops): the rows of
-    the local run, whatever order the cells finished in."""
+    the local run, whatever order the cells finished in; a training (the smoke preset) as one
+    task too, in its folder under this working directory, its line a complete one."""
     ray = pytest.importorskip("ray", reason="the Ray extra is not installed")
     if ray.is_initialized():
         pytest.skip("this process is connected to a Ray cluster already")
+    from learned_values.isaacs import preset
+    from learned_values.isaacs.checkpoint import content_hash
+
+    monkeypatch.chdir(tmp_path)
     config = parse_config(TINY)
     local, remote = tmp_path / "local.jsonl", tmp_path / "ray.jsonl"
     run_sweep(config, local)
+    both = parse_config({**TINY, "train": {**TRAIN, "seeds": [0]}})
     try:
-        run_sweep(config, remote, backend="ray", workers=2)
+        run_sweep(both, remote, backend="ray", workers=2)
     finally:
         ray.shutdown()
 
-    def results(path):
-        lines = read_results(path)
+    def results(lines):
         return sorted((json.dumps(x["sweep_cell"], sort_keys=True),
                        {k: v for k, v in _result(x).items() if k != "backend"}) for x in lines)
 
-    assert results(remote) == results(local)
-    assert {x["backend"] for x in read_results(remote)} == {"ray"}
+    lines = read_results(remote)
+    trained = [x for x in lines if sweep.is_train_line(x)]
+    assert results([x for x in lines if x not in trained]) == results(read_results(local))
+    assert {x["backend"] for x in lines} == {"ray"}
+    (line,) = trained
+    (cell,) = sweep.train_cells(both)
+    path = tmp_path / cell.out / "model.safetensors"
+    assert line["sweep_cell"] == cell.key()
+    assert line["checkpoint"] == {"path": str(path.resolve()), "sha256": content_hash(path)}
+    assert line["summary"]["env_steps"] == preset("crossing-18d", "deception", "smoke",
+                                                  seed=0).total_env_steps
+
+
+@pytest.mark.slow
+def test_the_training_example_runs_from_the_cli_as_dgshield_train(tmp_path, monkeypatch, capsys):
+    """examples/sweep_train_tiny.toml (the smoke preset, unpatched): its seed 0 is what
+    ``dgshield train --budget smoke --seed 0`` trains."""
+    monkeypatch.chdir(tmp_path)
+    example = ROOT / "examples" / "sweep_train_tiny.toml"
+    assert cli.main(["sweep", str(example), "--out", "tiny.jsonl", "--no-progress"]) == 0
+    assert "2 cell(s) in tiny.jsonl" in capsys.readouterr().out
+    lines = read_results("tiny.jsonl")
+    assert [x["sweep_cell"]["seed"] for x in lines] == [0, 1]
+    assert _summary(lines[0]["summary"]) != _summary(lines[1]["summary"])
+    assert cli.main(["train", "--scenario", "crossing-18d", "--budget", "smoke", "--seed", "0",
+                     "--out", "alone", "--no-progress", "--no-tensorboard"]) == 0
+    alone = json.loads((tmp_path / "alone" / "summary.json").read_text())
+    assert _summary(alone) == _summary(lines[0]["summary"])
+    assert _same_weights(alone["artifact"], lines[0]["checkpoint"]["path"])

@@ -63,41 +63,37 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard scalars")
 
 
-def run(args) -> int:
+def configuration(args):
+    """The ``TrainConfig`` that the arguments ask for (the preset, then the execution options)."""
     import dataclasses
 
-    from learned_values.isaacs import Trainer, preset
-    from learned_values.isaacs.policies import bundled_path
-    from learned_values.isaacs.trainer import RESUME_FILE
+    from learned_values.isaacs import preset
 
-    scenario = make_scenario(args.scenario)
-    out = Path(args.out)
-    if args.check_only:
-        if not args.check_grid:
-            raise ValueError("--check-only: expected --check-grid with it, got none")
-        return _check_grid(scenario, out / "model.safetensors", out)
     cfg = preset(args.scenario, args.game, args.budget, seed=args.seed, mode=args.mode,
                  floor_anchor_only=args.floor_anchor_only, selection=args.selection)
-    cfg = dataclasses.replace(cfg, torch_threads=args.threads,
-                              sac=dataclasses.replace(cfg.sac, optimizer=args.optimizer))
-    if args.snapshot is not None:
-        if not (out / RESUME_FILE).exists():
-            raise ValueError(f"--snapshot: expected a run to snapshot in {out} (its "
-                             f"{RESUME_FILE}), got none")
-        trainer = Trainer(scenario, cfg, out, progress=False, tensorboard=False)
-        path = trainer.snapshot(args.snapshot)
-        print(f"snapshot of {out} at {trainer.env_steps} env steps (phase {trainer.phase}): "
-              f"{path}")
-        return 0
+    return dataclasses.replace(cfg, torch_threads=args.threads,
+                               sac=dataclasses.replace(cfg.sac, optimizer=args.optimizer))
+
+
+def train(args):
+    """Train (or resume the run in ``--out``) as the command does: ``config.json``, the trainer's
+    files and, once the schedule is done, ``summary.json``. Returns ``(trainer, result,
+    summary)``; ``result`` and ``summary`` are None when ``--stop-after-rounds`` stopped it.
+    ``dgshield sweep``'s training cells run this too."""
+    import dataclasses
+
+    from learned_values.isaacs import Trainer
+
+    scenario = make_scenario(args.scenario)
+    cfg = configuration(args)
+    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
     trainer = Trainer(scenario, cfg, out, progress=not args.no_progress,
                       tensorboard=not args.no_tensorboard)
     result = trainer.run(stop_after_rounds=args.stop_after_rounds)
     if result is None:
-        print(f"stopped after {args.stop_after_rounds} rounds at {trainer.env_steps} env steps; "
-              f"rerun the same command to resume")
-        return 0
+        return trainer, None, None
     summary = {"artifact": str(result.artifact), "env_steps": result.env_steps,
                "critic_steps": result.critic_steps, "ego_steps": result.ego_steps,
                "opponent_steps": result.opponent_steps, "wall_time_s": round(result.wall_time_s, 1),
@@ -110,6 +106,34 @@ def run(args) -> int:
                "ego_worst_reached": result.selection["ego_worst_reached"],
                "ego_mean_reached": result.selection["ego_mean_reached"]}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return trainer, result, summary
+
+
+def run(args) -> int:
+    from learned_values.isaacs import Trainer
+    from learned_values.isaacs.policies import bundled_path
+    from learned_values.isaacs.trainer import RESUME_FILE
+
+    scenario = make_scenario(args.scenario)
+    out = Path(args.out)
+    if args.check_only:
+        if not args.check_grid:
+            raise ValueError("--check-only: expected --check-grid with it, got none")
+        return _check_grid(scenario, out / "model.safetensors", out)
+    if args.snapshot is not None:
+        if not (out / RESUME_FILE).exists():
+            raise ValueError(f"--snapshot: expected a run to snapshot in {out} (its "
+                             f"{RESUME_FILE}), got none")
+        trainer = Trainer(scenario, configuration(args), out, progress=False, tensorboard=False)
+        path = trainer.snapshot(args.snapshot)
+        print(f"snapshot of {out} at {trainer.env_steps} env steps (phase {trainer.phase}): "
+              f"{path}")
+        return 0
+    trainer, result, summary = train(args)
+    if result is None:
+        print(f"stopped after {args.stop_after_rounds} rounds at {trainer.env_steps} env steps; "
+              f"rerun the same command to resume")
+        return 0
     print(json.dumps(summary, indent=2))
     if args.bundle:
         target = bundled_path(args.scenario, args.game)
