@@ -55,9 +55,14 @@ def _connect(ray, address: str | None, workers: int) -> str:
     if ray.is_initialized():
         return f"ray:{ray.get_runtime_context().gcs_address}"
     if address is None:
-        # "local": a new instance even where `ray start` left one to join
+        # "local": a new instance even where `ray start` left one to join. Its workers run at the
+        # driver's priority: Ray starts them at niceness 15 by default (to keep a busy node's
+        # raylet responsive), and then any other process on the machine takes their CPU (two
+        # tasks shared one core while a niceness-10 job held the other, 2.2x the wall time of
+        # --workers 2), which an instance standing in for --workers must not do. A cluster
+        # joined by address keeps its own setting.
         ray.init(address="local", num_cpus=int(workers), include_dashboard=False,
-                 logging_level=logging.WARNING)
+                 logging_level=logging.WARNING, _system_config={"worker_niceness": 0})
         return "ray"
     ray.init(address=address, logging_level=logging.WARNING)
     return f"ray:{ray.get_runtime_context().gcs_address}"

@@ -198,3 +198,23 @@ def test_importing_the_application_does_not_import_ray():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True, timeout=120)
     assert done.stdout.strip() == "False"
+
+
+def test_a_local_instance_runs_its_workers_at_the_drivers_priority(tmp_path):
+    """Ray starts workers at niceness 15 by default; the instance ``--backend ray`` starts for
+    itself runs them at the driver's (0 here), like ``--workers`` processes."""
+    pytest.importorskip("ray")
+    ray_tmp = tempfile.mkdtemp(prefix="dgray")
+    code = ("import os, ray\n"
+            "from dgshield.ray_runner import _connect\n"
+            "_connect(ray, None, 1)\n"
+            "print('niceness', ray.get(ray.remote(lambda: os.nice(0)).remote()), os.nice(0))\n"
+            "ray.shutdown()\n")
+    try:
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              timeout=180, env={**os.environ, "RAY_TMPDIR": ray_tmp})
+    finally:
+        shutil.rmtree(ray_tmp, ignore_errors=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    worker, driver = done.stdout.split("niceness")[-1].split()
+    assert worker == driver
