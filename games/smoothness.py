@@ -7,10 +7,11 @@ it ran, the step that ended it included) and the step ``dt``:
   (control name ``"a"``) by finite differences, ``j_k = (a_k - a_{k-1}) / dt`` for
   ``k = 1..T-1``, and ``MSJ = (1 / (T-1)) sum_k j_k^2``; NaN for a trial of fewer than two steps.
   The acceleration before the first step is not known and is not assumed.
-* **steering-rate sign changes** (a count): the steering rate ``r_k`` is the control itself
-  where it is one (the bicycle's ``"omega"``, k = 0..T-1), or, for an ego without steering, the
-  rate of its lateral control (the point mass's lateral speed ``"w"``: ``r_k = (w_k - w_{k-1}) /
-  dt``, k = 1..T-1). Rates with ``|r_k| <= SIGN_TOLERANCE`` count as zero (a solver's round-off
+* **steering-rate sign changes** (a count): the steering rate ``r_k`` is the control itself where it
+  is one (the bicycle's ``"omega"``, k = 0..T-1), the rate of the steering angle where the angle is
+  the control (``Bicycle4D``'s ``"delta"``: ``r_k = (delta_k - delta_{k-1}) / dt``, k = 1..T-1), or,
+  for an ego without steering, the rate of its lateral control (the point mass's lateral speed
+  ``"w"``, likewise). Rates with ``|r_k| <= SIGN_TOLERANCE`` count as zero (a solver's round-off
   around a straight course is no chattering); a sign change is a nonzero rate whose sign differs
   from that of the last nonzero rate before it, with any number of zero rates between (so
   ``+, 0, -`` is one change and ``+, 0, +`` none).
@@ -30,12 +31,13 @@ __all__ = ["SmoothnessAccumulator", "smoothness_of", "SIGN_TOLERANCE", "channels
 SIGN_TOLERANCE = 1e-3  # |rate| at or below this counts as zero (rad/s, or m/s^2 for "w")
 
 # control names -> (is it a rate already?) for the steering channel, in order of preference
-_STEERING = (("omega", True), ("w", False))
+_STEERING = (("omega", True), ("delta", False), ("w", False))
 
 
 def channels_of(control_names: tuple[str, ...]) -> tuple[int, int, bool] | None:
     """``(acceleration index, steering index, steering is a rate)`` of an ego's controls, or
-    None when they name no acceleration ``"a"`` or no steering channel (``"omega"`` / ``"w"``).
+    None when they name no acceleration ``"a"`` or no steering channel (``"omega"`` /
+    ``"delta"`` / ``"w"``).
     """
     names = tuple(control_names)
     if "a" not in names:

@@ -5,7 +5,8 @@ The simulator runs N trials in lock-step; the policy keeps one warm-start record
 depend only on its own states and its own previous plan, never on the other trials. Each step:
 
 1. predict the opponent over the horizon from the joint state (``planners.prediction``, default
-   the MAP hypothesis's set centre held constant);
+   the MAP hypothesis's set centre held constant; on intersection-neural
+   ``planners.intersection``'s predictions, e.g. the predictor's most likely mode);
 2. ``plan(ego state, parameters=prediction, warm_start=that trial's last plan)``;
 3. apply the plan's ``u0`` (inside the control box whatever the status; see ``planners.plan``).
 
@@ -42,6 +43,12 @@ from games.termination import step_outcome
 
 from .crossing import TrackingWeights, crossing_problem
 from .ilqr import ILQRConfig, ILQRPlanner
+from .intersection import (
+    INTERSECTION_PREDICTIONS,
+    intersection_problem,
+    is_intersection,
+    opponent_stage_parameters,
+)
 from .mpc import MPCConfig, MPCPlanner
 from .plan import PlanResult
 from .prediction import PREDICTIONS, Prediction, opponent_parameters, predict_opponent
@@ -54,7 +61,8 @@ PLANNERS = get_args(PlannerName)
 
 @dataclass
 class PlannerPolicy:
-    """A nominal planner driving the ego of a crossing scenario; see the module docstring."""
+    """A nominal planner driving the ego of a crossing or intersection scenario; see the module
+    docstring."""
 
     planner: PlannerName = "mpc"
     """``"mpc"`` (``MPCPlanner``) or ``"ilqr"`` (``ILQRPlanner``)"""
@@ -63,9 +71,11 @@ class PlannerPolicy:
     compiled to C, ``MPCConfig(compiled=True)``, as the iLQR is by default: the closed loop is
     where the speed matters; without a C compiler it falls back to the interpreted functions)"""
     prediction: Prediction = "map-constant-velocity"
-    """one of ``planners.prediction.PREDICTIONS``"""
+    """one of ``planners.prediction.PREDICTIONS`` (crossing scenarios) or
+    ``planners.intersection.INTERSECTION_PREDICTIONS`` (intersection-neural)"""
     weights: TrackingWeights | None = None
-    """tracking cost weights (default ``TrackingWeights()``)"""
+    """tracking cost weights (default ``TrackingWeights()``; on intersection-neural read as in
+    ``planners.intersection.intersection_problem``)"""
     collision_margin: float = 0.5
     """added to the scenario's collision radius in the planner's constraint (m)"""
     road_margin: float = 0.1
@@ -92,9 +102,10 @@ class PlannerPolicy:
                 self.first_step)):
             raise ValueError(f"first_step: expected a callable with planner 'mpc', got "
                              f"{self.first_step!r} with planner {self.planner!r}")
-        if self.prediction not in PREDICTIONS:
-            raise ValueError(f"prediction: expected one of {PREDICTIONS}, got "
-                             f"{self.prediction!r}")
+        if self.prediction not in PREDICTIONS + INTERSECTION_PREDICTIONS:
+            raise ValueError(f"prediction: expected one of "
+                             f"{tuple(dict.fromkeys(PREDICTIONS + INTERSECTION_PREDICTIONS))}, "
+                             f"got {self.prediction!r}")
         self._last: list[PlanResult | None] = []
         self._log: list[tuple[str, str, int, float]] = []
         self._scenario: Scenario | None = None
@@ -115,9 +126,13 @@ class PlannerPolicy:
         """The planner for ``scenario`` (built on first use, then reused)."""
         key = (scenario.name, scenario.lane_y, scenario.target_speed, scenario.dt)
         if self._planner is None or self._key != key:
-            problem = crossing_problem(scenario, weights=self.weights,
-                                       collision_margin=self.collision_margin,
-                                       road_margin=self.road_margin)
+            allowed = INTERSECTION_PREDICTIONS if is_intersection(scenario) else PREDICTIONS
+            if self.prediction not in allowed:
+                raise ValueError(f"prediction: expected one of {allowed} on {scenario.name}, "
+                                 f"got {self.prediction!r}")
+            build = intersection_problem if is_intersection(scenario) else crossing_problem
+            problem = build(scenario, weights=self.weights,
+                            collision_margin=self.collision_margin, road_margin=self.road_margin)
             if self.first_step is not None:
                 self._constraint = self.first_step(scenario)
                 self._planner = MPCPlanner(problem, self.config, first_step=self._constraint)
@@ -150,8 +165,12 @@ class PlannerPolicy:
         running = np.flatnonzero(~ended)
         if running.size == 0:
             return controls
-        positions = predict_opponent(sc, z[running], self.horizon, self.prediction)
-        parameters = opponent_parameters(positions, present=self.prediction != "none")
+        if is_intersection(sc):
+            parameters = opponent_stage_parameters(sc, z[running], self.horizon,
+                                                   self.prediction)
+        else:
+            positions = predict_opponent(sc, z[running], self.horizon, self.prediction)
+            parameters = opponent_parameters(positions, present=self.prediction != "none")
         theta = (None if self._constraint is None
                  else np.asarray(self._constraint.parameters(z[running]), dtype=np.float64))
         for j, i in enumerate(running):

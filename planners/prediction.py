@@ -7,7 +7,10 @@ predicts: the opponent plays the centre of the control set of the *most likely j
 
 * crossing-18d: the centre of (type box) intersected with (goal band), i.e. the goal's nominal
   walking velocity limited to the type's capability;
-* crossing-5d: the centre of the type's vy interval (pedestrian 0, segway -4 m/s).
+* crossing-5d: the centre of the type's vy interval (pedestrian 0, segway -4 m/s);
+* intersection-neural: the most probable mode's nominal action (its box's centre, read from the
+  belief), held; the predictor's mean path itself is ``planners.intersection``'s
+  ``"most-likely-mode"``.
 
 The joint probability of a hypothesis is the product of the family marginals (the belief holds
 one marginal per family); hypotheses with an empty set are skipped; ties go to the first.
@@ -34,7 +37,8 @@ from games.hypotheses import HypothesisSpace
 from games.joint import JointState
 from games.scenario import Scenario
 
-__all__ = ["PREDICTIONS", "map_control", "predict_opponent", "opponent_parameters"]
+__all__ = ["PREDICTIONS", "map_control", "predict_opponent", "opponent_parameters",
+           "checked_batch"]
 
 Prediction = Literal["map-constant-velocity", "map-rollout", "none"]
 PREDICTIONS = get_args(Prediction)
@@ -56,7 +60,7 @@ def map_control(space: HypothesisSpace, physical: np.ndarray, belief: np.ndarray
     hypothesis stays fixed while its state-dependent set moves); where that set is empty at the
     state, the MAP choice at that state is used.
     """
-    lower, upper = space.joint_boxes(physical)
+    lower, upper = space.joint_boxes(physical, belief=belief)
     nonempty = np.all(lower <= upper, axis=-1)
     if hypothesis is None:
         prob = np.where(nonempty, _joint_probability(space, belief), -1.0)
@@ -72,15 +76,22 @@ def map_control(space: HypothesisSpace, physical: np.ndarray, belief: np.ndarray
     return 0.5 * (lo + hi), hypothesis
 
 
+def checked_batch(z: JointState, horizon: int, mode: str, modes: tuple[str, ...]
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(physical (B, n), belief (B, nb))`` of ``z`` as float arrays, after checking that
+    ``mode`` is one of ``modes`` and ``horizon`` an integer >= 1 (the predictions' inputs)."""
+    if mode not in modes:
+        raise ValueError(f"mode: expected one of {modes}, got {mode!r}")
+    if not (isinstance(horizon, int) and horizon >= 1):
+        raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
+    return (np.atleast_2d(np.asarray(z.physical, dtype=np.float64)),
+            np.atleast_2d(np.asarray(z.belief, dtype=np.float64)))
+
+
 def predict_opponent(scenario: Scenario, z: JointState, horizon: int,
                      mode: Prediction = "map-constant-velocity") -> np.ndarray:
     """Predicted opponent positions ``(B, horizon+1, 2)`` for a batch ``z`` (see module doc)."""
-    if mode not in PREDICTIONS:
-        raise ValueError(f"mode: expected one of {PREDICTIONS}, got {mode!r}")
-    if not (isinstance(horizon, int) and horizon >= 1):
-        raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
-    physical = np.atleast_2d(np.asarray(z.physical, dtype=np.float64))
-    belief = np.atleast_2d(np.asarray(z.belief, dtype=np.float64))
+    physical, belief = checked_batch(z, horizon, mode, PREDICTIONS)
     space, dynamics = scenario.hypotheses, scenario.dynamics
     opponent = dynamics.opponent
     positions = [scenario.opponent_position(physical)]

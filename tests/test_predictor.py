@@ -108,10 +108,39 @@ def test_each_behaviour_does_what_its_label_says(behaviour):
 def test_windows_cut_history_and_future():
     ep = generate_episodes(SMALL, "test", episodes=[0, 1])
     w = cut_windows(ep, SMALL)
-    assert w.frames.shape == (10, 11, 8) and w.future.shape == (10, 80, 2)
-    t0 = SMALL.window_starts[1]
-    np.testing.assert_array_equal(w.frames[1], ep.states[0, t0 - 10:t0 + 1])
-    np.testing.assert_array_equal(w.future[1], ep.states[0, t0 + 1:t0 + 81, 4:6])
+    per = len(SMALL.window_starts)
+    assert w.frames.shape == (2 * per, 11, 8) and w.future.shape == (2 * per, 80, 2)
+    for e, row in ((0, 1), (1, per + 1)):  # episode 1's windows start one step later
+        t0 = SMALL.window_starts[1] + e
+        assert w.episode[row] == e and w.start[row] == t0
+        np.testing.assert_array_equal(w.frames[row], ep.states[e, t0 - 10:t0 + 1])
+        np.testing.assert_array_equal(w.future[row], ep.states[e, t0 + 1:t0 + 81, 4:6])
+
+
+def test_windows_cover_every_step_a_trial_reaches():
+    """Staggered starts: every step from 10 (the scenario's step 0) to 159 (its last, 15 s
+    later) starts a window of one episode in ``stagger``; the episodes are long enough for the
+    80-step future of the last."""
+    cfg = GeneratorConfig()
+    ep = generate_episodes(cfg, "test", episodes=np.arange(cfg.stagger))
+    w = cut_windows(ep, cfg)
+    assert set(w.start.tolist()) == set(range(10, 160))
+    assert np.bincount(w.start)[10:].min() == 1
+    assert cfg.steps >= w.start.max() + cfg.horizon
+    with pytest.raises(ValueError, match="stagger: expected >= 1"):
+        GeneratorConfig(stagger=0)
+    with pytest.raises(ValueError, match="window_starts: expected in"):
+        GeneratorConfig(window_starts=(150,))
+
+
+def test_configs_written_before_staggering_keep_their_windows():
+    from learned_values.predictor.training import config_from_dict
+
+    old = {"generator": {"seed": 0, "episodes": {"train": 16000, "validation": 400,
+                                                 "test": 1000},
+                         "steps": 150, "window_starts": [10, 25, 40, 55, 70], "horizon": 80}}
+    cfg = config_from_dict(old).generator
+    assert cfg.stagger == 1 and cfg.steps == 150
 
 
 # --- network, loss, NMS ----------------------------------------------------------------------

@@ -104,7 +104,7 @@ def test_row_averages_over_trials(crossing5d):
 
 @pytest.mark.parametrize("names, expected", [
     (("a", "omega"), (0, 1, True)), (("a", "w"), (0, 1, False)), (("w", "a"), (1, 0, False)),
-    (("vx", "vy"), None), (("a",), None)])
+    (("a", "delta"), (0, 1, False)), (("vx", "vy"), None), (("a",), None)])
 def test_channels(names, expected):
     assert channels_of(names) == expected
 

@@ -16,9 +16,11 @@ from . import (
     sweep,
     table1,
     table2,
+    table3,
     train,
     train_predictor,
 )
 
-COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, train, shield_table,
-            calibrate_shield, exploit, sweep, build, record, calibrate, replay, train_predictor)
+COMMANDS = (scenarios, compare, demo, bench, solve_grid, table1, table2, table3, train,
+            shield_table, calibrate_shield, exploit, sweep, build, record, calibrate, replay,
+            train_predictor)

@@ -3,11 +3,20 @@
 An episode starts the ego at x = 1.875 + U(-0.3, 0.3), y ~ U[-50, -25] and the opponent at
 x = -1.875 + U(-0.3, 0.3), y ~ U[25, 50], both at v ~ U[5, 10] with heading noise U(-0.05,
 0.05) (the scenario's start ranges moved 5-10 m back, so that after the first 1.1 s of history
-they cover them), and runs ``steps`` (150) steps of 0.1 s with both drivers (``DriverEgo``'s law
+they cover them), and runs ``steps`` (240) steps of 0.1 s with both drivers (``DriverEgo``'s law
 for the ego, ``DriverOpponent``'s for the opponent, noise on). Samples (*windows*) are cut at the
-steps ``window_starts``: 11 frames of history (both cars, t0-10 .. t0) and the opponent's 80
-future rear-axle positions (t0+1 .. t0+80). Five windows per episode cover the approach, the
-turn or wait, and the exit.
+steps ``t0 = window_starts[j] + (episode mod stagger)``: 11 frames of history (both cars, t0-10
+.. t0) and the opponent's 80 future rear-axle positions (t0+1 .. t0+80).
+
+Which steps the windows must cover: the generator's step 10 is about the scenario's step 0 (the
+starts above are 5-10 m, about 1 s, behind the scenario's), and a scenario trial runs up to 150
+steps (its 15 s time limit), so a prediction is asked for with its last history frame at
+generator steps 10 to about 160. The default ten windows at 10, 25, ..., 145, each shifted by
+``episode mod 15``, make every step from 10 to 159 a window start of one episode in fifteen:
+the approach, the turn or wait and the exit, and, on the long straights, the positions 50-100 m
+past the intersection a slow trial reaches. (A first version cut five windows at 10, 25, ...,
+70 of 150-step episodes; its bound was right in 99.9 % of steps up to 70 and in 70 % after:
+docs/intersection.md.)
 
 Splits by seed: each split (train, validation, test) draws from its own seed derived from
 ``(seed, split)`` (``split_seed``), and everything is a pure function of that seed and the
@@ -50,8 +59,9 @@ class GeneratorConfig:
     seed: int = 0
     episodes: dict = field(default_factory=lambda: {"train": 4000, "validation": 400,
                                                     "test": 1000})
-    steps: int = 150
-    window_starts: tuple[int, ...] = (10, 25, 40, 55, 70)
+    steps: int = 240
+    window_starts: tuple[int, ...] = tuple(range(10, 146, 15))
+    stagger: int = 15
     horizon: int = 80
 
     def __post_init__(self):
@@ -59,9 +69,12 @@ class GeneratorConfig:
             raise ValueError(f"episodes: expected a positive count for each of {SPLITS}, got "
                              f"{self.episodes}")
         starts = tuple(int(t) for t in self.window_starts)
-        if not starts or min(starts) < HISTORY_STEPS - 1 or max(starts) + self.horizon > self.steps:
-            raise ValueError(f"window_starts: expected in [{HISTORY_STEPS - 1}, steps - horizon = "
-                             f"{self.steps - self.horizon}], got {self.window_starts}")
+        if int(self.stagger) < 1:
+            raise ValueError(f"stagger: expected >= 1, got {self.stagger}")
+        last = self.steps - self.horizon - (int(self.stagger) - 1)
+        if not starts or min(starts) < HISTORY_STEPS - 1 or max(starts) > last:
+            raise ValueError(f"window_starts: expected in [{HISTORY_STEPS - 1}, steps - horizon - "
+                             f"(stagger - 1) = {last}], got {self.window_starts}")
         object.__setattr__(self, "window_starts", starts)
 
     def to_dict(self) -> dict:
@@ -148,15 +161,23 @@ def generate_episodes(config: GeneratorConfig, split: str, *, behaviour: str | N
     return Episodes(states, nominal, applied, ego_applied, opp_drv.behaviour)
 
 
-def cut_windows(episodes: Episodes, config: GeneratorConfig) -> Windows:
+def cut_windows(episodes: Episodes, config: GeneratorConfig, episode_index=None) -> Windows:
+    """The windows of ``episodes``, whose indices in their split are ``episode_index (N,)``
+    (default ``0 .. N-1``: the whole split); the index sets the stagger of its starts."""
     h, horizon = HISTORY_STEPS, config.horizon
     frames, future, start, ep = [], [], [], []
     n = episodes.states.shape[0]
+    index = np.arange(n) if episode_index is None else np.asarray(episode_index, np.int64)
+    rows = np.arange(n)
+    shift = index % int(config.stagger)
+    offsets = np.arange(-h + 1, 1)
+    ahead = np.arange(1, horizon + 1)
     for t0 in config.window_starts:
-        frames.append(episodes.states[:, t0 - h + 1:t0 + 1])
-        future.append(episodes.states[:, t0 + 1:t0 + 1 + horizon, 4:6])
-        start.append(np.full(n, t0))
-        ep.append(np.arange(n))
+        t = t0 + shift
+        frames.append(episodes.states[rows[:, None], t[:, None] + offsets])
+        future.append(episodes.states[rows[:, None], t[:, None] + ahead, 4:6])
+        start.append(t)
+        ep.append(rows)
     order = np.argsort(np.concatenate(ep), kind="stable")  # episode-major
     return Windows(np.concatenate(frames)[order], np.concatenate(future)[order],
                    np.tile(episodes.behaviour, len(config.window_starts))[order],

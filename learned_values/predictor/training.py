@@ -51,7 +51,7 @@ class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     generator: GeneratorConfig = field(default_factory=lambda: GeneratorConfig(
         episodes={"train": 16000, "validation": 400, "test": 1000}))
-    epochs: int = 150
+    epochs: int = 120
     batch_size: int = 256
     learning_rate: float = 1e-3
     final_learning_rate: float = 1e-5
@@ -78,7 +78,9 @@ class TrainConfig:
 
 
 def config_from_dict(data: dict) -> TrainConfig:
-    """Inverse of ``TrainConfig.to_dict``; missing fields take their defaults."""
+    """Inverse of ``TrainConfig.to_dict``; missing fields take their defaults, except a
+    generator with ``window_starts`` but no ``stagger`` (written before staggered windows), which
+    keeps its windows unshifted (``stagger = 1``)."""
     data = dict(data)
     model = data.pop("model", None)
     gen = data.pop("generator", None)
@@ -92,8 +94,12 @@ def config_from_dict(data: dict) -> TrainConfig:
         kwargs["model"] = ModelConfig(**{**model, **({"hidden": tuple(model["hidden"])}
                                                      if "hidden" in model else {})})
     if gen is not None:
-        kwargs["generator"] = GeneratorConfig(**{**gen, **(
-            {"window_starts": tuple(gen["window_starts"])} if "window_starts" in gen else {})})
+        gen = dict(gen)
+        if "window_starts" in gen:
+            gen["window_starts"] = tuple(gen["window_starts"])
+            # a config written before staggered windows existed cut them unshifted
+            gen.setdefault("stagger", 1)
+        kwargs["generator"] = GeneratorConfig(**gen)
     return TrainConfig(**kwargs)
 
 

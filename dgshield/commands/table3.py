@@ -1,0 +1,151 @@
+"""``dgshield table3``: the paper's third case study (intersection-neural) on seeded trials.
+
+The scenario runs with the bundled neural predictor as its learning dynamics (``--predictor``
+another checkpoint). Ego policies (rows of the JSON, ``ego``): ``ilqr`` (re-planning every step
+on the predictor's most likely mode: the paper's iLQR baseline), ``lane-keep`` (the lane-keeping
+nominal, blind to the opponent), ``ilqr-robust`` (the iLQR avoiding the swept set of the whole
+opponent box); ``deception-game`` and ``mpc+deception-game`` (the learned Deception Game ego
+and the MPC shielded by its value) need ISAACS values of this scenario, which the library does
+not have yet: the command says so for each (with how to get them) instead of leaving them out
+silently, and runs them once a plug-in registers them for intersection-neural. Opponents:
+``greedy-adversary`` (inside the inferred bound, projected), ``greedy-adversary-unprojected``
+(the whole physical box) and ``generator-drivers`` (the data generator's drivers replayed,
+non-adversarial); all in ``dgshield.plugins.intersection``.
+
+Every cell runs the same ``--trials`` starts of the scenario's default distribution (seeded),
+15 s time limit. The printed table: failure rate (incompletion rate), Wilson 95 % intervals,
+completion time mean +- std, mean squared jerk; the JSON rows are those of ``dgshield compare``
+with the predictor checkpoint's path and sha256 in each row's ``artifacts``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from ..evaluation import compare
+from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
+from .compare import add_backend_arguments, backend_options
+from .table2 import _subset, format_table2
+
+NAME = "table3"
+HELP = "the paper's third case study (intersection-neural) with the untrained baselines"
+DESCRIPTION = """The paper's third case study (intersection-neural, neural predictor as the
+learning dynamics) on seeded trials.
+
+Egos: ilqr (re-planning every step on the predictor's most likely mode), lane-keep (the
+lane-keeping nominal), ilqr-robust (the iLQR avoiding the swept set of the whole opponent box);
+deception-game and mpc+deception-game need ISAACS values of intersection-neural, which do not
+exist yet: the command reports them as not available, with how to get them. Opponents:
+greedy-adversary (inside the inferred bound, projected), greedy-adversary-unprojected (the whole
+physical box), generator-drivers (the data generator's drivers replayed, non-adversarial).
+
+Every cell runs the same --trials seeded starts, 15 s time limit. The table shows the failure
+rate (incompletion rate), Wilson 95 % intervals, completion time and mean squared jerk; the JSON
+rows are those of dgshield compare, with the predictor checkpoint in their artifacts."""
+
+EGOS = ("ilqr", "lane-keep", "ilqr-robust", "deception-game", "mpc+deception-game")
+OPPONENTS = ("greedy-adversary", "greedy-adversary-unprojected", "generator-drivers")
+HOW_TO_GET_VALUES = (
+    "ISAACS values of intersection-neural do not exist yet (issue 19, the value-based part): "
+    "train them with the permutation-invariant networks of the paper's appendix "
+    "(learned_values.isaacs) on games.scenario('intersection-neural', "
+    "updater=learned_values.predictor.load_updater()), bundle the checkpoints and register the "
+    "'deception-game' ego and value source for intersection-neural in a plug-in "
+    "(dgshield.registry.register_for_scenarios); table3 then runs them")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
+    parser.add_argument("--egos", default=None,
+                        help="comma-separated subset of " + ", ".join(EGOS) + " (default: all)")
+    parser.add_argument("--opponents", default=None,
+                        help="comma-separated subset of " + ", ".join(OPPONENTS)
+                        + " (default: all)")
+    parser.add_argument("--predictor", default=None, metavar="PATH",
+                        help="predictor checkpoint of the learning dynamics (default: the bundled "
+                             "one, learned_values/data/predictor/)")
+    parser.add_argument("--json", metavar="PATH",
+                        help="write the rows as a JSON list (default: not written)")
+    parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    add_backend_arguments(parser)
+    add_log_arguments(parser)
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def unavailable(egos, scenario) -> dict[str, str]:
+    """``{ego: why it cannot run}`` for the egos of ``egos`` that cannot be built on
+    ``scenario`` (their trained values are missing)."""
+    from ..registry import make_ego, make_shielded_ego
+
+    out = {}
+    for ego in egos:
+        try:
+            (make_shielded_ego if "+" in ego else make_ego)(ego, scenario)
+        except (ValueError, FileNotFoundError) as exc:
+            out[ego] = str(exc)
+    return out
+
+
+def format_table3(rows, egos, opponents) -> str:
+    cells = {(r.ego, r.opponent): r for r in rows}
+    width = 22
+    head = f"{'opponent':<28}" + "".join(f"{e:>{width}}" for e in egos)
+    lines = [format_table2(rows, egos, opponents), "",
+             "mean squared jerk (m^2/s^6), mean over trials", head, "-" * len(head)]
+    for o in opponents:
+        line = f"{o:<28}"
+        for e in egos:
+            r = cells.get((e, o))
+            text = "-" if r is None or math.isnan(r.mean_squared_jerk) else (
+                f"{r.mean_squared_jerk:.2f}")
+            line += f"{text:>{width}}"
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from games import scenario as make_scenario
+    from learned_values.isaacs.checkpoint import content_hash
+    from learned_values.predictor import load_updater
+    from learned_values.predictor.updater import bundled_path
+
+    predictor = Path(args.predictor) if args.predictor else bundled_path()
+    scenario = make_scenario("intersection-neural", updater=load_updater(predictor))
+    files = {"intersection-neural/predictor": {"path": str(predictor),
+                                               "sha256": content_hash(predictor)}}
+    egos = _subset(args.egos, EGOS, "egos")
+    opponents = _subset(args.opponents, OPPONENTS, "opponents")
+    missing = unavailable(egos, scenario)
+    for ego, why in missing.items():
+        print(f"not available: {ego} on intersection-neural ({why}). {HOW_TO_GET_VALUES}.",
+              file=sys.stderr)
+    runnable = [e for e in egos if e not in missing]
+    if not runnable:
+        print("no ego of --egos can run on intersection-neural", file=sys.stderr)
+        return 2
+    try:
+        rows, _ = compare(scenario, runnable, opponents, trials=args.trials, seed=args.seed,
+                          progress=not args.no_progress, workers=args.workers,
+                          log=open_log(args, NAME, {"predictor_sha256":
+                                                    files["intersection-neural/predictor"]
+                                                    ["sha256"]}),
+                          chunk=args.chunk, **backend_options(args))
+    except EvaluationInterrupted as exc:
+        print(format_table3(exc.rows, runnable, opponents))
+        print(interrupted_message(exc), file=sys.stderr)
+        raise
+    rows = [replace(r, artifacts={**r.artifacts, **files}) for r in rows]
+    print(f"predictor: {predictor} (sha256 {files['intersection-neural/predictor']['sha256']})")
+    print(format_table3(rows, runnable, opponents))
+    if missing:
+        print(f"\nnot run (no trained values): {', '.join(missing)}; see above")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        with open(args.json, "w") as fh:
+            json.dump([r.as_dict() for r in rows], fh, indent=2)
+    return 0
