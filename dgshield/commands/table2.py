@@ -75,23 +75,28 @@ def _subset(text: str | None, allowed: tuple[str, ...], what: str,
     return names
 
 
-def add_arguments(parser) -> None:
+def add_cell_arguments(parser, egos_help: str, opponents: tuple[str, ...]) -> None:
+    """``--trials``, ``--seed``, ``--egos`` (``egos_help``), ``--opponents`` (a subset of
+    ``opponents``), ``--json``, ``--workers`` and the backend's of the paper-table commands."""
     parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
-    parser.add_argument("--egos", default=None,
-                        help="comma-separated subset of " + ", ".join(EGOS + OPTIONAL_EGOS)
-                        + " (default: all but " + ", ".join(OPTIONAL_EGOS) + ", which "
-                        "embeds the value networks in the MPC and takes about 0.8 s per step)")
+    parser.add_argument("--egos", default=None, help=egos_help)
     parser.add_argument("--opponents", default=None,
-                        help="comma-separated subset of " + ", ".join(OPPONENTS)
+                        help="comma-separated subset of " + ", ".join(opponents)
                         + " (default: all)")
-    parser.add_argument("--distribution", default="demo",
-                        help="initial-state distribution (default demo, the authors' evaluation "
-                             "starts)")
     parser.add_argument("--json", metavar="PATH",
                         help="write the rows as a JSON list (default: not written)")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     add_backend_arguments(parser)
+
+
+def add_arguments(parser) -> None:
+    add_cell_arguments(parser, "comma-separated subset of " + ", ".join(EGOS + OPTIONAL_EGOS)
+                       + " (default: all but " + ", ".join(OPTIONAL_EGOS) + ", which embeds the "
+                       "value networks in the MPC and takes about 0.8 s per step)", OPPONENTS)
+    parser.add_argument("--distribution", default="demo",
+                        help="initial-state distribution (default demo, the authors' evaluation "
+                             "starts)")
     add_shield_override_arguments(parser)  # mpc+deception-game: the checkpoint's shield
     parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
                         help="evaluate this checkpoint in place of a bundled one, e.g. "

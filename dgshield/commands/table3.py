@@ -28,8 +28,8 @@ from pathlib import Path
 
 from ..evaluation import compare
 from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
-from .compare import add_backend_arguments, backend_options
-from .table2 import _subset, format_table2
+from .compare import backend_options
+from .table2 import _subset, add_cell_arguments, format_table2
 
 NAME = "table3"
 HELP = "the paper's third case study (intersection-neural) with the untrained baselines"
@@ -59,20 +59,11 @@ HOW_TO_GET_VALUES = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
-    parser.add_argument("--egos", default=None,
-                        help="comma-separated subset of " + ", ".join(EGOS) + " (default: all)")
-    parser.add_argument("--opponents", default=None,
-                        help="comma-separated subset of " + ", ".join(OPPONENTS)
-                        + " (default: all)")
+    add_cell_arguments(parser, "comma-separated subset of " + ", ".join(EGOS)
+                       + " (default: all)", OPPONENTS)
     parser.add_argument("--predictor", default=None, metavar="PATH",
                         help="predictor checkpoint of the learning dynamics (default: the bundled "
                              "one, learned_values/data/predictor/)")
-    parser.add_argument("--json", metavar="PATH",
-                        help="write the rows as a JSON list (default: not written)")
-    parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    add_backend_arguments(parser)
     add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
