@@ -7,12 +7,13 @@ Run from the repository root (one core, one thread), e.g.::
 
 Prints one JSON object: the median / 90th percentile wall time at batch 1 of ``updater.update``
 (features, MLP, interpolation, NMS, tracker), of ``inferred_bound`` + ``project`` and of both
-together; and, on the test split (seed 0, all 1000 episodes, every step from 1.1 s on), the
-fraction of steps whose bound contains the driver's nominal (noise-free) action, per behaviour,
-for the neural updater and for the kinematic (constant turn-rate) one, at steps 11-70 (the range
-the predictor's training windows cover: their last history frame is at step 10 to 70) and at
-steps 71-149 (beyond it: positions the predictor has never seen as input). Results are in
-docs/intersection.md.
+together; on the test split (seed 0, all 1000 episodes of 240 steps, every step from 1.1 s
+on), the fraction of steps whose bound contains the driver's nominal (noise-free) action, per
+behaviour, for the neural updater and for the kinematic (constant turn-rate) one, at steps 11-70
+(what the first predictor's windows covered), 71-149 (beyond them, within the first data's
+150-step episodes) and 150-160 (the last steps a 15 s scenario trial reaches: generator step 10
+is about the scenario's step 0); and the predictor's minADE / minFDE / miss rate on the test
+windows by their start step (10-70, 71-159). Results are in docs/intersection.md.
 """
 
 import json
@@ -24,7 +25,8 @@ import numpy as np
 import games
 from learned_values.predictor import load_updater
 from learned_values.predictor.drivers import BEHAVIOURS
-from learned_values.predictor.generator import GeneratorConfig, generate_episodes
+from learned_values.predictor.generator import GeneratorConfig, cut_windows, generate_episodes
+from learned_values.predictor.metrics import displacement_metrics
 
 
 def timed(fn, repeats=2000):
@@ -57,6 +59,16 @@ def containment(scenario, episodes, steps):
     return out
 
 
+def by_start(predictor, windows):
+    out = {}
+    for lo, hi in ((10, 70), (71, 159)):
+        rows = (windows.start >= lo) & (windows.start <= hi)
+        paths, weights = predictor.predict(windows.frames[rows])
+        metrics = displacement_metrics(paths, weights, windows.future[rows])
+        out[f"starts {lo}-{hi}"] = {k: round(float(v), 4) for k, v in metrics.items()}
+    return out
+
+
 def main():
     import torch
 
@@ -78,13 +90,16 @@ def main():
         b = upd.update(z.belief, z.physical, u_o)
         space.inferred_bound(z.physical, b).project(np.array([[4.0, 0.4]]))
 
-    episodes = generate_episodes(GeneratorConfig(), "test")
+    config = GeneratorConfig()
+    episodes = generate_episodes(config, "test")
+    windows = cut_windows(episodes, config)
     report = {"latency_batch1": {"update": timed(update), "bound_and_project": timed(bound),
                                  "update_bound_project": timed(both)},
               "bound_contains_nominal": {
                   f"{name}, steps {lo}-{hi - 1}": containment(sc, episodes, range(lo, hi))
-                  for lo, hi in ((11, 71), (71, 150)) for name, sc in (("neural", neural),
-                                                                        ("kinematic", kinematic))}}
+                  for lo, hi in ((11, 71), (71, 150), (150, 161))
+                  for name, sc in (("neural", neural), ("kinematic", kinematic))},
+              "test_metrics_by_window_start": by_start(upd.predictor, windows)}
     print(json.dumps(report, indent=1))
 
 

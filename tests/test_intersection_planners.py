@@ -229,6 +229,17 @@ def test_greedy_adversary_validation(kwargs, match):
         GreedyAdversary().act(None, None, 0)
 
 
+def test_random_in_bound_reads_the_belief_dependent_boxes(scenario):
+    """planners.opponents.RandomInBound on mode boxes: every action in the inferred bound."""
+    from planners import RandomInBound
+
+    opp = RandomInBound()
+    z = scenario.sample_initial(2, range(16))
+    opp.reset(scenario, z, range(16), 2)
+    u = opp.act(z, np.zeros((16, 2)), 0)
+    assert np.all(scenario.hypotheses.inferred_bound(z.physical, z.belief).contains(u))
+
+
 def test_replayed_drivers_reproduce_the_generators_episodes(scenario):
     """The generator's drivers in the simulator, from the generator's own starts and seed, give
     the generator's trajectories exactly (up to the step a trial ends)."""
