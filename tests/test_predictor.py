@@ -358,16 +358,19 @@ def _beliefs_along(updater, ep, t):
     return updater.update(prior, ep.states[:, t - 1], ep.opponent_actions[:, t - 1])
 
 
-def test_the_bound_contains_the_generators_nominal_action_in_most_steps(updater):
+def test_the_bound_contains_the_generators_nominal_action_over_the_whole_episode(updater):
+    """Every step a scenario trial reaches (generator steps 11 to 160: docs/intersection.md),
+    on episodes of another generator seed than the training data's."""
     ep = generate_episodes(GeneratorConfig(seed=12345), "test", episodes=range(60))
     sc = games.scenario("intersection-neural", updater=updater)
-    inside = []
-    for t in range(11, 71, 3):  # the steps the training windows cover (docs/intersection.md)
+    inside = {}
+    for t in range(11, 161, 3):
         b = _beliefs_along(updater, ep, t)
         bound = sc.hypotheses.inferred_bound(ep.states[:, t], b)
-        inside.append(bound.contains(ep.opponent_nominal[:, t]))
-    rate = np.mean(inside)
-    assert rate >= 0.9, rate
+        inside[t] = bound.contains(ep.opponent_nominal[:, t])
+    for lo, hi in ((11, 71), (71, 150), (150, 161)):
+        rate = np.mean([inside[t] for t in inside if lo <= t < hi])
+        assert rate >= 0.9, (lo, hi, rate)
 
 
 def test_simulate_with_the_neural_updater_and_the_generators_drivers(updater):
