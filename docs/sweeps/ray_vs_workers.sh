@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Issue 21's target: a 1000-trial shielded-MPC table2 cell on the Ray backend with 2 workers
 # within 1.15x of --workers 2's wall time, measured in the same run (one machine, back to back).
-# Not yet run. Needs the Ray extra (pip install -c constraints.txt -e ".[ray]") and a quiet
+# Measured 2026-12-18: ratio 0.963, identical rows (docs/benchmarks.md). Needs the Ray extra (pip install -c constraints.txt -e ".[ray]") and a quiet
 # machine with 2 free cores; takes the wall time of four 1000-trial cells.
 # Usage: bash docs/sweeps/ray_vs_workers.sh [TRIALS] [OPPONENT]
 # Each wall time is the whole command's (the Ray instance's start included), in the order
