@@ -156,3 +156,19 @@ def test_solve_grid_threshold_builds_the_calibrated_scenario(crossing5d):
     for bad in ("0", "1", "1.5"):
         with pytest.raises(ValueError, match="--threshold"):
             solve_grid.scenario_options(parser.parse_args(["--threshold", bad]))
+
+
+def test_solve_grid_log_lines_survive_no_progress(capsys):
+    """``--no-progress --log-every N`` drops the bars but keeps a line every N iterations."""
+    import argparse
+
+    from dgshield.commands import solve_grid
+
+    parser = argparse.ArgumentParser()
+    solve_grid.add_arguments(parser)
+    args = parser.parse_args(["--no-progress", "--log-every", "2"])
+    progress, bars = solve_grid.progress_reporter(args, solve_grid.DEFAULT_SETTINGS, 0.0)
+    for k in range(1, 6):
+        progress("robust", k, 10.0 ** -k)
+    lines = capsys.readouterr().out.splitlines()
+    assert [int(line.split()[2]) for line in lines] == [1, 2, 4] and not bars

@@ -137,6 +137,41 @@ def scenario_options(args) -> dict:
     return options
 
 
+def progress_reporter(args, settings, start: float):
+    """``(on_iteration, bars)``: a progress bar per variant on a terminal (none with
+    --no-progress) and, either way, a line every --log-every iterations on stdout."""
+    every = int(args.log_every)
+    bars: dict[str, object] = {}
+
+    def log_line(variant, k, residual):
+        """The --log-every line of iteration k, or None on the iterations between."""
+        if every > 0 and (k % every == 0 or k == 1):
+            return (f"{variant:<15} iteration {k:4d}  residual {residual:.3e}  "
+                    f"{time.perf_counter() - start:7.1f} s")
+        return None
+
+    def progress(variant, k, residual):
+        line = log_line(variant, k, residual)
+        if args.no_progress:  # no bar, but the --log-every lines still go to stdout
+            if line is not None:
+                print(line, flush=True)
+            return
+        bar = bars.get(variant)
+        if bar is None:
+            for other in bars.values():
+                other.close()
+            bar = bars[variant] = progress_bar(settings.max_iterations, initial=k - 1,
+                                               desc=f"{variant:<15}", unit="it",
+                                               mininterval=1.0)
+        bar.update(k - bar.n)
+        bar.set_postfix_str(f"residual {residual:.2e} (tol {settings.tolerance:.0e})",
+                            refresh=False)
+        if line is not None:
+            bar.write(line, file=sys.stdout)
+
+    return progress, bars
+
+
 def run(args) -> int:
     if args.scenario != "crossing-5d":
         raise ValueError(f"scenario: expected crossing-5d (the only scenario with a grid game), "
@@ -151,25 +186,7 @@ def run(args) -> int:
                               dtype=DEFAULT_SETTINGS.dtype, checkpoint_every=10)
     out = Path(args.out) if args.out else default_solution_path(scenario, config)
     start = time.perf_counter()
-    every = int(args.log_every)
-    bars: dict[str, object] = {}
-
-    def progress(variant, k, residual):
-        if args.no_progress:
-            return
-        bar = bars.get(variant)
-        if bar is None:
-            for other in bars.values():
-                other.close()
-            bar = bars[variant] = progress_bar(settings.max_iterations, initial=k - 1,
-                                               desc=f"{variant:<15}", unit="it",
-                                               mininterval=1.0)
-        bar.update(k - bar.n)
-        bar.set_postfix_str(f"residual {residual:.2e} (tol {settings.tolerance:.0e})",
-                            refresh=False)
-        if every > 0 and (k % every == 0 or k == 1):
-            bar.write(f"{variant:<15} iteration {k:4d}  residual {residual:.3e}  "
-                      f"{time.perf_counter() - start:7.1f} s", file=sys.stdout)
+    progress, bars = progress_reporter(args, settings, start)
 
     command = "dgshield " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
     if args.from_cache:
