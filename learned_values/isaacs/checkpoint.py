@@ -29,6 +29,7 @@ import torch
 
 from games.scenario import Scenario
 
+from ..safetensors_header import read_json_metadata, unreadable
 from .config import TrainConfig, config_from_dict, config_to_dict
 from .networks import (
     GaussianActor,
@@ -139,31 +140,13 @@ class Artifact:
 
 
 def _unreadable(path, err) -> ValueError:
-    return ValueError(f"{path}: expected a complete {FORMAT!r} safetensors checkpoint, got a "
-                      f"file that cannot be read ({type(err).__name__}: {err}); it may be "
-                      f"truncated or corrupt: regenerate it with its training command")
+    return unreadable(path, FORMAT, "with its training command", err)
 
 
 def read_metadata(path) -> dict:
-    from safetensors import safe_open
-
-    try:
-        with safe_open(str(path), framework="pt") as fh:
-            header = fh.metadata() or {}
-    except FileNotFoundError:
-        raise
-    except Exception as err:  # noqa: BLE001 - safetensors raises its own error types
-        raise _unreadable(path, err) from None
-    if header.get("format") != FORMAT:
-        raise ValueError(f"{path}: expected format {FORMAT!r}, got {header.get('format')!r}")
-    try:
-        meta = json.loads(header["metadata"])
-    except (KeyError, json.JSONDecodeError) as err:
-        raise _unreadable(path, err) from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{path}: expected the metadata to be a JSON object, got "
-                         f"{type(meta).__name__}")
-    return meta
+    """The checkpoint's metadata (no tensor is loaded); a clear error for a missing, truncated,
+    corrupt or foreign file."""
+    return read_json_metadata(path, FORMAT, "with its training command")
 
 
 def content_hash(path) -> str:

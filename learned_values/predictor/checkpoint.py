@@ -25,6 +25,8 @@ import numpy as np
 
 from games.scenarios.intersection import HISTORY_STEPS, NAME, vehicle
 
+from ..safetensors_header import read_json_metadata, unreadable
+
 __all__ = ["FORMAT", "expected_metadata", "save_checkpoint", "read_metadata", "load_checkpoint",
            "STATE_NAMES"]
 
@@ -70,32 +72,13 @@ def save_checkpoint(path, net, metadata: dict) -> Path:
 
 
 def _unreadable(path, err) -> ValueError:
-    return ValueError(f"{path}: expected a complete {FORMAT!r} safetensors checkpoint, got a "
-                      f"file that cannot be read ({type(err).__name__}: {err}); it may be "
-                      f"truncated or corrupt: regenerate it with dgshield train-predictor")
+    return unreadable(path, FORMAT, "with dgshield train-predictor", err)
 
 
 def read_metadata(path) -> dict:
-    from safetensors import safe_open
-
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"expected a predictor checkpoint at {path}, got no such file")
-    try:
-        with safe_open(str(path), framework="pt") as fh:
-            header = fh.metadata() or {}
-    except Exception as err:  # noqa: BLE001 - safetensors raises its own error types
-        raise _unreadable(path, err) from None
-    if header.get("format") != FORMAT:
-        raise ValueError(f"{path}: expected format {FORMAT!r}, got {header.get('format')!r}")
-    try:
-        meta = json.loads(header["metadata"])
-    except (KeyError, json.JSONDecodeError) as err:
-        raise _unreadable(path, err) from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{path}: expected the metadata to be a JSON object, got "
-                         f"{type(meta).__name__}")
-    return meta
+    """The checkpoint's metadata (no tensor is loaded); a clear error for a missing, truncated,
+    corrupt or foreign file."""
+    return read_json_metadata(path, FORMAT, "with dgshield train-predictor")
 
 
 def load_checkpoint(path, *, scenario: str = NAME):
