@@ -292,7 +292,8 @@ def test_checkpoint_refuses_a_corrupt_or_foreign_file(tiny_checkpoint, tmp_path)
     save_file({"w": torch.zeros(1)}, str(other), metadata={"format": "something-else"})
     with pytest.raises(ValueError, match="expected format 'deception-shield/predictor-v1'"):
         ckpt.load_checkpoint(other)
-    with pytest.raises(FileNotFoundError, match="expected a 'deception-shield/predictor-v1' checkpoint"):
+    with pytest.raises(FileNotFoundError,
+                       match="expected a 'deception-shield/predictor-v1' checkpoint"):
         ckpt.load_checkpoint(tmp_path / "missing.safetensors")
 
 
