@@ -19,7 +19,9 @@ Rows (times in ms, from ``PlanResult.solve_time_s``, i.e. the whole ``plan`` cal
 * ``ilqr-n20``, ``ilqr-n40``: the compiled iLQR; ``per_iteration_p50`` is the p50 of
   solve time / iterations;
 * ``mpc-closed-loop-sim``, ``ilqr-closed-loop-sim``: 20 trials of the simulator against the
-  noisily rational human, planner time (``ego_time_s``) apart from the whole simulation.
+  noisily rational human, planner time (``ego_time_s``) apart from the whole simulation;
+* ``mpc-vc-n20``: the value-constrained MPC on crossing-5d (``value_constrained_row``) against the
+  plain MPC on the same 20 kept starts, same run.
 
 Every latency row has ``p50``, ``p99``, ``max``, ``failures`` (solves not ``solved``),
 ``outcomes`` (counts per status/source), ``iterations_p50/max``, ``closed_loop_cost`` (mean over
@@ -212,6 +214,41 @@ def _simulation_row(name, planner, env, trials):
             "completed_trials": int(result.completed.sum()), **env}
 
 
+def value_constrained_row(trials: int) -> dict:
+    """``mpc-vc-n20`` on crossing-5d: the value-constrained MPC and the plain MPC (the same
+    N = 20 fatrop MPC, compiled) on the same closed loops (the first ``trials`` kept starts of
+    table1, seed 0, against the modelled belief adversary), each solve's time from the planners'
+    own statistics; ``ratio_to_baseline`` is the p50 of ``mpc-vc``'s solves over the plain MPC's.
+    The loops differ after the first intervention (each ego drives its own trajectory)."""
+    from games.simulate import simulate as run_trials
+    from learned_values import grid_values
+
+    from ..commands.table1 import draw_trials
+    from ..registry import make_ego, make_opponent
+
+    scenario = make_scenario("crossing-5d")
+    ids, initial, _, _ = draw_trials(scenario, grid_values(scenario)["deception-game"],
+                                     trials=trials, seed=0, accept_margin=0.02)
+    stats = {}
+    for name in ("mpc", "mpc-vc"):
+        ego = make_ego(name, scenario)
+        run_trials(scenario, ego, make_opponent("belief-adversary", scenario), seed=0,
+                   trials=ids, initial=initial, record=False)
+        stats[name] = getattr(ego, "nominal", ego).statistics()
+    vc, plain = stats["mpc-vc"], stats["mpc"]
+    failures = sum(v for k, v in vc["outcomes"].items() if not k.startswith("solved"))
+    return {"name": "mpc-vc-n20", "unit": "ms", "scenario": "crossing-5d",
+            "p50": 1e3 * vc["solve_time_p50_s"], "p99": 1e3 * vc["solve_time_p99_s"],
+            "max": 1e3 * vc["solve_time_max_s"], "solves": vc["calls"], "failures": failures,
+            "outcomes": vc["outcomes"], "iterations_p50": vc["iterations_p50"],
+            "iterations_max": vc["iterations_max"],
+            "baseline": 1e3 * plain["solve_time_p50_s"], "baseline_name": "mpc-n20 (crossing-5d)",
+            "baseline_p99": 1e3 * plain["solve_time_p99_s"],
+            "ratio_to_baseline": vc["solve_time_p50_s"] / plain["solve_time_p50_s"],
+            **target("p50 <= 2x the plain MPC's, same run",
+                     ("ratio_to_baseline", "<=", 2)), **environment()}
+
+
 def run(quick: bool = False) -> list[dict]:
     steps = 30 if quick else STEPS
     scenario = make_scenario("crossing-18d")
@@ -272,4 +309,5 @@ def run(quick: bool = False) -> list[dict]:
     trials = 4 if quick else 20
     rows.append(_simulation_row("mpc-closed-loop-sim", "mpc", environment(), trials))
     rows.append(_simulation_row("ilqr-closed-loop-sim", "ilqr", environment(), trials))
+    rows.append(value_constrained_row(trials))
     return rows
