@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from PIL import Image
+from stub_values import Brake, CautiousQ
 
 import games
 from dgshield import animation, cli, plots
@@ -92,18 +93,7 @@ def test_a_result_without_reasons_is_marked_as_intervened_and_an_unshielded_one_
 
 
 def test_a_tiny_shielded_run_records_and_draws_its_reasons():
-    class Cautious:      # certifies only while the ego is left of x = 70
-        def value(self, z):
-            return 70.0 - z.physical[:, 0]
-
-        def q_value(self, z, u):
-            return 70.0 - z.physical[:, 0] - 0.0 * u[:, 0]
-
-    class Brake:
-        def control(self, z):
-            return np.tile([-6.0, 0.0], (z.physical.shape[0], 1))
-
-    register_value_source("stub-figures", lambda sc: ValueSource(Cautious(), Brake(), None),
+    register_value_source("stub-figures", lambda sc: ValueSource(CautiousQ(), Brake(), None),
                           "test stub", replace=True)
     _, results = compare(SC, ["lane-keep+stub-figures"], ["noisily-rational"], trials=2, seed=0,
                          progress=False, keep_results=True, record=True,

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from stub_values import Brake, CautiousQ
 
 import games
 from dgshield.evaluation import compare
@@ -9,21 +10,6 @@ from dgshield.registry import ValueSource, make_ego, register_value_source
 from shield.core import ShieldConfig
 
 SC = games.scenario("crossing-5d")
-
-
-class CautiousQ:
-    """Certifies only while the ego is far from the crossing line (a stub with a clear answer)."""
-
-    def value(self, z):
-        return 70.0 - z.physical[:, 0]
-
-    def q_value(self, z, u):
-        return 70.0 - z.physical[:, 0] - 0.0 * u[:, 0]
-
-
-class Brake:
-    def control(self, z):
-        return np.tile([-6.0, 0.0], (z.physical.shape[0], 1))
 
 
 def _source(scenario):
