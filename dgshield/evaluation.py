@@ -99,6 +99,7 @@ class ComparisonRow:
     scenario_fingerprint: str | None = None
     time_limit_s: float = math.nan
     backend: str = "local"
+    thresholds: dict = field(default_factory=dict)  # epsilon per hypothesis family
     # Wilson 95 % intervals of the other rates (over trials; intervention and violation steps
     # over the steps run)
     completion_ci95: tuple[float, float] = (math.nan, math.nan)
@@ -150,7 +151,8 @@ def scenario_digest(scenario: Scenario) -> str:
 def provenance(scenario: Scenario, backend: str = "local") -> dict:
     """The ``ComparisonRow`` fields that say which scenario ran, and where."""
     return {"scenario_fingerprint": scenario_digest(scenario),
-            "time_limit_s": float(scenario.time_limit_s), "backend": backend}
+            "time_limit_s": float(scenario.time_limit_s), "backend": backend,
+            "thresholds": {f.name: float(f.threshold) for f in scenario.hypotheses.families}}
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054

@@ -63,6 +63,7 @@ def tiny_config(scenario: str = "crossing-18d", game: str = "deception", **over)
     (lambda: dataclasses.replace(tiny_config(), phases=()), "phases"),
     (lambda: dataclasses.replace(tiny_config(), replay_capacity=4), "replay_capacity"),
     (lambda: config.preset("crossing-99d"), "scenario"),
+    (lambda: config.GameConfig(scenario="crossing-18d", thresholds=(0.5, 1.0)), "thresholds"),
     (lambda: config.preset("crossing-18d", budget="huge"), "budget"),
 ])
 def test_config_validation(make, match):
@@ -431,6 +432,56 @@ def test_checkpoint_refuses_mismatches(tiny_artifact, scenario, game, match):
     path, _ = tiny_artifact
     with pytest.raises(ValueError, match=match):
         checkpoint.load_artifact(path, scenario(), game=game)
+
+
+def test_calibrated_thresholds_travel_from_the_config_to_the_checkpoint(tmp_path):
+    """A run for other belief thresholds (``dgshield train --thresholds``) records them in its
+    config and checkpoint; loading then asks for a scenario built with them. The robust game,
+    which no threshold enters, loads either way."""
+    from learned_values.isaacs import Trainer
+
+    default = games.scenario("crossing-18d")
+    calibrated = default.with_thresholds([0.4995, 0.111])
+    cfg = tiny_config()
+    cfg = dataclasses.replace(cfg, game=dataclasses.replace(cfg.game, thresholds=(0.4995, 0.111)))
+    with pytest.raises(ValueError, match="thresholds"):
+        Trainer(default, cfg, tmp_path / "run", progress=False, tensorboard=False)
+    assert config.config_from_dict(config.config_to_dict(cfg)) == cfg
+    for game in ("deception", "robust"):
+        g_cfg = tiny_config("crossing-18d", game)
+        g_cfg = dataclasses.replace(g_cfg, game=dataclasses.replace(g_cfg.game,
+                                                                    thresholds=(0.4995, 0.111)))
+        lrn = _learner(calibrated, g_cfg)
+        path = tmp_path / f"{game}.safetensors"
+        checkpoint.save_artifact(path, calibrated, g_cfg, lrn.ego, lrn.opponent, lrn.critic,
+                                 steps={"env_steps": 0})
+        meta = checkpoint.read_metadata(path)
+        assert meta["thresholds"] == {"type": 0.4995, "goal": 0.111}
+        assert meta["config"]["game"]["thresholds"] == [0.4995, 0.111]
+        assert checkpoint.load_artifact(path, calibrated).config == g_cfg
+        if game == "deception":
+            with pytest.raises(ValueError, match="thresholds"):
+                checkpoint.load_artifact(path, default)
+        else:
+            checkpoint.load_artifact(path, default)
+
+
+@pytest.mark.parametrize("text, match", [("0.5", "2 values"), ("0.5,x", "numbers"),
+                                         ("0.5,1.5", "in \\(0, 1\\)")])
+def test_thresholds_option_refuses_bad_input(text, match):
+    from dgshield.commands.compare import apply_thresholds
+
+    with pytest.raises(ValueError, match=match):
+        apply_thresholds(games.scenario("crossing-18d"), text)
+
+
+def test_thresholds_option_builds_the_scenario():
+    from dgshield.commands.compare import apply_thresholds
+
+    base = games.scenario("crossing-18d")
+    assert apply_thresholds(base, None) is base
+    got = apply_thresholds(base, "0.4995,0.111")
+    assert [f.threshold for f in got.hypotheses.families] == [0.4995, 0.111]
 
 
 def test_checkpoint_refuses_foreign_files(tmp_path, crossing18d):

@@ -94,9 +94,10 @@ def add_arguments(parser) -> None:
                         help="initial-state distribution (default: demo on crossing-18d)")
     parser.add_argument("--workers", type=int, default=1,
                         help="processes to split the trials over (default 1; same results)")
-    from .compare import add_backend_arguments
+    from .compare import add_backend_arguments, add_thresholds_argument
 
     add_backend_arguments(parser)
+    add_thresholds_argument(parser)
     parser.add_argument("--write", action="store_true",
                         help="store the chosen configuration with the value source")
     parser.add_argument("--json", metavar="PATH",
@@ -146,7 +147,9 @@ def run(args) -> int:
                          f"{EVALUATION_SEEDS}, got {args.seed}")
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha: expected 0 < alpha < 1, got {args.alpha}")
-    scenario = make_scenario(args.scenario)
+    from .compare import apply_thresholds
+
+    scenario = apply_thresholds(make_scenario(args.scenario), args.thresholds)
     pool = candidates(scenario.name)
     indices = list(range(len(pool)))
     if args.candidates is not None:

@@ -31,6 +31,8 @@ from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_messa
 from .compare import (
     add_backend_arguments,
     add_shield_override_arguments,
+    add_thresholds_argument,
+    apply_thresholds,
     backend_options,
     shield_overrides,
 )
@@ -98,6 +100,7 @@ def add_arguments(parser) -> None:
                         help="initial-state distribution (default demo, the authors' evaluation "
                              "starts)")
     add_shield_override_arguments(parser)  # mpc+deception-game: the checkpoint's shield
+    add_thresholds_argument(parser)  # a checkpoint trained with dgshield train --thresholds
     parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
                         help="evaluate this checkpoint in place of a bundled one, e.g. "
                              "crossing-18d/deception-game=runs/18d/model.safetensors "
@@ -159,7 +162,7 @@ def use_checkpoints(entries: list[str]) -> dict:
 
 
 def run(args) -> int:
-    scenario = make_scenario("crossing-18d")
+    scenario = apply_thresholds(make_scenario("crossing-18d"), args.thresholds)
     if args.checkpoint:
         for name, path in use_checkpoints(args.checkpoint).items():
             print(f"{name}: {path}")

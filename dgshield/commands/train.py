@@ -15,6 +15,8 @@ from pathlib import Path
 
 from games import scenario as make_scenario
 
+from .compare import add_thresholds_argument, apply_thresholds, parse_thresholds
+
 NAME = "train"
 HELP = "train a value function and policies with the ISAACS trainer"
 
@@ -40,6 +42,7 @@ def add_arguments(parser) -> None:
                              "rate, a time-out counting as safe; safe-progress: egos within the "
                              "failure tolerance first, by how often they reach the target in "
                              "time)")
+    add_thresholds_argument(parser)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--optimizer", default="fused", choices=("fused", "foreach"),
                         help="AdamW kernel (default fused; foreach: what runs recorded before "
@@ -63,6 +66,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard scalars")
 
 
+def training_scenario(args):
+    """The scenario the run trains on: ``--scenario`` with ``--thresholds`` when given."""
+    return apply_thresholds(make_scenario(args.scenario), getattr(args, "thresholds", None))
+
+
 def configuration(args):
     """The ``TrainConfig`` that the arguments ask for (the preset, then the execution options)."""
     import dataclasses
@@ -70,7 +78,8 @@ def configuration(args):
     from learned_values.isaacs import preset
 
     cfg = preset(args.scenario, args.game, args.budget, seed=args.seed, mode=args.mode,
-                 floor_anchor_only=args.floor_anchor_only, selection=args.selection)
+                 floor_anchor_only=args.floor_anchor_only, selection=args.selection,
+                 thresholds=parse_thresholds(getattr(args, "thresholds", None)))
     return dataclasses.replace(cfg, torch_threads=args.threads,
                                sac=dataclasses.replace(cfg.sac, optimizer=args.optimizer))
 
@@ -84,7 +93,7 @@ def train(args):
 
     from learned_values.isaacs import Trainer
 
-    scenario = make_scenario(args.scenario)
+    scenario = training_scenario(args)
     cfg = configuration(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -114,7 +123,7 @@ def run(args) -> int:
     from learned_values.isaacs.policies import bundled_path
     from learned_values.isaacs.trainer import RESUME_FILE
 
-    scenario = make_scenario(args.scenario)
+    scenario = training_scenario(args)
     out = Path(args.out)
     if args.check_only:
         if not args.check_grid:

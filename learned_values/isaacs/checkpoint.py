@@ -177,7 +177,12 @@ def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artif
         raise FileNotFoundError(f"expected a checkpoint at {path}, got no such file")
     meta = read_metadata(path)
     want_game = meta.get("game") if game is None else game
-    _check(meta, expected_metadata(scenario, want_game), path)
+    expected = expected_metadata(scenario, want_game)
+    if want_game == "robust":
+        # the robust game plays the whole opponent box on the physical state: no belief threshold
+        # enters its value, so it serves a scenario built with other thresholds (recorded anyway)
+        expected.pop("thresholds")
+    _check(meta, expected, path)
     cfg = config_from_dict(meta["config"])
     try:
         tensors = load_file(str(path))

@@ -153,6 +153,8 @@ class GameConfig:
     floor_anchor_only: bool = False  # reach-avoid: the floor clips l only in the (1 - gamma)
     # anchor; the max(l', Q') term and failure terminals use [-target_clip, target_clip], so a
     # future collision stays below a safe stop that never reaches the target (docs/isaacs.md)
+    thresholds: tuple[float, ...] = ()  # the hypothesis families' belief thresholds epsilon, in
+    # the scenario's family order (e.g. dgshield calibrate's); () = the scenario's own
 
     def __post_init__(self):
         if self.game not in GAMES:
@@ -165,6 +167,9 @@ class GameConfig:
             raise ValueError(f"target_floor: expected > 0 or None, got {self.target_floor}")
         if int(self.timeout_steps) < 1:
             raise ValueError(f"timeout_steps: expected >= 1, got {self.timeout_steps}")
+        for eps in self.thresholds:
+            if not 0.0 < float(eps) < 1.0:
+                raise ValueError(f"thresholds: expected each in (0, 1), got {self.thresholds}")
         for name, weight in self.distributions:
             if not weight > 0:
                 raise ValueError(f"distributions: expected positive weights, got {name}: {weight}")
@@ -283,7 +288,8 @@ def _phases(pre_ego: int, pre_opp: int, joint: int, *, per_round: int, updates: 
 
 def preset(scenario: str, game: str = "deception", budget: str = "full", *,
            seed: int = 0, mode: str | None = None,
-           floor_anchor_only: bool = False, selection: str | None = None) -> TrainConfig:
+           floor_anchor_only: bool = False, selection: str | None = None,
+           thresholds: tuple[float, ...] = ()) -> TrainConfig:
     """The configuration of a bundled checkpoint (``budget="full"``) or of a smoke test.
 
     crossing-18d / full: the authors' phases scaled to this CPU (see docs/isaacs.md for the
@@ -293,6 +299,8 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
     ``mode`` overrides the scenario's objective (crossing-18d: "avoid", the authors' game;
     crossing-5d: "reach-avoid"); a reach-avoid game gets the target floor 0.05 (see the trainer's
     module docstring); ``floor_anchor_only`` limits that floor to the discount's anchor term.
+    ``thresholds`` trains for other belief thresholds than the scenario's (the trainer builds the
+    scenario with them: ``Scenario.with_thresholds``).
     """
     if budget not in PRESET_NAMES:
         raise ValueError(f"budget: expected one of {PRESET_NAMES}, got {budget!r}")
@@ -322,6 +330,8 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
                                        target_floor=0.05 if mode == "reach-avoid" else None)
     if floor_anchor_only:
         game_cfg = dataclasses.replace(game_cfg, floor_anchor_only=True)
+    if thresholds:
+        game_cfg = dataclasses.replace(game_cfg, thresholds=tuple(float(t) for t in thresholds))
     cfg = TrainConfig(game=game_cfg, phases=phases, leaderboard=board, num_envs=64,
                       replay_capacity=300_000, seed=seed,
                       sac=SACConfig(gamma=0.99, critic_lr=3e-4, actor_lr=1e-4))

@@ -61,6 +61,10 @@ class Trainer:
         if scenario.name != cfg.game.scenario:
             raise ValueError(f"scenario: expected {cfg.game.scenario!r} (the config's), got "
                              f"{scenario.name!r}")
+        own = tuple(float(f.threshold) for f in scenario.hypotheses.families)
+        if cfg.game.thresholds and not np.allclose(own, cfg.game.thresholds, rtol=0, atol=1e-12):
+            raise ValueError(f"scenario: expected belief thresholds {cfg.game.thresholds} (the "
+                             f"config's; build it with Scenario.with_thresholds), got {own}")
         self.scenario, self.cfg = scenario, cfg
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
