@@ -466,6 +466,35 @@ def test_calibrated_thresholds_travel_from_the_config_to_the_checkpoint(tmp_path
             checkpoint.load_artifact(path, default)
 
 
+def test_registry_loads_a_checkpoint_for_the_scenario_thresholds(tmp_path, monkeypatch):
+    """The registry's learned egos, opponents and value sources load an override checkpoint
+    trained for other thresholds on the scenario built with them, and refuse it on the default
+    scenario (the robust game, which no threshold enters, serves both)."""
+    from dgshield import registry
+    from learned_values.isaacs import policies
+
+    default = games.scenario("crossing-18d")
+    calibrated = default.with_thresholds([0.4995, 0.111])
+    cfg = tiny_config()
+    cfg = dataclasses.replace(cfg, game=dataclasses.replace(cfg.game, thresholds=(0.4995, 0.111)))
+    lrn = _learner(calibrated, cfg)
+    path = tmp_path / "cal.safetensors"
+    checkpoint.save_artifact(path, calibrated, cfg, lrn.ego, lrn.opponent, lrn.critic,
+                             steps={"env_steps": 0})
+    monkeypatch.setenv(policies.CHECKPOINTS_ENV, f"crossing-18d/deception-game={path}")
+    z = calibrated.sample_initial(0, range(3))
+    obs = torch.from_numpy(observe(calibrated, "deception", z).astype(np.float32))
+    with torch.no_grad():
+        expected = lrn.ego.deterministic(obs).numpy()
+    ego = registry.make_ego("deception-game", calibrated)
+    ego.reset(calibrated, z, 3, 0)
+    np.testing.assert_allclose(ego.act(z, 0), expected, rtol=1e-5, atol=1e-6)
+    registry.make_ego("contingency", calibrated)
+    registry.make_value_source("deception-game", calibrated)
+    with pytest.raises(ValueError, match="thresholds"):
+        registry.make_ego("deception-game", default)
+
+
 @pytest.mark.parametrize("text, match", [("0.5", "2 values"), ("0.5,x", "numbers"),
                                          ("0.5,1.5", "in \\(0, 1\\)")])
 def test_thresholds_option_refuses_bad_input(text, match):

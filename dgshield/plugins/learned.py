@@ -25,7 +25,7 @@ def _isaacs_game(scenario: Scenario, game: str):
     if scenario.name not in _ISAACS_SCENARIOS or not checkpoint_path(scenario.name, game).exists():
         raise ValueError(f"learned {game} policy: expected a scenario with a bundled ISAACS "
                          f"checkpoint ({', '.join(_ISAACS_SCENARIOS)}), got {scenario.name!r}")
-    return load(f"{scenario.name}/{game}")
+    return load(f"{scenario.name}/{game}", thresholds_of=scenario)
 
 
 def _artifacts(*games: str):

@@ -273,19 +273,35 @@ class LearnedGame:
 
 
 @functools.lru_cache(maxsize=16)
-def _load_cached(path: str, scenario_name: str, game: str, stamp: tuple) -> LearnedGame:
+def _load_cached(path: str, scenario_name: str, game: str, stamp: tuple,
+                 thresholds: tuple = ()) -> LearnedGame:
     """``stamp``: the file's (mtime_ns, size), so that a rewritten file (e.g. a calibration
-    stored in its metadata) is loaded again."""
+    stored in its metadata) is loaded again; ``thresholds``: the scenario's belief thresholds
+    when not its own (``Scenario.with_thresholds``)."""
     import games
 
     scenario = games.scenario(scenario_name)
+    if thresholds:
+        scenario = scenario.with_thresholds(thresholds)
     return LearnedGame(load_artifact(path, scenario, game=game), scenario)
 
 
-def load(name: str, scenario: Scenario | None = None) -> LearnedGame:
+def _own_thresholds(scenario: Scenario) -> tuple:
+    """``scenario``'s belief thresholds, or () when they are its named scenario's defaults."""
+    import games
+
+    got = tuple(float(f.threshold) for f in scenario.hypotheses.families)
+    default = tuple(float(f.threshold) for f in games.scenario(scenario.name).hypotheses.families)
+    return () if got == default else got
+
+
+def load(name: str, scenario: Scenario | None = None, *,
+         thresholds_of: Scenario | None = None) -> LearnedGame:
     """A bundled trained game by name ``"<scenario>/<game>"`` (game: ``deception-game`` or
     ``robust``; the ``DGSHIELD_CHECKPOINTS`` override first, see the module docstring), or a
-    checkpoint path with the scenario it is for."""
+    checkpoint path with the scenario it is for. ``thresholds_of``: load the named game (cached)
+    for that scenario's belief thresholds (a checkpoint trained with ``dgshield train
+    --thresholds``; loading refuses a checkpoint made for others)."""
     path = Path(name)
     if path.suffix == ".safetensors":
         if scenario is None:
@@ -300,7 +316,8 @@ def load(name: str, scenario: Scenario | None = None) -> LearnedGame:
             raise ValueError(f"scenario: expected {scen!r}, got {scenario.name!r}")
         return LearnedGame(load_artifact(file, scenario, game=game), scenario)
     stat = file.stat()
-    return _load_cached(str(file), scen, game, (stat.st_mtime_ns, stat.st_size))
+    thresholds = () if thresholds_of is None else _own_thresholds(thresholds_of)
+    return _load_cached(str(file), scen, game, (stat.st_mtime_ns, stat.st_size), thresholds)
 
 
 # --- modified beliefs (facts section 5) ----------------------------------------------------------
