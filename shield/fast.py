@@ -5,8 +5,10 @@ value function and the fallback are one trained game that offers a compiled prog
 (``network_description()``, packed by ``shield.fast_networks``), the monitor is the
 value monitor, no latch is configured, and the mode is switch or blend with the closed-form QP.
 Everything else takes the general path of ``shield.core``. ``RolloutMonitor.check`` on one state
-uses ``rollout_single`` when the fallback, the adversary and the value function are one trained
-game with a compiled program and the scenario has a compiled joint step (``games.compiled``).
+uses ``rollout_single`` when the fallback and the value function are one trained game with a
+compiled program, the adversary is that game or an ``AdversarySet`` of it and the bound
+strategies (constant raw actions, the lateral intercept), and the scenario has a compiled joint
+step (``games.compiled``).
 
 The kernels are the general path's rules written for one row, in the same order and with the
 same tolerances, and return the same ``Reason`` codes (tested against ``Shield.filter`` on random,
@@ -39,7 +41,8 @@ from .reasons import Reason
 from .tolerances import BELIEF_SUM_TOL, BELIEF_TOL, BOX_TOL, GEOMETRY_TOL
 
 __all__ = ["switch_single", "blend_single", "closed_form_single", "rollout_single", "state_ok",
-           "AVAILABLE", "program_of"]
+           "AVAILABLE", "program_of", "ADVERSARY_NETWORK", "ADVERSARY_CONSTANT",
+           "ADVERSARY_INTERCEPT"]
 
 AVAILABLE = _nets.AVAILABLE
 program_of = _nets.program_of
@@ -215,12 +218,23 @@ def blend_single(P, x, b, u, margin, offset, family_starts, box, out):
 ROLLOUT_OK, ROLLOUT_BAD_FALLBACK, ROLLOUT_BAD_ADVERSARY = 0, 1, 2
 
 
+ADVERSARY_NETWORK, ADVERSARY_CONSTANT, ADVERSARY_INTERCEPT = 0, 1, 2
+
+
 @njit(cache=True, nogil=True)
-def rollout_single(P, J, x, b, u, horizon, project, terminal, terminal_margin):
-    """``RolloutMonitor.check`` for one state, with one trained game as fallback, imagined
-    adversary and (terminal check) value, and the scenario's compiled joint step ``J``
-    (``games.compiled``): one step of ``u``, then ``horizon`` steps of the fallback, against the
-    adversary projected onto the inferred bound when ``project``.
+def rollout_single(P, J, x, b, u, horizon, project, terminal, terminal_margin, adversary,
+                   constant, intercept):
+    """``RolloutMonitor.check`` for one state, with one trained game as fallback and (terminal
+    check) value, and the scenario's compiled joint step ``J`` (``games.compiled``): one step of
+    ``u``, then ``horizon`` steps of the fallback, against the imagined adversary projected onto
+    the inferred bound when ``project``.
+
+    The imagined adversary (``shield.adversaries``): ``ADVERSARY_NETWORK``, the game's opponent
+    actor; ``ADVERSARY_CONSTANT``, the raw action ``constant`` (m_o,) every step
+    (``ConstantAdversary``); ``ADVERSARY_INTERCEPT``, ``InterceptAdversary``: control
+    ``intercept[0]`` at the box's upper bound when the ego's lateral position (state index
+    ``intercept[1]``) is >= the opponent's (``intercept[2]``), else at its lower bound, the others
+    0. Raw actions are clipped to the opponent's box as the numpy monitor does.
 
     Returns ``(status, certified, finite, worst margin)``; status ``ROLLOUT_BAD_FALLBACK`` /
     ``ROLLOUT_BAD_ADVERSARY`` when a network returned a non-finite action (the numpy monitor
@@ -237,7 +251,14 @@ def rollout_single(P, J, x, b, u, horizon, project, terminal, terminal_margin):
             for i in range(u_cur.shape[0]):
                 if not np.isfinite(u_cur[i]):
                     return ROLLOUT_BAD_FALLBACK, False, False, worst
-        _nets.opponent_action(P, x_cur, b_cur, u_o)
+        if adversary == ADVERSARY_NETWORK:
+            _nets.opponent_action(P, x_cur, b_cur, u_o)
+        elif adversary == ADVERSARY_CONSTANT:
+            u_o[:] = constant
+        else:
+            u_o[:] = 0.0
+            k_vy = intercept[0]
+            u_o[k_vy] = hi_o[k_vy] if x_cur[intercept[1]] >= x_cur[intercept[2]] else lo_o[k_vy]
         for i in range(m_o):
             if not np.isfinite(u_o[i]):
                 return ROLLOUT_BAD_ADVERSARY, False, False, worst

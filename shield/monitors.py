@@ -65,6 +65,49 @@ class ValueMonitor:
         return MonitorResult(certified=finite & (q >= self.margin), value=q, finite=finite)
 
 
+def _kernel_adversaries(scenario: Scenario, game, adversary, fast):
+    """The compiled kernel's ``(kind, constant, intercept)`` per imagined adversary, or None when
+    one of them has no compiled form (a network other than the fallback's game, a user's own)."""
+    from .adversaries import ConstantAdversary, InterceptAdversary
+
+    m_o = scenario.dynamics.opponent.control_dim
+    none_c, none_i = np.zeros(m_o), np.zeros(3, dtype=np.int64)
+    members = adversary.members if isinstance(adversary, AdversarySet) else (adversary,)
+    out = []
+    for member in members:
+        if member is game:
+            out.append((fast.ADVERSARY_NETWORK, none_c, none_i))
+        elif type(member) is ConstantAdversary:
+            out.append((fast.ADVERSARY_CONSTANT, np.asarray(member.control, dtype=np.float64),
+                        none_i))
+        elif type(member) is InterceptAdversary and member.scenario is scenario:
+            lateral = _lateral_indices(scenario)
+            if lateral is None:
+                return None
+            k = scenario.dynamics.opponent.control_names.index("vy")
+            out.append((fast.ADVERSARY_INTERCEPT, none_c, np.array([k, *lateral], np.int64)))
+        else:
+            return None
+    return tuple(out)
+
+
+def _lateral_indices(scenario: Scenario):
+    """``(i, j)`` with ``ego_position(x)[1] == x[i]`` and ``opponent_position(x)[1] == x[j]`` for
+    every state (checked on random states), or None when a lateral position is not one state
+    entry."""
+    n = scenario.dynamics.state_dim
+    rng = np.random.default_rng(0)
+    probe = rng.normal(size=(8, n))
+    found = []
+    for position in (scenario.ego_position, scenario.opponent_position):
+        y = np.asarray(position(probe))[:, 1]
+        hits = [i for i in range(n) if np.array_equal(probe[:, i], y)]
+        if len(hits) != 1:
+            return None
+        found.append(hits[0])
+    return tuple(found)
+
+
 @dataclass(frozen=True)
 class RolloutMonitor:
     scenario: Scenario
@@ -82,28 +125,36 @@ class RolloutMonitor:
             raise ValueError("terminal_margin: expected a value_function to evaluate it")
         if self._compiled is not None:  # compile (or load from numba's cache) now
             space, ego = self.scenario.hypotheses, self.scenario.dynamics.ego
-            nets, joint, fast = self._compiled
-            fast.rollout_single(nets, joint, np.zeros(self.scenario.dynamics.state_dim),
-                                 space.uniform_belief(), np.zeros(ego.control_dim), 0,
-                                 bool(self.project), self.terminal_margin is not None, 0.0)
+            nets, joint, fast, members = self._compiled
+            for kind, constant, intercept in members:
+                fast.rollout_single(nets, joint, np.zeros(self.scenario.dynamics.state_dim),
+                                     space.uniform_belief(), np.zeros(ego.control_dim), 0,
+                                     bool(self.project), self.terminal_margin is not None, 0.0,
+                                     kind, constant, intercept)
 
     @functools.cached_property
     def _compiled(self):
         return self._compiled_programs()
 
     def _compiled_programs(self):
-        """``(networks, joint step, shield.fast)`` for the one-state kernel
-        ``shield.fast.rollout_single`` (the module is imported here, only then):
-        when fallback, adversary and (with a terminal check) value function are one trained game
-        with a compiled program and the scenario's joint step compiles; else None."""
+        """``(networks, joint step, shield.fast, members)`` for the one-state kernel
+        ``shield.fast.rollout_single`` (the module is imported here, only then): when fallback
+        and (with a terminal check) value function are one trained game with a compiled program,
+        the adversary is that game or an ``AdversarySet`` of it and bound strategies
+        (``ConstantAdversary``, ``InterceptAdversary``), and the scenario's joint step compiles;
+        else None. ``members``: the kernel's adversary arguments, one triple per imagined
+        adversary."""
         game = self.fallback
-        if not (self.adversary is game and hasattr(game, "network_description")
+        if not (hasattr(game, "network_description")
                 and (self.terminal_margin is None or self.value_function is game)):
             return None
         from games.compiled import joint_program
 
         from . import fast
 
+        members = _kernel_adversaries(self.scenario, game, self.adversary, fast)
+        if members is None:
+            return None
         program = fast.program_of(game)
         if program is None:
             return None
@@ -111,7 +162,7 @@ class RolloutMonitor:
             joint = joint_program(self.scenario)
         except NotImplementedError:
             return None
-        return program.arrays, joint.arrays, fast
+        return program.arrays, joint.arrays, fast, members
 
     @property
     def compiled(self) -> bool:
@@ -119,19 +170,26 @@ class RolloutMonitor:
         return self._compiled is not None
 
     def _check_compiled(self, z: JointState, u: np.ndarray) -> MonitorResult:
-        nets, joint, fast = self._compiled
+        nets, joint, fast, members = self._compiled
         x = np.ascontiguousarray(z.physical[0], dtype=np.float64)
         b = np.ascontiguousarray(z.belief[0], dtype=np.float64)
-        status, certified, finite, worst = fast.rollout_single(
-            nets, joint, x, b, np.ascontiguousarray(u[0], dtype=np.float64), int(self.horizon),
-            bool(self.project), self.terminal_margin is not None,
-            0.0 if self.terminal_margin is None else float(self.terminal_margin))
-        if status == fast.ROLLOUT_BAD_FALLBACK:
-            raise MonitorError("fallback returned a non-finite control")
-        if status == fast.ROLLOUT_BAD_ADVERSARY:
-            raise MonitorError("adversary returned a non-finite action")
-        return MonitorResult(certified=np.array([certified]), value=np.array([worst]),
-                             finite=np.array([finite]))
+        u0 = np.ascontiguousarray(u[0], dtype=np.float64)
+        all_certified, all_finite, value = True, True, np.inf
+        for kind, constant, intercept in members:  # as the batched path: AND / min over members
+            status, certified, finite, worst = fast.rollout_single(
+                nets, joint, x, b, u0, int(self.horizon), bool(self.project),
+                self.terminal_margin is not None,
+                0.0 if self.terminal_margin is None else float(self.terminal_margin),
+                kind, constant, intercept)
+            if status == fast.ROLLOUT_BAD_FALLBACK:
+                raise MonitorError("fallback returned a non-finite control")
+            if status == fast.ROLLOUT_BAD_ADVERSARY:
+                raise MonitorError("adversary returned a non-finite action")
+            all_certified &= bool(certified)
+            all_finite &= bool(finite)
+            value = min(value, worst) if not (np.isnan(value) or np.isnan(worst)) else np.nan
+        return MonitorResult(certified=np.array([all_certified]), value=np.array([value]),
+                             finite=np.array([all_finite]))
 
     def _opponent(self, z: JointState, u: np.ndarray) -> np.ndarray:
         opp = self.scenario.dynamics.opponent

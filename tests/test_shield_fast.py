@@ -203,6 +203,61 @@ def test_compiled_rollout_equals_the_numpy_rollout(game, terminal, project):
         assert ref.certified[30:].any()
 
 
+@pytest.mark.parametrize("terminal", [None, 0.2])
+def test_compiled_adversary_set_equals_the_numpy_set(game, terminal):
+    """``adversaries="source+bound"`` at batch 1 runs the compiled kernel once per member (the
+    game's adversary, every corner of the box as a constant raw action, the lateral intercept)
+    and must certify exactly the rows the batched numpy set certifies (an AND over members, the
+    smallest margin)."""
+    from shield.adversaries import AdversarySet, bound_adversaries
+    from shield.monitors import RolloutMonitor
+
+    sc = game.scenario
+    dist = "training" if sc.name == "crossing-18d" else None
+    z = sc.sample_initial(11, range(120), dist)
+    rng = np.random.default_rng(11)
+    ego = sc.dynamics.ego
+    u = rng.uniform(ego.control_lower, ego.control_upper, (120, ego.control_dim))
+    members = bound_adversaries(sc)
+    adversary = AdversarySet((game, *members))
+    monitor = RolloutMonitor(sc, game, adversary, horizon=20, value_function=game,
+                             terminal_margin=terminal)
+    assert monitor.compiled and len(monitor._compiled[3]) == len(members) + 1
+    ref = monitor.check(z, u)
+    single = RolloutMonitor(sc, game, game, horizon=20, value_function=game,
+                            terminal_margin=terminal).check(z, u)
+    for k in range(len(u)):
+        one = monitor.check(z[k:k + 1], u[k:k + 1])
+        assert one.certified[0] == ref.certified[k], k
+        assert one.finite[0] == ref.finite[k]
+        assert one.value[0] == pytest.approx(ref.value[k], abs=1e-4)
+    # the set certifies a subset of what the game's own adversary certifies
+    assert not np.any(ref.certified & ~single.certified)
+
+
+def test_lateral_indices_of_the_intercept():
+    import games
+    from shield.monitors import _lateral_indices
+
+    assert _lateral_indices(games.scenario("crossing-18d")) == (1, 6)
+    assert _lateral_indices(games.scenario("crossing-5d")) == (1, 3)
+
+
+def test_a_user_adversary_in_the_set_takes_the_numpy_path():
+    from shield.adversaries import AdversarySet, ConstantAdversary
+    from shield.monitors import RolloutMonitor
+
+    game = load("crossing-5d/deception-game")
+
+    class Mine:
+        def action(self, z, u):
+            return np.zeros((np.shape(z.physical)[0], 1))
+
+    sc = game.scenario
+    assert RolloutMonitor(sc, game, AdversarySet((game, ConstantAdversary((0.5,))))).compiled
+    assert not RolloutMonitor(sc, game, AdversarySet((game, Mine()))).compiled
+
+
 def test_compiled_rollout_reports_a_broken_network():
     from shield.monitors import MonitorError, RolloutMonitor
 

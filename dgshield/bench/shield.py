@@ -288,7 +288,7 @@ def run(quick: bool = False) -> list[dict]:
 
     res_b = latency(rollout_bound, repeat=max(repeat // 5, 50), warmup=10)
     rows.append({"name": "rollout-monitor-h20-bound-set", "unit": "us", "p50": res_b["p50"],
-                 "p99": res_b["p99"], "members": len(members),
+                 "p99": res_b["p99"], "members": len(members), "compiled": bound_monitor.compiled,
                  "baseline": "rollout-monitor-h20 (this run)", "baseline_p50": res["p50"],
                  "ratio": res_b["p50"] / res["p50"], **_tail(res_b), **env})
 
