@@ -1,0 +1,51 @@
+"""Why the calibrated-epsilon crossing-18d shield fails the unmodelled adversary (31.4 % on seed 0
+with the library's recovery): the recovery's robust shield, chosen on the designer-epsilon
+checkpoint's adversary, against this checkpoint's. Variants of the robust shield on calibration
+seed 1 (never the evaluation seed 0), 500 trials, unmodelled belief adversary and the noisily
+rational human.
+
+Run from the repository root: ``python docs/sweeps/calibrated_eps_recovery.py OUT.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import games
+from dgshield.evaluation import compare
+
+CKPT = "docs/results/calibrated_eps_18d/model.safetensors"
+VARIANTS = {
+    "library default (robust shield, terminal 0.2, its own adversary)": {},
+    "robust shield, terminal 0.5": {"overrides": {"terminal_margin": 0.5}},
+    "robust shield, terminal 0.2, source+bound adversaries": {
+        "overrides": {"adversaries": "source+bound"}},
+}
+
+
+def main(out: str) -> None:
+    os.environ["DGSHIELD_CHECKPOINTS"] = f"crossing-18d/deception-game={CKPT}"
+    sc = games.scenario("crossing-18d").with_thresholds([0.4995, 0.111])
+    results = []
+    for name, recovery in VARIANTS.items():
+        rows, _ = compare(sc, ["mpc+deception-game"], ["belief-adversary-unmodeled",
+                                                        "noisily-rational"],
+                          trials=500, seed=1, distribution="demo", progress=False, workers=2,
+                          shield_overrides={"recovery": {"source": "robust", **recovery}})
+        for r in rows:
+            d = r.as_dict()
+            results.append({"variant": name, "opponent": r.opponent,
+                            "failure_rate": r.failure_rate, "failure_ci95": d["failure_ci95"],
+                            "incompletion_rate": r.incompletion_rate,
+                            "completion_time_mean": d["completion_time_mean"]})
+            print(f"{name} | {r.opponent}: failures {100 * r.failure_rate:.1f} % "
+                  f"({100 * d['failure_ci95'][0]:.1f}-{100 * d['failure_ci95'][1]:.1f}), "
+                  f"incompletion {100 * r.incompletion_rate:.1f} %", flush=True)
+    with open(out, "w") as fh:
+        json.dump(results, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
