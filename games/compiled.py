@@ -94,6 +94,11 @@ def _unsupported(what) -> NotImplementedError:
                                f"is used)")
 
 
+def _refuse_admissible(space) -> None:
+    if space.admissible is not None:
+        raise _unsupported(f"an admissible set ({type(space.admissible).__name__})")
+
+
 def joint_program(scenario) -> JointProgram:
     """Encode ``scenario`` (see the module docstring for what is supported)."""
     from .scenarios.crossing5d import ClampedLogOddsUpdater, CrossingLineMargins
@@ -146,6 +151,7 @@ def joint_program(scenario) -> JointProgram:
     else:
         raise _unsupported(type(upd).__name__)
 
+    _refuse_admissible(space)
     fams = space.families
     n_f, k_max = len(fams), max(f.size for f in fams)
     c_max = max([len(h.likelihood_means or ()) for f in fams for h in f.hypotheses] + [1])

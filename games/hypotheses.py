@@ -25,11 +25,17 @@ A joint hypothesis is *plausible* when each of its families' marginals is at lea
 threshold (with an absolute tolerance of 1e-9, so that b = 0.2 computed as 1 - 0.8 counts as 0.2).
 The inferred bound is the union of the non-empty sets of the plausible joint hypotheses.
 
+An *admissible set* (``HypothesisSpace.admissible``, optional) is a state-dependent control set
+that holds under every hypothesis, e.g. the steering that keeps a driver inside its route's
+corridor (``games.scenarios.lane_discipline``): every joint set, at every relaxation level below,
+is intersected with it as with the physical box. Without one (the default) nothing changes.
+
 If that union is empty (every plausible joint set is empty, or a family has no plausible member),
 no action satisfies the inference hypothesis. We then *relax families from the last one*: the bound
 becomes the union over plausible hypotheses of the first F-1 families (their intersections), and so
-on; with every family dropped it is the opponent's full physical box. ``InferredBound.level``
-reports how many families were kept (F when nothing was relaxed). This is deterministic, never
+on; with every family dropped it is the opponent's full physical box (intersected with the
+admissible set when there is one; where even that is empty, the physical box).
+``InferredBound.level`` reports how many families were kept (F when nothing was relaxed). This is deterministic, never
 produces NaN, and keeps the coarsest information (e.g. the type) longest.
 
 Projection onto the bound is the exact Euclidean nearest point of the union: the nearest of the
@@ -344,12 +350,16 @@ class HypothesisSpace:
     ``full_lower/full_upper`` is the opponent's physical control box (used when every family is
     relaxed, and for unmodelled opponents). ``parameter_names`` names the belief entries after
     the marginals that are not probabilities (see the module docstring); none by default.
+    ``admissible``: an optional state-dependent control set (anything with ``box(state, belief)
+    -> (lower, upper) (..., m)``) intersected with every joint set (module docstring); None by
+    default. ``full_box`` stays the physical box (what an unmodelled opponent may do).
     """
 
     families: tuple[HypothesisFamily, ...]
     full_lower: tuple[float, ...]
     full_upper: tuple[float, ...]
     parameter_names: tuple[str, ...] = ()
+    admissible: object | None = None
 
     def __post_init__(self):
         if not self.families:
@@ -357,6 +367,9 @@ class HypothesisSpace:
         names = [f.name for f in self.families]
         if len(set(names)) != len(names):
             raise ValueError(f"expected unique family names, got {names}")
+        if self.admissible is not None and not callable(getattr(self.admissible, "box", None)):
+            raise TypeError(f"admissible: expected a control set with a box(state, belief) "
+                            f"method or None, got {type(self.admissible).__name__}")
 
     @functools.cached_property
     def _index(self) -> np.ndarray:
@@ -433,17 +446,33 @@ class HypothesisSpace:
     def joint_boxes(self, state: np.ndarray, num_families: int | None = None,
                     belief: np.ndarray | None = None):
         """Intersections over the first ``num_families`` families, ``(..., J, m)`` each, inside
-        the physical box (``belief`` for belief-dependent sets)."""
+        the physical box and the admissible set (``belief`` for belief-dependent sets)."""
+        adm = None if self.admissible is None else self.admissible_box(state, belief)
+        return self._joint_boxes(state, num_families, belief, adm)
+
+    def _joint_boxes(self, state, num_families, belief, adm):
         k = len(self.families) if num_families is None else num_families
         shape = state.shape[:-1] + (self.num_joint, self.control_dim)
         lo = np.broadcast_to(np.asarray(self.full_lower, float), shape)
         hi = np.broadcast_to(np.asarray(self.full_upper, float), shape)
+        if adm is not None:
+            lo = np.maximum(lo, adm[0][..., None, :])
+            hi = np.minimum(hi, adm[1][..., None, :])
         for f in range(k):
             f_lo, f_hi = self.families[f].boxes(state, belief)
             idx = self._index[:, f]
             lo = np.maximum(lo, f_lo[..., idx, :])
             hi = np.minimum(hi, f_hi[..., idx, :])
         return lo, hi
+
+    def admissible_box(self, state: np.ndarray, belief: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """The admissible set's box ``(..., m)`` each (the physical box without one)."""
+        if self.admissible is None:
+            return self.full_box(state.shape[:-1])
+        lo, hi = self.admissible.box(state, belief)
+        shape = state.shape[:-1] + (self.control_dim,)
+        return np.broadcast_to(lo, shape), np.broadcast_to(hi, shape)
 
     def plausible(self, belief: np.ndarray, num_families: int | None = None) -> np.ndarray:
         """``(..., J)``: each of the first ``num_families`` marginals >= its threshold."""
@@ -467,20 +496,26 @@ class HypothesisSpace:
         batch = np.broadcast_shapes(state.shape[:-1], belief.shape[:-1])
         state = np.broadcast_to(state, batch + state.shape[-1:])
         belief = np.broadcast_to(belief, batch + belief.shape[-1:])
-        lower, upper = space.joint_boxes(state, belief=belief)
+        adm = None if space.admissible is None else space.admissible_box(state, belief)
+        lower, upper = space._joint_boxes(state, None, belief, adm)
         active = space.plausible(belief) & np.all(lower <= upper, axis=-1)
         level = np.full(batch, n_fam, dtype=np.int64)
         empty = ~np.any(active, axis=-1)
         for k in range(n_fam - 1, -1, -1):
             if not np.any(empty):
                 break
-            lo_k, hi_k = space.joint_boxes(state, k, belief)
+            lo_k, hi_k = space._joint_boxes(state, k, belief, adm)
             act_k = space.plausible(belief, k) & np.all(lo_k <= hi_k, axis=-1)
             lower = np.where(empty[..., None, None], lo_k, lower)
             upper = np.where(empty[..., None, None], hi_k, upper)
             active = np.where(empty[..., None], act_k, active)
             level = np.where(empty, k, level)
             empty = ~np.any(active, axis=-1)
+        if self.admissible is not None and np.any(empty):  # an empty admissible set: physical box
+            lo_p, hi_p = self.full_box(batch)
+            lower = np.where(empty[..., None, None], lo_p[..., None, :], lower)
+            upper = np.where(empty[..., None, None], hi_p[..., None, :], upper)
+            active = np.where(empty[..., None], np.arange(self.num_joint) == 0, active)
         return InferredBound(lower=lower, upper=upper, active=active, level=level)
 
     def with_thresholds(self, thresholds: Sequence[float]) -> HypothesisSpace:
@@ -489,7 +524,13 @@ class HypothesisSpace:
         fams = tuple(
             HypothesisFamily(f.name, f.hypotheses, float(t), f.sigma, f.observed_axes)
             for f, t in zip(self.families, thresholds, strict=True))
-        return HypothesisSpace(fams, self.full_lower, self.full_upper, self.parameter_names)
+        return HypothesisSpace(fams, self.full_lower, self.full_upper, self.parameter_names,
+                               self.admissible)
+
+    def with_admissible(self, admissible) -> HypothesisSpace:
+        """The same space with ``admissible`` as its admissible set (None: without one)."""
+        return HypothesisSpace(self.families, self.full_lower, self.full_upper,
+                               self.parameter_names, admissible)
 
     def full_box(self, batch_shape: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
         shape = batch_shape + (self.control_dim,)

@@ -69,7 +69,7 @@ from .crossing import BicycleRK4, TrackingWeights
 from .ocp import OptimalControlProblem
 from .prediction import checked_batch, predict_opponent
 
-__all__ = ["Bicycle4DRK4", "IntersectionPathConstraints",
+__all__ = ["Bicycle4DRK4", "IntersectionPathConstraints", "IntersectionBraker",
            "intersection_problem", "opponent_stage_parameters", "reach_distance",
            "is_intersection", "IntersectionLaneKeeper", "PARAMETER_DIM",
            "INTERSECTION_PREDICTIONS"]
@@ -252,3 +252,26 @@ class IntersectionLaneKeeper:
         lane = np.stack([np.full((ego.shape[0], steps), CENTRE),
                          ego[:, 1:2] + ahead], axis=-1)
         return tracker.nominal(ego, lane[:, None])[:, 0]
+
+
+@dataclass
+class IntersectionBraker:
+    """Full braking to a standstill while keeping the lane (the lane keeper's steering at the
+    current speed, the ego's largest deceleration); an ``EgoPolicy``. The reference ego of
+    "is there any safe policy": it never enters the intersection."""
+
+    def __post_init__(self):
+        self._keeper = None
+
+    def reset(self, scenario: Scenario, initial: JointState, trials, seed: int) -> None:
+        self._keeper = IntersectionLaneKeeper(target_speed=1.0)
+        self._keeper.reset(scenario, initial, trials, seed)
+        self._decel = float(scenario.dynamics.ego.control_lower[0])
+
+    def act(self, z: JointState, step: int) -> np.ndarray:
+        if self._keeper is None:
+            raise RuntimeError("IntersectionBraker.act called before reset")
+        u = np.array(self._keeper.act(z, step), dtype=float)
+        u[:, 0] = self._decel
+        return u
+

@@ -4,15 +4,17 @@ The scenario runs with the bundled neural predictor as its learning dynamics (``
 another checkpoint). Ego policies (rows of the JSON, ``ego``): ``ilqr`` (re-planning every step
 on the predictor's most likely mode: the paper's iLQR baseline), ``lane-keep`` (the lane-keeping
 nominal, blind to the opponent), ``ilqr-robust`` (the iLQR avoiding the swept set of the whole
-opponent box); ``deception-game`` and ``mpc+deception-game`` (the learned Deception Game ego
-and the MPC shielded by its value) need ISAACS values of this scenario, which the library does
+opponent box), ``brake`` (full braking to a standstill in its lane); ``deception-game`` and
+``mpc+deception-game`` (the learned Deception Game ego and the MPC shielded by its value) need ISAACS values of this scenario, which the library does
 not have yet: the command says so for each (with how to get them) instead of leaving them out
 silently, and runs them once a plug-in registers them for intersection-neural. Opponents:
 ``greedy-adversary`` (inside the inferred bound, projected), ``greedy-adversary-unprojected``
 (the whole physical box) and ``generator-drivers`` (the data generator's drivers replayed,
 non-adversarial); all in ``dgshield.plugins.intersection``.
 
-Every cell runs the same ``--trials`` starts of the scenario's default distribution (seeded),
+``--scenario``: ``intersection-neural`` (the default: lane discipline in the inferred bound) or
+``intersection-neural-free`` (the mode boxes alone, the game before that decision). Every cell
+runs the same ``--trials`` starts of the scenario's default distribution (seeded),
 15 s time limit. The printed table: failure rate (incompletion rate), Wilson 95 % intervals,
 completion time mean +- std, mean squared jerk; the JSON rows are those of ``dgshield compare``
 with the predictor checkpoint's path and sha256 in each row's ``artifacts``.
@@ -37,7 +39,8 @@ DESCRIPTION = """The paper's third case study (intersection-neural, neural predi
 learning dynamics) on seeded trials.
 
 Egos: ilqr (re-planning every step on the predictor's most likely mode), lane-keep (the
-lane-keeping nominal), ilqr-robust (the iLQR avoiding the swept set of the whole opponent box);
+lane-keeping nominal), ilqr-robust (the iLQR avoiding the swept set of the whole opponent box),
+brake (full braking to a standstill in the lane);
 deception-game and mpc+deception-game need ISAACS values of intersection-neural, which do not
 exist yet: the command reports them as not available, with how to get them. Opponents:
 greedy-adversary (inside the inferred bound, projected), greedy-adversary-unprojected (the whole
@@ -47,7 +50,8 @@ Every cell runs the same --trials seeded starts, 15 s time limit. The table show
 rate (incompletion rate), Wilson 95 % intervals, completion time and mean squared jerk; the JSON
 rows are those of dgshield compare, with the predictor checkpoint in their artifacts."""
 
-EGOS = ("ilqr", "lane-keep", "ilqr-robust", "deception-game", "mpc+deception-game")
+EGOS = ("ilqr", "lane-keep", "ilqr-robust", "brake", "deception-game", "mpc+deception-game")
+SCENARIOS = ("intersection-neural", "intersection-neural-free")
 OPPONENTS = ("greedy-adversary", "greedy-adversary-unprojected", "generator-drivers")
 HOW_TO_GET_VALUES = (
     "ISAACS values of intersection-neural do not exist yet (issue 19, the value-based part): "
@@ -61,6 +65,9 @@ HOW_TO_GET_VALUES = (
 def add_arguments(parser) -> None:
     add_cell_arguments(parser, "comma-separated subset of " + ", ".join(EGOS)
                        + " (default: all)", OPPONENTS)
+    parser.add_argument("--scenario", default=SCENARIOS[0], choices=SCENARIOS,
+                        help="intersection-neural (lane discipline in the inferred bound, the "
+                             "default) or intersection-neural-free (the mode boxes alone)")
     parser.add_argument("--predictor", default=None, metavar="PATH",
                         help="predictor checkpoint of the learning dynamics (default: the bundled "
                              "one, learned_values/data/predictor/)")
@@ -106,7 +113,7 @@ def run(args) -> int:
     from learned_values.predictor.updater import bundled_path
 
     predictor = Path(args.predictor) if args.predictor else bundled_path()
-    scenario = make_scenario("intersection-neural", updater=load_updater(predictor))
+    scenario = make_scenario(args.scenario, updater=load_updater(predictor))
     files = {"intersection-neural/predictor": {"path": str(predictor),
                                                "sha256": content_hash(predictor)}}
     egos = _subset(args.egos, EGOS, "egos")

@@ -1,12 +1,13 @@
 """intersection-neural's egos and opponents that need no trained values (``planners.intersection``,
 ``planners.intersection_opponents``, ``learned_values.predictor.drivers``).
 
-Egos (on intersection-neural only):
+Egos (on intersection-neural and intersection-neural-free only):
 
 * ``ilqr``: the compiled iLQR re-planning every step on the predictor's most likely mode (the
   paper's iLQR baseline; on the crossing scenarios the name keeps its crossing planner);
 * ``ilqr-robust``: the same iLQR avoiding the swept set of the whole opponent box;
 * ``lane-keep``: lane keeping at the target speed, ignoring the opponent;
+* ``brake``: full braking to a standstill, keeping the lane (never enters the intersection);
 * ``generator-driver``: the data generator's ego driver (IDM along the lane, braking for a car
   turning across it).
 
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 from ..registry import register_for_scenarios, register_opponent
 
-SCENARIOS = ("intersection-neural",)
+SCENARIOS = ("intersection-neural", "intersection-neural-free")
 
 
 def _only_here(what: str, scenario) -> None:
@@ -50,6 +51,12 @@ def _lane_keep(scenario, **kw):
     from planners.intersection import IntersectionLaneKeeper
 
     return IntersectionLaneKeeper(**kw)
+
+
+def _brake(scenario, **kw):
+    from planners.intersection import IntersectionBraker
+
+    return IntersectionBraker(**kw)
 
 
 def _generator_ego(scenario, **kw):
@@ -85,6 +92,8 @@ def register() -> None:
                            "whole opponent box (robust)")
     register_for_scenarios("ego", "lane-keep", SCENARIOS, _lane_keep,
                            "intersection-neural: pure pursuit of the lane at the target speed")
+    register_for_scenarios("ego", "brake", SCENARIOS, _brake,
+                           "intersection-neural: full braking to a standstill in the lane")
     register_for_scenarios("ego", "generator-driver", SCENARIOS, _generator_ego,
                            "intersection-neural: the data generator's IDM ego driver")
     register_for_scenarios("opponent", "generator-drivers", SCENARIOS, _generator_opponent,

@@ -13,6 +13,7 @@ _REGISTRY: dict[str, Callable[..., Scenario]] = {
     "crossing-18d": crossing18d.make,
     "crossing-5d": crossing5d.make,
     "intersection-neural": intersection.make,
+    "intersection-neural-free": intersection.free,
 }
 
 

@@ -76,15 +76,17 @@ from ..modes import (
     make_mode_space,
 )
 from ..scenario import InitialDistribution, Scenario
+from .lane_discipline import RouteCorridorSet
 
 __all__ = [
     "make", "IntersectionMargins", "Route", "ROUTES", "EGO_ROUTE", "vehicle", "mode_space",
     "mode_layout", "LANE", "HALF_WIDTH", "KERB_RADIUS", "DISC_OFFSETS", "DISC_RADIUS",
     "STOP_LINE_S", "TARGET_Y", "NAME", "DEFAULT_NUM_MODES", "MODE_HALF_WIDTH", "MODE_THRESHOLD",
-    "HISTORY_STEPS",
+    "HISTORY_STEPS", "FREE_NAME", "lane_discipline", "free",
 ]
 
 NAME = "intersection-neural"
+FREE_NAME = "intersection-neural-free"
 LANE = 3.75
 HALF_WIDTH = LANE
 KERB_RADIUS = 6.0
@@ -278,6 +280,11 @@ def _draw_default(updater: BeliefUpdater, layout: ModeLayout, car: Bicycle4D):
     return draw
 
 
+def free(**options) -> Scenario:
+    """``intersection-neural-free``: ``make(lane_discipline=False, **options)``."""
+    return make(lane_discipline=False, **options)
+
+
 def _ego_position(x: np.ndarray) -> np.ndarray:
     return x[..., 0:2]
 
@@ -286,10 +293,23 @@ def _opponent_position(x: np.ndarray) -> np.ndarray:
     return x[..., 4:6]
 
 
+def lane_discipline() -> RouteCorridorSet:
+    """The opponent's admissible steering under lane discipline (module docstring): its
+    footprint's axis stays within ``LANE / 2 - 0.9`` m of the centreline of one of its routes."""
+    car = vehicle()
+    return RouteCorridorSet(
+        routes=tuple(ROUTES.values()), half_width=CENTRE - 0.9, axis_offsets=DISC_OFFSETS,
+        wheelbase=car.wheelbase, dt=car.dt, control_lower=tuple(car.control_lower.tolist()),
+        control_upper=tuple(car.control_upper.tolist()), speed_max=float(car.speed_bounds[1]))
+
+
 def make(*, updater: BeliefUpdater | None = None, num_modes: int | None = None,
-         time_limit_s: float = 15.0) -> Scenario:
+         time_limit_s: float = 15.0, lane_discipline: bool = True) -> Scenario:
     """``updater``: the learning dynamics (default: the kinematic constant turn-rate predictor
-    with ``num_modes`` modes, 6 unless given); its ``space`` must be ``mode_space(K)``."""
+    with ``num_modes`` modes, 6 unless given); its ``space`` must be ``mode_space(K)``.
+    ``lane_discipline``: the inferred bound is intersected with the steering that keeps the
+    opponent in its routes' corridors (``intersection-neural``, the default); False gives the
+    mode boxes alone (``intersection-neural-free``, the game before that decision)."""
     if updater is None:
         updater = _kinematic_updater(DEFAULT_NUM_MODES if num_modes is None else num_modes)
     space = getattr(updater, "space", None)
@@ -305,6 +325,8 @@ def make(*, updater: BeliefUpdater | None = None, num_modes: int | None = None,
     car = vehicle()
     layout = mode_layout(k)
     physical = CrossingDynamics(car, vehicle())
+    if lane_discipline:
+        space = space.with_admissible(globals()["lane_discipline"]())
     game = JointDynamics(physical, space, updater)
     dists = {"default": InitialDistribution(
         "default", "ego x=1.875+U(-0.3,0.3), y~U[-40,-20], v~U[5,10], psi=pi/2+U(-0.05,0.05); "
@@ -314,7 +336,7 @@ def make(*, updater: BeliefUpdater | None = None, num_modes: int | None = None,
     names = tuple(f"ego_{n}" for n in car.state_names) + tuple(
         f"opp_{n}" for n in car.state_names) + space.belief_names()
     return Scenario(
-        name=NAME,
+        name=NAME if lane_discipline else FREE_NAME,
         description="Paper's third case: ego crossing an intersection vs an oncoming car that "
                     "may go straight, turn left across, turn right, yield or stop; the belief "
                     "is a trajectory predictor's K modes (implicit learning dynamics).",
