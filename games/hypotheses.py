@@ -35,8 +35,8 @@ no action satisfies the inference hypothesis. We then *relax families from the l
 becomes the union over plausible hypotheses of the first F-1 families (their intersections), and so
 on; with every family dropped it is the opponent's full physical box (intersected with the
 admissible set when there is one; where even that is empty, the physical box).
-``InferredBound.level`` reports how many families were kept (F when nothing was relaxed). This is deterministic, never
-produces NaN, and keeps the coarsest information (e.g. the type) longest.
+``InferredBound.level`` reports how many families were kept (F when nothing was relaxed). This is
+deterministic, never produces NaN, and keeps the coarsest information (e.g. the type) longest.
 
 Projection onto the bound is the exact Euclidean nearest point of the union: the nearest of the
 per-box projections (box projection is a clip), ties broken by the first box. Inactive boxes are
