@@ -7,9 +7,9 @@ nominal, blind to the opponent), ``ilqr-robust`` (the iLQR avoiding the swept se
 opponent box), ``brake`` (full braking to a standstill in its lane); ``deception-game`` and
 ``mpc+deception-game`` (the learned Deception Game ego and the MPC shielded by its value) need
 ISAACS values of this scenario, which the library does not have yet: the command says so for
-each (with how to get them) instead of leaving them out silently, and runs them once a plug-in registers them for intersection-neural. Opponents:
-``greedy-adversary`` (inside the inferred bound, projected), ``greedy-adversary-unprojected``
-(the whole physical box) and ``generator-drivers`` (the data generator's drivers replayed,
+each (with how to get them) instead of leaving them out silently, and runs them once a plug-in
+registers them for intersection-neural. Opponents: ``greedy-adversary`` (inside the inferred
+bound, projected), ``greedy-adversary-unprojected`` (the whole physical box) and ``generator-drivers`` (the data generator's drivers replayed,
 non-adversarial); all in ``dgshield.plugins.intersection``.
 
 ``--scenario``: ``intersection-neural`` (the default: lane discipline in the inferred bound) or
