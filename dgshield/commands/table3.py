@@ -10,7 +10,8 @@ ISAACS values of this scenario, which the library does not have yet: the command
 each (with how to get them) instead of leaving them out silently, and runs them once a plug-in
 registers them for intersection-neural. Opponents: ``greedy-adversary`` (inside the inferred
 bound, projected), ``greedy-adversary-unprojected`` (the whole physical box) and
-``generator-drivers`` (the data generator's drivers replayed, non-adversarial); all in ``dgshield.plugins.intersection``.
+``generator-drivers`` (the data generator's drivers replayed, non-adversarial); all in
+``dgshield.plugins.intersection``.
 
 ``--scenario``: ``intersection-neural`` (the default: lane discipline in the inferred bound) or
 ``intersection-neural-free`` (the mode boxes alone, the game before that decision). Every cell
