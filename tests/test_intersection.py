@@ -264,8 +264,10 @@ def _belief(space, weights, nominal):
     return lay.pack(np.asarray(weights, float), np.asarray(nominal, float), past)
 
 
-def test_bound_is_the_union_of_plausible_mode_boxes_inside_the_physical_box(scenario):
-    space = scenario.hypotheses
+def test_bound_is_the_union_of_plausible_mode_boxes_inside_the_physical_box():
+    # the mode boxes alone (intersection-neural-free); with lane discipline the opponent parked
+    # across the intersection's centre here would get a steering limit (test_lane_discipline.py)
+    space = games.scenario("intersection-neural-free").hypotheses
     w = [0.6, 0.3, 0.04, 0.06, 0.0, 0.0]
     u = [[0.0, 0.0], [4.0, 0.45], [-3.0, 0.0], [-4.5, -0.3], [1.0, 0.1], [2.0, 0.2]]
     b = _belief(space, w, u)
