@@ -2,11 +2,12 @@
 survive the greedy in-bound adversary?
 
 For each of ``--starts`` starts of the default distribution (seed ``--seed``, trials 0..N-1),
-every ego sequence of a fixed family is run against ``GreedyAdversary("bound")`` for the
-scenario's 15 s (all N x S trials batched, the bundled neural predictor as learning dynamics);
-a start counts as *safe* when at least one sequence ends without failure (completion or
-time-out). The family (26 sequences): steering = pure pursuit of a line at lateral offset
-o in {0, +0.65 m} from the ego's lane centre (+: toward its kerb; 0.65 m keeps the discs 1.17 m
+the ego sequences of a fixed family are run against ``GreedyAdversary("bound")`` for the
+scenario's 15 s (batched, the bundled neural predictor as learning dynamics); a start counts as
+*safe* when at least one sequence ends without failure (completion or time-out). The first
+``--first`` sequences run on every start, the others only on the starts none of those saved
+(trials are independent, so this is the answer of running all of them, cheaper). The family
+(26 sequences): steering = pure pursuit of a line at lateral offset o in {0, +0.65 m} from the ego's lane centre (+: toward its kerb; 0.65 m keeps the discs 1.17 m
 from the road edge), acceleration profile one of
 
 * constant a in {-5, -2.5, -1.5, 0, +5} (speed clipped to [0, 10]),
@@ -40,12 +41,12 @@ from games.scenarios import intersection as isect
 from learned_values.predictor import load_updater
 from planners.intersection_opponents import GreedyAdversary
 
-OFFSETS = (0.0, 0.65)
+OFFSETS = (0.0, 0.65)  # sequence j: profile j % 13 at offset j // 13
 
 
 def profiles() -> list[tuple[str, callable]]:
     out = []
-    for a in (-5.0, -2.5, -1.5, 0.0, 5.0):
+    for a in (-5.0, -2.5, -1.5, 0.0, 5.0):  # full braking first: the first stage
         out.append((f"const {a:+g}", lambda t, v, a=a: np.full_like(t, a)))
     for t0 in (0.5, 1.0, 2.0, 3.0):
         out.append((f"hold, brake at {t0:g} s", lambda t, v, t0=t0: np.where(t < t0, 0.0, -5.0)))
@@ -58,15 +59,15 @@ def profiles() -> list[tuple[str, callable]]:
 
 @dataclass
 class SequenceEgo:
-    """Row i plays sequence ``i % S`` (profile, offset) of the family above."""
+    """Row i plays sequence ``sequence[i]`` (profile, offset) of the family above."""
+
+    sequence: np.ndarray
 
     def reset(self, scenario, initial, trials, seed):
         self._tracker = ProportionalTracker(scenario.dynamics.ego)
         self._dt = scenario.dynamics.ego.dt
-        n = initial.physical.shape[0]
-        seqs = [(p, o) for o in OFFSETS for p in profiles()]
-        self._seq = np.arange(n) % len(seqs)
-        self._seqs = seqs
+        self._seq = np.asarray(self.sequence)
+        self._seqs = [(p, o) for o in OFFSETS for p in profiles()]
 
     def act(self, z, step):
         ego = np.atleast_2d(z.physical)[:, 0:4]
@@ -114,35 +115,51 @@ def main() -> None:
     ap.add_argument("--variant", default="lane")
     ap.add_argument("--starts", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--first", type=int, default=2,
+                    help="sequences of the first stage (run on every start)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     sc = variant_scenario(args.variant)
     seqs = [(p[0], o) for o in OFFSETS for p in profiles()]
     s = len(seqs)
     initial = sc.sample_initial(args.seed, np.arange(args.starts), "default")
-    tiled = games.JointState(np.repeat(initial.physical, s, axis=0),
-                                   np.repeat(initial.belief, s, axis=0))
     t0 = time.time()
-    res = games.simulate.simulate(sc, SequenceEgo(), GreedyAdversary("bound"), seed=args.seed,
-                         initial=tiled, record=False)
-    survived = (~res.failed).reshape(args.starts, s)
-    completed = res.completed.reshape(args.starts, s)
+    # every (start, sequence) trial is independent (the greedy adversary reads only its own
+    # trial), so the search runs in stages: the first ``--first`` sequences on every start, the
+    # rest only on the starts that none of those saved (the same answer as running all at once)
+    survived = np.zeros((args.starts, s), dtype=bool)
+    completed = np.zeros((args.starts, s), dtype=bool)
+    tried = np.zeros((args.starts, s), dtype=bool)
+    for stage in (range(args.first), range(args.first, s)):
+        starts = np.flatnonzero(~survived.any(axis=1)) if stage.start else np.arange(args.starts)
+        if starts.size == 0 or len(stage) == 0:
+            continue
+        rows = np.repeat(starts, len(stage))
+        cols = np.tile(np.asarray(stage), starts.size)
+        z = games.JointState(initial.physical[rows], initial.belief[rows])
+        res = games.simulate.simulate(sc, SequenceEgo(cols), GreedyAdversary("bound"),
+                                      seed=args.seed, initial=z, record=False)
+        survived[rows, cols] = ~res.failed
+        completed[rows, cols] = res.completed
+        tried[rows, cols] = True
     safe = survived.any(axis=1)
     k = int(safe.sum())
     lo, hi = wilson(k, args.starts)
     out = {
         "variant": args.variant, "scenario": sc.name, "seed": args.seed, "starts": args.starts,
-        "sequences": len(seqs), "safe_starts": k, "safe_share": k / args.starts,
-        "wilson95": [lo, hi],
+        "sequences": len(seqs), "first_stage": args.first, "safe_starts": k,
+        "safe_share": k / args.starts, "wilson95": [lo, hi],
         "safe_and_completing_starts": int((survived & completed).any(axis=1).sum()),
-        "per_sequence_survival": {f"{p} / offset {o:+g}": float(survived[:, j].mean())
+        "trials_run": int(tried.sum()),
+        "per_sequence_survival": {f"{p} / offset {o:+g}": [int(survived[:, j].sum()),
+                                                           int(tried[:, j].sum())]
                                   for j, (p, o) in enumerate(seqs)},
         "wall_time_s": time.time() - t0,
     }
     print(json.dumps({k_: v for k_, v in out.items() if k_ != "per_sequence_survival"}))
-    best = sorted(out["per_sequence_survival"].items(), key=lambda kv: -kv[1])[:6]
-    for name, share in best:
-        print(f"  {share:6.1%}  {name}")
+    for name, (ok, n) in out["per_sequence_survival"].items():
+        if n:
+            print(f"  {ok:4d} / {n:4d} survive  {name}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)

@@ -55,6 +55,25 @@ paper's mode-weight mask). ``make(updater=...)`` takes any ``BeliefUpdater`` who
 this scenario's mode space (``mode_space(K)``), e.g. ``learned_values.predictor.load_updater()``
 (the trained neural predictor); without one the scenario uses the kinematic constant turn-rate
 and velocity predictor (``games.modes.ConstantTurnRatePredictor``), which needs no training.
+
+Lane discipline (``intersection-neural``; ``intersection-neural-free`` is the game without it)
+------------------------------------------------------------------------------------------------
+The inferred bound is also intersected with the steering that keeps the opponent inside the
+corridor of one of its routes (``lane_discipline()``, ``games.scenarios.lane_discipline``; the
+space's ``admissible`` set): its discs' centres within ``LANE / 2 - 0.9 = 0.975`` m of a route's
+centreline, i.e. its lane outside the intersection and the band of its straight, left or right
+path inside it, with a return manoeuvre still available. A human may still deviate from every
+mode by +-2 m/s^2 and +-0.1 rad, brake, stop or turn across the ego's path inside the
+intersection, but not cross the centre line outside it. Why: with the mode boxes alone the
+greedy in-bound adversary drifts ~1.4 m into the ego's lane within about a second on the
+head-on approach and the predictor, trained on drivers that never leave their lane, follows the
+drift: it hits an ego braked to a standstill before the intersection in 100 % of trials, so no
+policy is safe from almost any start and the Deception Game value there is negative; the game
+would be about an opponent who ignores the lanes, not the paper's interaction at the conflict
+point. Measured (docs/intersection.md, "The decision: lane discipline"): the generator's
+drivers never leave the corridors (all test-split states inside, their nominal actions in the
+bound as often as before, 99.9 %); the candidates "a narrower steering half-width" (0.05 and
+0.02 rad on the free game) were measured too. The paper's bounds and mode boxes are unchanged.
 """
 
 from __future__ import annotations
