@@ -7,7 +7,8 @@ scenario's 15 s (batched, the bundled neural predictor as learning dynamics); a 
 *safe* when at least one sequence ends without failure (completion or time-out). The first
 ``--first`` sequences run on every start, the others only on the starts none of those saved
 (trials are independent, so this is the answer of running all of them, cheaper). The family
-(26 sequences): steering = pure pursuit of a line at lateral offset o in {0, +0.65 m} from the ego's lane centre (+: toward its kerb; 0.65 m keeps the discs 1.17 m
+(26 sequences): steering = pure pursuit of a line at lateral offset o in {0, +0.65 m} from the
+ego's lane centre (+: toward its kerb; 0.65 m keeps the discs 1.17 m
 from the road edge), acceleration profile one of
 
 * constant a in {-5, -2.5, -1.5, 0, +5} (speed clipped to [0, 10]),

@@ -256,15 +256,17 @@ class IntersectionLaneKeeper:
 
 @dataclass
 class IntersectionBraker:
-    """Full braking to a standstill while keeping the lane (the lane keeper's steering at the
-    current speed, the ego's largest deceleration); an ``EgoPolicy``. The reference ego of
-    "is there any safe policy": it never enters the intersection."""
+    """Full braking to a standstill while keeping the lane (the lane keeper's steering, the
+    ego's largest deceleration); an ``EgoPolicy``. The reference ego of "is there any safe
+    policy": it never enters the intersection. (The keeper's path is laid at the scenario's
+    target speed: a path laid at a low speed is shorter than the pure-pursuit look-ahead and
+    the steering then overshoots.)"""
 
     def __post_init__(self):
         self._keeper = None
 
     def reset(self, scenario: Scenario, initial: JointState, trials, seed: int) -> None:
-        self._keeper = IntersectionLaneKeeper(target_speed=1.0)
+        self._keeper = IntersectionLaneKeeper()
         self._keeper.reset(scenario, initial, trials, seed)
         self._decel = float(scenario.dynamics.ego.control_lower[0])
 
