@@ -1,7 +1,8 @@
 """Does lane discipline exclude the data generator's own behaviour? On the generator's test-split
 episodes (seed 12345, 200 episodes, every third step 11..160 a trial reaches): the share of steps
-whose opponent nominal action lies in the inferred bound (free and with lane discipline), and the
-share whose state is inside the corridors (slack >= 0).
+whose opponent nominal action lies in the inferred bound (free, with lane discipline, and the free
+game with the steering half-width narrowed to 0.05 / 0.02 rad), and the share whose state is
+inside the corridors (slack >= 0).
 
     OMP_NUM_THREADS=1 nice -n 10 taskset -c 1 python docs/intersection_lane_containment.py \\
         --json docs/results/intersection/lane_containment.json
@@ -15,6 +16,7 @@ import json
 import numpy as np
 
 import games
+from games.modes import make_mode_space
 from games.scenarios import intersection as isect
 from learned_values.predictor import load_updater
 from learned_values.predictor.generator import GeneratorConfig, generate_episodes
@@ -30,6 +32,12 @@ def main() -> None:
     ep = generate_episodes(GeneratorConfig(seed=12345), "test", episodes=range(args.episodes))
     spaces = {"free": games.scenario("intersection-neural-free", updater=updater).hypotheses,
               "lane": games.scenario("intersection-neural", updater=updater).hypotheses}
+    car = isect.vehicle()
+    for half in (0.05, 0.02):  # candidate (b): the free game's mode boxes narrowed in steering
+        spaces[f"half-{half}"] = make_mode_space(
+            isect.mode_layout(), tuple(car.control_lower.tolist()),
+            tuple(car.control_upper.tolist()), (isect.MODE_HALF_WIDTH[0], half),
+            isect.MODE_THRESHOLD)
     lane = isect.lane_discipline()
     inside = {k: [] for k in spaces}
     from learned_values.predictor.drivers import BEHAVIOURS
