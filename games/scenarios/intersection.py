@@ -70,10 +70,14 @@ head-on approach and the predictor, trained on drivers that never leave their la
 drift: it hits an ego braked to a standstill before the intersection in 100 % of trials, so no
 policy is safe from almost any start and the Deception Game value there is negative; the game
 would be about an opponent who ignores the lanes, not the paper's interaction at the conflict
-point. Measured (docs/intersection.md, "The decision: lane discipline"): the generator's
-drivers never leave the corridors (all test-split states inside, their nominal actions in the
-bound as often as before, 99.9 %); the candidates "a narrower steering half-width" (0.05 and
-0.02 rad on the free game) were measured too. The paper's bounds and mode boxes are unchanged.
+point. Measured (seed 0; docs/intersection.md, "The decision: lane discipline"): against the
+greedy in-bound adversary some ego sequence of a 26-sequence search survives from 6 of 100
+starts without lane discipline and from 100 of 100 with it (full braking alone from all 100;
+a safe sequence that also reaches the target from 30 of 30 searched); the generator's drivers
+never leave the corridors (every test-split state inside) and their nominal actions lie in the
+bound as often as before (99.9 %). A narrower steering half-width (0.05 / 0.02 rad on the free
+game) saved 19 / 30 of 30 starts but kept only 96.5 % / 86.0 % of the drivers' nominal
+actions and abandons the paper's boxes. The paper's bounds and mode boxes are unchanged.
 """
 
 from __future__ import annotations
