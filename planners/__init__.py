@@ -15,11 +15,15 @@ from .opponents import NoisilyRationalHuman, RandomInBound, ScriptedDeceptiveHum
 from .plan import Planner, PlanResult, PlanSource, PlanStatus
 from .policy import PlannerPolicy
 from .prediction import opponent_parameters, predict_opponent
-from .value_constraint import FirstStepConstraint, ValueConstraintRecord
+from .value_constraint import (
+    FirstStepConstraint,
+    LinearisedValueConstraint,
+    ValueConstraintRecord,
+)
 
 __all__ = [
     "FirstStepConstraint", "FullSpeedAhead", "ILQRConfig", "ILQRPlanner", "LaneKeeper",
-    "LinearDynamics", "MPCConfig",
+    "LinearDynamics", "LinearisedValueConstraint", "MPCConfig",
     "MPCPlanner", "NoisilyRationalHuman", "OptimalControlProblem", "Planner", "PlanResult",
     "PlanSource", "PlanStatus",
     "PlannerPolicy", "RandomInBound", "ScriptedDeceptiveHuman", "TrackingWeights",

@@ -55,7 +55,11 @@ from .codegen import compile_nlp_dependencies
 from .fallback import check_state, check_warm_start, fallback_plan
 from .ocp import HorizonFunctions, OptimalControlProblem
 from .plan import PlanResult, PlanSource, PlanStatus
-from .value_constraint import FirstStepConstraint, ValueConstraintRecord
+from .value_constraint import (
+    FirstStepConstraint,
+    LinearisedValueConstraint,
+    ValueConstraintRecord,
+)
 
 __all__ = ["MPCConfig", "MPCPlanner", "MPC_SOLVERS"]
 
@@ -175,6 +179,32 @@ class _Layout:
 
 
 @dataclass(frozen=True)
+class _Solve:
+    """One NLP solve inside ``MPCPlanner.plan`` (U, X, cost, ... only when solved)."""
+
+    status: PlanStatus
+    message: str
+    iterations: int
+    U: np.ndarray | None = None
+    X: np.ndarray | None = None
+    cost: float = math.nan
+    violation: float = math.nan
+    duals: object = None
+    slack: float | None = None
+
+
+def _evaluate(fs: LinearisedValueConstraint, context, u0) -> tuple[float, np.ndarray, str]:
+    """``(Q, dQ/du0, problem)``: ``problem`` is "" or why the value cannot be used."""
+    try:
+        value, gradient = fs.evaluate(context, u0)
+    except Exception as exc:  # noqa: BLE001 - a failing value is a failed plan, reported
+        return math.nan, np.full(fs.control_dim, math.nan), f"value_and_gradient raised: {exc}"
+    if not (np.isfinite(value) and np.all(np.isfinite(gradient))):
+        return value, gradient, f"value_and_gradient not finite at u0 = {u0}"
+    return value, gradient, ""
+
+
+@dataclass(frozen=True)
 class _Duals:
     """The solver's last iterate and multipliers (for the next warm start)."""
 
@@ -202,8 +232,9 @@ class MPCPlanner:
             raise TypeError(f"config: expected an MPCConfig, got {type(self.config).__name__}")
         self.horizon = self.config.horizon
         if first_step is not None:
-            if not isinstance(first_step, FirstStepConstraint):
-                raise TypeError(f"first_step: expected a FirstStepConstraint or None, got "
+            if not isinstance(first_step, (FirstStepConstraint, LinearisedValueConstraint)):
+                raise TypeError(f"first_step: expected a FirstStepConstraint, a "
+                                f"LinearisedValueConstraint or None, got "
                                 f"{type(first_step).__name__}")
             first_step.check_shapes(problem.state_dim, problem.control_dim)
         self.first_step = first_step
@@ -217,6 +248,7 @@ class MPCPlanner:
         n, m, npar = pb.state_dim, pb.control_dim, pb.parameter_dim
         nc = pb.num_path_constraints
         self.layout = lay = _Layout(n, m, nc, big_n, fs.num_rows if fs is not None else 0)
+        rows = fs.rows_for(n) if fs is not None else None
         xs = [ca.SX.sym(f"x{k}", n) for k in range(big_n + 1)]
         us = [ca.SX.sym(f"u{k}", m) for k in range(big_n)]
         ref = ca.SX.sym("r", n)
@@ -232,7 +264,7 @@ class MPCPlanner:
                 shared = ca.SX.sym("shared", fs.shared_dim)
                 extra_params = [theta, shared]
                 w.append(slack)
-                g.append(fs.rows(xs[0], us[0], theta, shared) - fs.margin + slack)
+                g.append(rows(xs[0], us[0], theta, shared) - fs.margin + slack)
                 cost += fs.penalty * slack
             if k >= 1 and nc:
                 g += pb.path_rows(xs[k], big_p[:, k])
@@ -254,7 +286,7 @@ class MPCPlanner:
             lbw[lay.slack_index], ubw[lay.slack_index] = 0.0, np.inf
             x0, u0 = ca.SX.sym("x0", n), ca.SX.sym("u0", m)
             self._first_rows = ca.Function("first_step_rows", [x0, u0, *extra_params],
-                                           [fs.rows(x0, u0, *extra_params)])
+                                           [rows(x0, u0, *extra_params)])
         self._lbw, self._ubw = lbw, ubw
         self._lbg = ca.DM(np.zeros(lay.size_g))
         self._ubg = ca.DM(np.where(lay.equality, 0.0, np.inf))
@@ -316,20 +348,32 @@ class MPCPlanner:
     # --- one call -----------------------------------------------------------------------------
     def plan(self, x0, *, parameters=None, reference=None,
              warm_start: PlanResult | None = None, constraint_parameters=None) -> PlanResult:
-        """Solve from ``x0``; see the class and module docstrings. ``constraint_parameters``
-        (``(p_row,)``): the first-step constraint's ``theta`` for this solve (required with a
+        """Solve from ``x0``; see the class and module docstrings. ``constraint_parameters``:
+        the first-step constraint's ``theta (p_row,)`` for this solve, or for a
+        ``LinearisedValueConstraint`` its context ``(context_dim,)`` (required with a
         ``first_step`` constraint, refused without one)."""
         start = time.perf_counter()
-        pb, lay, big_n, fs = self.problem, self.layout, self.horizon, self.first_step
+        pb, fs = self.problem, self.first_step
         x0 = check_state(x0, pb.state_dim)
-        big_p = pb.parameters(parameters, big_n)
+        big_p = pb.parameters(parameters, self.horizon)
         ref = (pb.reference if reference is None
                else check_state(reference, pb.state_dim, "reference"))
-        warm = check_warm_start(warm_start, big_n, pb)
+        warm = check_warm_start(warm_start, self.horizon, pb)
         theta = self._check_theta(constraint_parameters)
-        extra = [] if fs is None else [theta, fs.shared]
-        args = dict(p=np.concatenate([ref, big_p.reshape(-1), *extra]), lbg=self._lbg,
-                    ubg=self._ubg)
+        w0, lam = self._initial_guess(x0, warm)
+        if isinstance(fs, LinearisedValueConstraint):
+            return self._plan_linearised(x0, big_p, ref, warm, theta, w0, lam, start)
+        solve = self._solve(x0, big_p, ref, theta, w0, lam, start)
+        if solve.status is not PlanStatus.SOLVED:
+            return self._fallback(x0, big_p, ref, warm, solve.status, solve.iterations, start,
+                                  solve.message, theta, solve.slack)
+        record = (None if fs is None
+                  else self._record(x0, solve.U[0], theta, solve.slack, solve.status))
+        return self._result(solve, start, record)
+
+    def _initial_guess(self, x0, warm) -> tuple[np.ndarray, tuple | None]:
+        """The initial iterate ``w0`` and the multipliers to start from (None: cold)."""
+        pb, lay, big_n = self.problem, self.layout, self.horizon
         duals = warm.duals if warm is not None and isinstance(warm.duals, _Duals) else None
         if duals is not None and duals.w.size != lay.size_w:
             duals = None  # a plan of another planner (e.g. the plain MPC's): primal start only
@@ -343,30 +387,39 @@ class MPCPlanner:
             w0[lay.x_index] = self.functions.rollout_states(x0, U0)
             w0[lay.u_index] = U0
         w0[lay.x_index[0]] = x0
+        lam = None
+        if duals is not None and self.config.warm_start_duals:
+            lam = (duals.lam_x[shift_w], duals.lam_g[shift_g])
+        return w0, lam
+
+    def _solve(self, x0, big_p, ref, theta, w0, lam, start) -> _Solve:
+        """One NLP solve from ``w0`` (and multipliers ``lam``) with the constraint parameters
+        ``theta`` (the NLP's); the status as described in the module docstring."""
+        pb, lay, fs = self.problem, self.layout, self.first_step
+        extra = [] if fs is None else [theta, fs.shared]
+        w0 = w0.copy()
         if fs is not None:  # the slack that makes the initial u_0 feasible
-            w0[lay.slack_index] = max(0.0, fs.margin - self._first_value(x0, w0[lay.u_index[0]],
-                                                                         theta))
+            w0[lay.slack_index] = max(0.0, fs.margin - self._model_value(
+                x0, w0[lay.u_index[0]], theta))
         lbw, ubw = self._lbw.copy(), self._ubw.copy()
         lbw[lay.x_index[0]] = x0
         ubw[lay.x_index[0]] = x0
-        args.update(x0=w0, lbx=lbw, ubx=ubw)
-        use_duals = duals is not None and self.config.warm_start_duals
-        if use_duals:
-            args["lam_x0"] = duals.lam_x[shift_w]
-            args["lam_g0"] = duals.lam_g[shift_g]
-        solver = self._solvers["warm" if use_duals else "cold"]
+        args = dict(p=np.concatenate([ref, big_p.reshape(-1), *extra]), lbg=self._lbg,
+                    ubg=self._ubg, x0=w0, lbx=lbw, ubx=ubw)
+        if lam is not None:
+            args["lam_x0"], args["lam_g0"] = lam
+        solver = self._solvers["cold" if lam is None else "warm"]
         try:
             out = solver(**args)
             stats = solver.stats()
         except RuntimeError as exc:  # an exception inside the solver
-            return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, 0, start,
-                                  f"solver raised: {exc}", theta)
+            return _Solve(PlanStatus.SOLVER_ERROR, f"solver raised: {exc}", 0)
         iterations = int(stats.get("iter_count", 0))
         w = np.asarray(out["x"]).reshape(-1)
-        U = w[lay.u_index]
+        slack = float(w[lay.slack_index]) if fs is not None else None
         if not np.all(np.isfinite(w)):
-            return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, iterations,
-                                  start, "non-finite solution", theta)
+            return _Solve(PlanStatus.SOLVER_ERROR, "non-finite solution", iterations)
+        U = w[lay.u_index]
         in_box = not (np.any(U < pb.control_lower - _BOX_TOL)
                       or np.any(U > pb.control_upper + _BOX_TOL))
         U = np.clip(U, pb.control_lower, pb.control_upper)
@@ -379,19 +432,73 @@ class MPCPlanner:
         if budget is not None and elapsed > budget and status is not PlanStatus.INFEASIBLE:
             status, message = PlanStatus.TIME_BUDGET_EXCEEDED, f"{elapsed:.4g} s > {budget} s"
         if status is not PlanStatus.SOLVED:
-            return self._fallback(x0, big_p, ref, warm, status, iterations, start, message,
-                                  theta, float(w[lay.slack_index]) if fs is not None else None)
+            return _Solve(status, message, iterations, slack=slack)
+        if fs is not None:
+            cost += fs.penalty * slack
         duals = _Duals(w, np.asarray(out["lam_x"]).reshape(-1),
                        np.asarray(out["lam_g"]).reshape(-1))
-        record = None
-        if fs is not None:
-            slack = float(w[lay.slack_index])
-            record = self._record(x0, U[0], theta, slack)
-            cost += fs.penalty * slack
-        return PlanResult(u0=U[0].copy(), U=U, X=X, status=status, source=PlanSource.OPTIMIZER,
-                          cost=cost, constraint_violation=violation, iterations=iterations,
-                          solve_time_s=time.perf_counter() - start, duals=duals, message=message,
-                          value_constraint=record)
+        return _Solve(status, message, iterations, U, X, cost, violation, duals, slack)
+
+    def _result(self, solve: _Solve, start: float, record, iterations=None) -> PlanResult:
+        U = solve.U
+        return PlanResult(u0=U[0].copy(), U=U, X=solve.X, status=solve.status,
+                          source=PlanSource.OPTIMIZER, cost=solve.cost,
+                          constraint_violation=solve.violation,
+                          iterations=solve.iterations if iterations is None else iterations,
+                          solve_time_s=time.perf_counter() - start, duals=solve.duals,
+                          message=solve.message, value_constraint=record)
+
+    # --- sequential linearisation of a value outside the NLP -------------------------------------
+    def _plan_linearised(self, x0, big_p, ref, warm, context, w0, lam, start) -> PlanResult:
+        """``LinearisedValueConstraint``: linearise the true Q at the initial guess's ``u_0``
+        (the shifted previous plan's second control; cold: the box point nearest zero), solve,
+        evaluate Q at the solution, and while it is below ``margin - constraint_tolerance``
+        re-linearise there and solve again from that solution (iterate and multipliers), up to
+        ``max_linearisations`` solves. Returns the first solution that satisfies the true
+        condition, else the solved one of largest true Q (the shield checks it like any nominal
+        control), else the fallback plan with the status of the failed solve. The record holds
+        every solve's status."""
+        fs, lay = self.first_step, self.layout
+        tol = self.config.constraint_tolerance
+        point = w0[lay.u_index[0]].copy()
+        statuses, iterations, best, failed = [], 0, None, None
+        value, gradient, problem = _evaluate(fs, context, point)
+        for _ in range(fs.max_linearisations):
+            if problem:  # no value at the point (a solved plan of unknown value is not returned)
+                failed = _Solve(PlanStatus.SOLVER_ERROR, problem, 0)
+                statuses.append(failed.status.value)
+                break
+            theta = fs.theta(value, gradient, point)
+            solve = self._solve(x0, big_p, ref, theta, w0, lam, start)
+            statuses.append(solve.status.value)
+            iterations += solve.iterations
+            if solve.status is not PlanStatus.SOLVED:
+                failed = solve
+                break
+            point = solve.U[0].copy()
+            value, gradient, problem = _evaluate(fs, context, point)
+            if problem:
+                failed = _Solve(PlanStatus.SOLVER_ERROR, problem, 0)
+                statuses.append(failed.status.value)
+                break
+            if best is None or value > best[1]:
+                best = (solve, value, self._model_value(x0, point, theta))
+            if value >= fs.margin - tol:
+                break
+            w0, lam = solve.duals.w, (solve.duals.lam_x, solve.duals.lam_g)
+        if best is None:
+            result = self._fallback(x0, big_p, ref, warm, failed.status, iterations, start,
+                                    failed.message, context, failed.slack)
+            return dataclasses.replace(result, value_constraint=dataclasses.replace(
+                result.value_constraint, linearisations=len(statuses),
+                statuses=tuple(statuses)))
+        solve, value, model = best
+        record = ValueConstraintRecord(value=float(value), slack=solve.slack,
+                                       margin=float(fs.margin),
+                                       satisfied=bool(value >= fs.margin - tol),
+                                       linearisations=len(statuses), statuses=tuple(statuses),
+                                       model_value=model)
+        return self._result(solve, start, record, iterations)
 
     # --- the first-step constraint --------------------------------------------------------------
     def _check_theta(self, theta) -> np.ndarray | None:
@@ -401,33 +508,50 @@ class MPCPlanner:
                 raise ValueError("constraint_parameters: expected None (this planner has no "
                                  "first_step constraint), got values")
             return None
+        size = (fs.context_dim if isinstance(fs, LinearisedValueConstraint)
+                else fs.parameter_dim)
         if theta is None:
-            raise ValueError(f"constraint_parameters: expected {fs.parameter_dim} values for the "
+            raise ValueError(f"constraint_parameters: expected {size} values for the "
                              f"first_step constraint, got None")
         theta = np.asarray(theta, dtype=np.float64).reshape(-1)
-        if theta.size != fs.parameter_dim or not np.all(np.isfinite(theta)):
-            raise ValueError(f"constraint_parameters: expected {fs.parameter_dim} finite values, "
+        if theta.size != size or not np.all(np.isfinite(theta)):
+            raise ValueError(f"constraint_parameters: expected {size} finite values, "
                              f"got {theta.size}")
         return theta
 
     def first_step_value(self, x0, u0, constraint_parameters) -> float:
-        """``min_i q_i(x0, u0; theta, shared)``: the first-step constraint's game value."""
+        """The first-step constraint's true game value at ``u0``: ``min_i q_i(x0, u0; theta,
+        shared)``, or a linearised constraint's ``value_and_gradient(context, u0)``."""
         if self.first_step is None:
             raise ValueError("first_step_value: this planner has no first_step constraint")
-        return self._first_value(check_state(x0, self.problem.state_dim),
-                                 check_state(u0, self.problem.control_dim, "u0"),
-                                 self._check_theta(constraint_parameters))
+        return self._true_value(check_state(x0, self.problem.state_dim),
+                                check_state(u0, self.problem.control_dim, "u0"),
+                                self._check_theta(constraint_parameters))
 
-    def _first_value(self, x0, u0, theta) -> float:
+    def _model_value(self, x0, u0, theta) -> float:
+        """``min_i`` of the NLP's rows at ``u0`` (for a linearised constraint, the row)."""
         rows = self._first_rows(x0, u0, theta, self.first_step.shared)
         return float(np.min(np.asarray(rows)))
 
-    def _record(self, x0, u0, theta, slack: float) -> ValueConstraintRecord:
+    def _true_value(self, x0, u0, theta) -> float:
         fs = self.first_step
-        value = self._first_value(x0, u0, theta)
-        return ValueConstraintRecord(value=value, slack=slack, margin=float(fs.margin),
+        if isinstance(fs, LinearisedValueConstraint):
+            try:
+                return fs.evaluate(theta, u0)[0]
+            except Exception:  # noqa: BLE001 - recorded as NaN (not evaluated)
+                return math.nan
+        return self._model_value(x0, u0, theta)
+
+    def _record(self, x0, u0, theta, slack: float | None,
+                status: PlanStatus) -> ValueConstraintRecord:
+        fs = self.first_step
+        value = self._true_value(x0, u0, theta)
+        model = math.nan if isinstance(fs, LinearisedValueConstraint) else value
+        return ValueConstraintRecord(value=value, slack=math.nan if slack is None else slack,
+                                     margin=float(fs.margin),
                                      satisfied=bool(value >= fs.margin
-                                                    - self.config.constraint_tolerance))
+                                                    - self.config.constraint_tolerance),
+                                     statuses=(status.value,), model_value=model)
 
     def _status(self, stats: dict, violation: float, iterations: int) -> tuple[PlanStatus, str]:
         tol = self.config.constraint_tolerance
@@ -454,5 +578,5 @@ class MPCPlanner:
                                message, self.config.constraint_tolerance)
         if self.first_step is None:
             return result
-        record = self._record(x0, result.u0, theta, math.nan if slack is None else slack)
+        record = self._record(x0, result.u0, theta, slack, status)
         return dataclasses.replace(result, value_constraint=record)

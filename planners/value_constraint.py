@@ -18,19 +18,32 @@ constraint, the penalised problem has the hard problem's solution (``s = 0``) wh
 is feasible (Nocedal and Wright, Numerical Optimization, Thm. 17.3), and otherwise the control
 of least worst violation (``s = margin - Q``), which the plan record reports.
 
+A value the NLP cannot afford to contain (a network of 346 134 weights: its C code does not
+compile, and interpreted it costs 0.8 s per solve) is imposed by sequential linearisation
+instead (``LinearisedValueConstraint``, a real-time SQP on the one nonlinear row): the row is
+``c + g . (u_0 - ubar)`` with the per-solve parameters ``theta = (c, g, ubar)``, ``c = Q(z, ubar)``
+and ``g = dQ/du_0(z, ubar)`` computed outside the NLP by ``value_and_gradient``; the planner
+solves, evaluates the true ``Q`` at the returned ``u_0``, and while it is below
+``margin - constraint_tolerance`` re-linearises there and re-solves (warm-started from the last
+solution), at most ``max_linearisations`` solves per call (``planners.mpc``,
+docs/value_constraint.md). The L1 penalty is exact for each linearised problem; the plan
+record reports the true value.
+
 This module knows nothing of value sources (``planners`` imports no ``learned_values``): the
-application builds a ``FirstStepConstraint`` from one (``dgshield.plugins.value_constrained``).
+application builds a ``FirstStepConstraint`` or ``LinearisedValueConstraint`` from one
+(``dgshield.plugins.value_constrained``).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["FirstStepConstraint", "ValueConstraintRecord"]
+__all__ = ["FirstStepConstraint", "LinearisedValueConstraint", "ValueConstraintRecord"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,26 +89,116 @@ class FirstStepConstraint:
     def shared_dim(self) -> int:
         return int(self.rows.numel_in(3))
 
+    def rows_for(self, state_dim: int) -> ca.Function:
+        """``rows`` (the same interface as ``LinearisedValueConstraint.rows_for``)."""
+        return self.rows
+
     def check_shapes(self, state_dim: int, control_dim: int) -> None:
         if self.rows.numel_in(0) != state_dim or self.rows.numel_in(1) != control_dim:
             raise ValueError(f"rows: expected inputs x0 ({state_dim},), u0 ({control_dim},), got "
                              f"({self.rows.numel_in(0)},), ({self.rows.numel_in(1)},)")
 
 
+@dataclass(frozen=True, eq=False)
+class LinearisedValueConstraint:
+    """``Q(z, u_0) >= margin`` by sequential linearisation (see the module docstring).
+
+    ``value_and_gradient(context (context_dim,), u0 (m,)) -> (Q, dQ/du0 (m,))`` evaluates the
+    true value outside the NLP; ``parameters(z) -> (B, context_dim)`` gives the contexts of a
+    batch of joint states (the policy calls it and passes one row per solve as
+    ``constraint_parameters``). The NLP sees one row ``c + g . (u_0 - ubar)`` with
+    ``theta = (c, g, ubar)`` (``1 + 2 m`` numbers, no shared parameters), so it compiles like
+    the plain MPC's.
+    """
+
+    value_and_gradient: Callable
+    control_dim: int
+    context_dim: int
+    margin: float
+    parameters: Callable | None = None
+    penalty: float = 1e4
+    max_linearisations: int = 4
+    """solves per planner call at most (the first linearisation and its re-linearisations)"""
+    describe: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not callable(self.value_and_gradient):
+            raise TypeError(f"value_and_gradient: expected a callable, got "
+                            f"{self.value_and_gradient!r}")
+        for name in ("control_dim", "context_dim", "max_linearisations"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
+        if not np.isfinite(self.margin):
+            raise ValueError(f"margin: expected a finite number, got {self.margin}")
+        if not self.penalty > 0:
+            raise ValueError(f"penalty: expected > 0, got {self.penalty}")
+
+    @property
+    def num_rows(self) -> int:
+        return 1
+
+    @property
+    def parameter_dim(self) -> int:
+        """The NLP's per-solve parameters ``theta = (c, g, ubar)``."""
+        return 1 + 2 * self.control_dim
+
+    @property
+    def shared(self) -> np.ndarray:
+        return np.zeros(0)
+
+    @property
+    def shared_dim(self) -> int:
+        return 0
+
+    def rows_for(self, state_dim: int) -> ca.Function:
+        """The linearised row ``rows(x0 (n), u0 (m), theta (1 + 2m), shared (0)) -> (1,)``."""
+        m = self.control_dim
+        x0, u0 = ca.SX.sym("x0", state_dim), ca.SX.sym("u0", m)
+        theta, shared = ca.SX.sym("theta", 1 + 2 * m), ca.SX.sym("shared", 0)
+        row = theta[0] + ca.dot(theta[1:1 + m], u0 - theta[1 + m:])
+        return ca.Function("linearised_value_row", [x0, u0, theta, shared], [row],
+                           ["x0", "u0", "theta", "shared"], ["rows"])
+
+    def theta(self, value: float, gradient, point) -> np.ndarray:
+        """``(c, g, ubar)``: the row's parameters for the linearisation at ``point``."""
+        return np.concatenate([[float(value)], np.asarray(gradient, dtype=np.float64).ravel(),
+                               np.asarray(point, dtype=np.float64).ravel()])
+
+    def evaluate(self, context: np.ndarray, u0: np.ndarray) -> tuple[float, np.ndarray]:
+        """``(Q, dQ/du0)`` from ``value_and_gradient``, as a float and an ``(m,)`` array."""
+        value, gradient = self.value_and_gradient(context, u0)
+        return float(value), np.asarray(gradient, dtype=np.float64).reshape(self.control_dim)
+
+    def check_shapes(self, state_dim: int, control_dim: int) -> None:
+        if control_dim != self.control_dim:
+            raise ValueError(f"control_dim: expected {control_dim} (the problem's), got "
+                             f"{self.control_dim}")
+
+
 @dataclass(frozen=True)
 class ValueConstraintRecord:
     """What the first-step value constraint did in one solve (``PlanResult.value_constraint``).
 
-    ``value``: ``min_i q_i`` at the returned ``u0`` (the constraint's Q; NaN if not evaluated);
-    ``slack``: the solver's ``s`` (NaN when the solve failed); ``margin``; ``satisfied``:
-    ``value >= margin - tolerance`` at the returned ``u0``.
+    ``value``: the constraint's true Q at the returned ``u0`` (``min_i q_i``, or
+    ``value_and_gradient`` of a linearised constraint; NaN if not evaluated); ``slack``: the
+    solver's ``s`` (NaN when the solve failed); ``margin``; ``satisfied``:
+    ``value >= margin - tolerance`` at the returned ``u0``. A linearised constraint also
+    records ``linearisations`` (the solves of this call), ``statuses`` (each solve's
+    ``PlanStatus`` value, in order) and ``model_value`` (the linearised row at the returned
+    ``u0``; NaN for a fallback plan); for a ``FirstStepConstraint`` they are 1, the one status
+    and ``value``.
     """
 
     value: float
     slack: float
     margin: float
     satisfied: bool
+    linearisations: int = 1
+    statuses: tuple = ()
+    model_value: float = math.nan
 
     def as_dict(self) -> dict:
         return {"value": self.value, "slack": self.slack, "margin": self.margin,
-                "satisfied": self.satisfied}
+                "satisfied": self.satisfied, "linearisations": self.linearisations,
+                "statuses": list(self.statuses), "model_value": self.model_value}

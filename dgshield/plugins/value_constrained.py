@@ -19,9 +19,12 @@ Q per scenario:
   set: the avoid-only value shifted down by ``avoid_offset`` where it applies), as the rows of
   ``learned_values.grid.casadi_value.OneStepGridQ`` (a re-parameterised window, no 60 M-node
   interpolant).
-* crossing-18d: the learned critic ``CasadiNetworkGame.q`` (twin minimum, the opponent actor's
-  action), its weights the constraint's shared parameters; called from the MPC's SX graph as one
-  call node (``never_inline``), so the NLP is not expanded into 350 000 weight symbols.
+* crossing-18d: the learned critic (twin minimum at the opponent actor's action) by sequential
+  linearisation (``planners.LinearisedValueConstraint``): ``Q`` and ``dQ/du`` are evaluated
+  outside the NLP (the shield's compiled batch-1 kernels ``shield.fast_networks``, else
+  ``LearnedGame.q_value_and_gradient``), the NLP's row is ``c + g . (u_0 - ubar)`` with 5
+  parameters and compiles like the plain MPC's. (The critic inside the NLP, its 346 134 weights
+  as parameters of an interpreted call node, took 0.8 s per solve; its C code did not compile.)
 
 The margin: the shield's own (``margin`` of a value monitor; for a rollout monitor, whose
 certificate is not a one-step value, its ``terminal_margin``), plus ``margin_offset`` so that a
@@ -67,6 +70,8 @@ class ValueCondition:
     margin_offset: float = 1e-3
     penalty: float = 1e4
     """rho of the exact L1 penalty"""
+    max_linearisations: int = 4
+    """crossing-18d (network value, linearised per solve): solves per planner call at most"""
 
     def __call__(self, scenario):
         from planners.value_constraint import FirstStepConstraint
@@ -78,7 +83,10 @@ class ValueCondition:
         if scenario.name == "crossing-5d":
             return _grid_constraint(vf, margin, self.penalty, FirstStepConstraint)
         if hasattr(vf, "network_description"):
-            return _network_constraint(scenario, vf, margin, self.penalty, FirstStepConstraint)
+            from planners.value_constraint import LinearisedValueConstraint
+
+            return _network_constraint(scenario, vf, margin, self.penalty,
+                                       self.max_linearisations, LinearisedValueConstraint)
         raise ValueError(f"mpc-vc: expected the crossing-5d grid value or a network game as the "
                          f"value function of {self.value!r}, got {type(vf).__name__}")
 
@@ -113,33 +121,59 @@ def _grid_constraint(source, margin, penalty, kind):
                           "variant": variant, "outside": source.outside})
 
 
-def _network_constraint(scenario, game, margin, penalty, kind):
-    import casadi as ca
-
-    from learned_values.isaacs.casadi_networks import CasadiNetworkGame
-
-    net = CasadiNetworkGame(game.network_description(), scenario.hypotheses.belief_dim)
-    q = net.q
-    inputs = [q.mx_in(i) for i in range(4)]
-    called = ca.Function("q_call", inputs, q.call(inputs), {"never_inline": True})
-    n_ego = scenario.dynamics.ego.state_dim
+def _network_constraint(scenario, game, margin, penalty, max_linearisations, kind):
+    """The learned critic's condition by sequential linearisation
+    (``planners.LinearisedValueConstraint``): ``Q`` and ``dQ/du`` of the twin minimum at the
+    opponent actor's action come from ``_NetworkValue`` (the shield's compiled batch-1 kernels,
+    or ``LearnedGame.q_value_and_gradient``), outside the NLP, whose row has 5 parameters."""
     n, nb = scenario.dynamics.state_dim, scenario.hypotheses.belief_dim
-    x0, u0 = ca.SX.sym("x0", n_ego), ca.SX.sym("u0", scenario.dynamics.ego.control_dim)
-    theta = ca.SX.sym("theta", n + nb)
-    shared = ca.SX.sym("shared", net.layout.parameter_count)
-    rows = ca.Function("network_q_rows", [x0, u0, theta, shared],
-                       [called(theta[:n], theta[n:], u0, shared)],
-                       ["x0", "u0", "theta", "shared"], ["rows"])
+    value = _NetworkValue(game, n, nb)
+    return kind(value_and_gradient=value, control_dim=scenario.dynamics.ego.control_dim,
+                context_dim=n + nb, margin=margin, parameters=_context, penalty=penalty,
+                max_linearisations=max_linearisations,
+                describe={"q": "learned twin critic, linearised per solve (Q and dQ/du of "
+                               "LearnedGame's networks outside the NLP)",
+                          "evaluator": value.evaluator,
+                          "max_linearisations": max_linearisations})
 
-    def parameters(z):
-        return np.concatenate([np.atleast_2d(z.physical), np.atleast_2d(z.belief)], axis=1)
 
-    return kind(rows=rows, margin=margin, parameters=parameters, shared=net.parameters,
-                penalty=penalty, describe={"q": "learned twin critic (CasadiNetworkGame.q)"})
+def _context(z) -> np.ndarray:
+    """``(B, n + nb)``: the physical state and the belief of each joint state."""
+    return np.concatenate([np.atleast_2d(z.physical), np.atleast_2d(z.belief)], axis=1)
+
+
+class _NetworkValue:
+    """``(context (n + nb,), u (m,)) -> (Q, dQ/du)`` of a network game at one joint state: the
+    compiled kernels of ``shield.fast_networks`` (``q_and_gradient``, agreeing with the numpy
+    networks to float32 rounding) where they run, else ``LearnedGame.q_value_and_gradient``."""
+
+    def __init__(self, game, n: int, nb: int):
+        from shield import fast_networks
+
+        self.game, self.n, self.nb = game, n, nb
+        program = fast_networks.program_of(game)
+        self._arrays = None if program is None else program.arrays
+        self._kernel = fast_networks.q_and_gradient
+        self._grad = np.empty(np.size(game.scenario.dynamics.ego.control_lower))
+        self.evaluator = "shield.fast_networks" if program is not None else "numpy"
+
+    def __call__(self, context, u):
+        context = np.asarray(context, dtype=np.float64)
+        x, b = context[:self.n], context[self.n:]
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        if self._arrays is not None:
+            q = self._kernel(self._arrays, np.ascontiguousarray(x), np.ascontiguousarray(b), u,
+                             self._grad)
+            return float(q), self._grad.copy()
+        from games.joint import JointState
+
+        q, grad = self.game.q_value_and_gradient(JointState(x[None], b[None]), u[None])
+        return float(q[0]), np.asarray(grad[0], dtype=np.float64)
 
 
 def _mpc_vc(scenario, *, value: str = VALUE_SOURCE, margin: float | None = None,
-            margin_offset: float = 1e-3, penalty: float = 1e4, shield_config=None,
+            margin_offset: float = 1e-3, penalty: float = 1e4, max_linearisations: int = 4,
+            shield_config=None,
             shield_overrides: dict | None = None, **options):
     from planners import PlannerPolicy
     from shield.wrappers import ShieldedPolicy
@@ -147,13 +181,7 @@ def _mpc_vc(scenario, *, value: str = VALUE_SOURCE, margin: float | None = None,
     if scenario.name not in SCENARIOS:
         raise ValueError(f"mpc-vc: expected one of the scenarios {SCENARIOS}, got "
                          f"{scenario.name!r}")
-    condition = ValueCondition(value, margin, margin_offset, penalty)
-    if scenario.name == "crossing-18d" and options.get("config") is None:
-        # interpreted: CasADi's scalar C code of an NLP with 350 000 weight parameters did not
-        # compile in 10 minutes (cc1 at 3.6 GB); the grid rows of crossing-5d compile in 9 s
-        from planners import MPCConfig
-
-        options["config"] = MPCConfig(compiled=False)
+    condition = ValueCondition(value, margin, margin_offset, penalty, max_linearisations)
     nominal = PlannerPolicy(planner="mpc", first_step=condition, hand_failures=True, **options)
     shield = make_shield(value, scenario, shield_config=shield_config,
                          shield_overrides=shield_overrides)
