@@ -392,9 +392,10 @@ class MPCPlanner:
             lam = (duals.lam_x[shift_w], duals.lam_g[shift_g])
         return w0, lam
 
-    def _solve(self, x0, big_p, ref, theta, w0, lam, start) -> _Solve:
+    def _solve(self, x0, big_p, ref, theta, w0, lam, start, u0_bounds=None) -> _Solve:
         """One NLP solve from ``w0`` (and multipliers ``lam``) with the constraint parameters
-        ``theta`` (the NLP's); the status as described in the module docstring."""
+        ``theta`` (the NLP's) and, if given, ``u0_bounds = (lower, upper)`` on ``u_0`` instead of
+        the control box; the status as described in the module docstring."""
         pb, lay, fs = self.problem, self.layout, self.first_step
         extra = [] if fs is None else [theta, fs.shared]
         w0 = w0.copy()
@@ -404,6 +405,8 @@ class MPCPlanner:
         lbw, ubw = self._lbw.copy(), self._ubw.copy()
         lbw[lay.x_index[0]] = x0
         ubw[lay.x_index[0]] = x0
+        if u0_bounds is not None:
+            lbw[lay.u_index[0]], ubw[lay.u_index[0]] = u0_bounds
         args = dict(p=np.concatenate([ref, big_p.reshape(-1), *extra]), lbg=self._lbg,
                     ubg=self._ubg, x0=w0, lbx=lbw, ubx=ubw)
         if lam is not None:
@@ -450,52 +453,78 @@ class MPCPlanner:
 
     # --- sequential linearisation of a value outside the NLP -------------------------------------
     def _plan_linearised(self, x0, big_p, ref, warm, context, w0, lam, start) -> PlanResult:
-        """``LinearisedValueConstraint``: linearise the true Q at the initial guess's ``u_0``
-        (the shifted previous plan's second control; cold: the box point nearest zero), solve,
-        evaluate Q at the solution, and while it is below ``margin - constraint_tolerance``
-        re-linearise there and solve again from that solution (iterate and multipliers), up to
-        ``max_linearisations`` solves. Returns the first solution that satisfies the true
-        condition, else the solved one of largest true Q (the shield checks it like any nominal
-        control), else the fallback plan with the status of the failed solve. The record holds
-        every solve's status."""
-        fs, lay = self.first_step, self.layout
+        """``LinearisedValueConstraint``: a trust-region SQP on the one nonlinear row.
+
+        Linearise the true Q at ``p``, the initial guess's ``u_0`` (the shifted previous plan's
+        second control; cold: the box point nearest zero), and solve with ``u_0`` inside a
+        trust region around ``p`` (none on the first solve); evaluate Q at the solution ``u``.
+        The step is accepted when Q(u) meets the margin (``margin - constraint_tolerance``), or
+        when neither Q(p) nor Q(u) does and Q(u) > Q(p); then ``p = u`` (and a trust region
+        that bounded the step doubles). A rejected step halves the region to half the step,
+        around the same ``p``. Stop when an accepted ``u`` meets the margin, was not bounded by
+        the region, and the row was inactive or the linearisation exact at ``u`` (within
+        ``constraint_tolerance``), or after ``max_linearisations`` solves. Returns the last
+        accepted solution that meets the margin (each one has no larger MPC cost than the one
+        before: the previous point satisfied the solve's row), else the solved one of largest
+        Q (the shield checks it like any nominal control), else the fallback plan with the
+        status of the failed solve. Each solve starts from the last solution (iterate and
+        multipliers); the record holds every solve's status."""
+        fs, lay, pb = self.first_step, self.layout, self.problem
         tol = self.config.constraint_tolerance
+        lo, hi, width = pb.control_lower, pb.control_upper, pb.control_upper - pb.control_lower
         point = w0[lay.u_index[0]].copy()
         statuses, iterations, best, failed = [], 0, None, None
+        radius = math.inf  # the trust region, as a share of the box's width per control
         value, gradient, problem = _evaluate(fs, context, point)
+        point_value = value
         for _ in range(fs.max_linearisations):
             if problem:  # no value at the point (a solved plan of unknown value is not returned)
                 failed = _Solve(PlanStatus.SOLVER_ERROR, problem, 0)
                 statuses.append(failed.status.value)
                 break
             theta = fs.theta(value, gradient, point)
-            solve = self._solve(x0, big_p, ref, theta, w0, lam, start)
+            bounds = None
+            if np.isfinite(radius):
+                bounds = (np.maximum(lo, point - radius * width),
+                          np.minimum(hi, point + radius * width))
+            solve = self._solve(x0, big_p, ref, theta, w0, lam, start, bounds)
             statuses.append(solve.status.value)
             iterations += solve.iterations
             if solve.status is not PlanStatus.SOLVED:
                 failed = solve
                 break
-            point = solve.U[0].copy()
-            value, gradient, problem = _evaluate(fs, context, point)
+            u = solve.U[0].copy()
+            u_value, u_gradient, problem = _evaluate(fs, context, u)
             if problem:
                 failed = _Solve(PlanStatus.SOLVER_ERROR, problem, 0)
                 statuses.append(failed.status.value)
                 break
-            if best is None or value > best[1]:
-                best = (solve, value, self._model_value(x0, point, theta))
-            if value >= fs.margin - tol:
-                break
+            model = self._model_value(x0, u, theta)
+            meets = u_value >= fs.margin - tol
+            if meets or best is None or (not best[3] and u_value > best[1]):
+                best = (solve, u_value, model, meets)
+            step = np.max(np.abs(u - point) / width)
+            bounded = bounds is not None and step >= radius - 1e-6
+            accept = meets or (point_value < fs.margin - tol and u_value > point_value)
             w0, lam = solve.duals.w, (solve.duals.lam_x, solve.duals.lam_g)
+            if accept:
+                if meets and not bounded and (model > fs.margin + tol
+                                              or abs(model - u_value) <= tol):
+                    break  # a KKT point of the linearised problem where it is exact enough
+                point, point_value, value, gradient = u, u_value, u_value, u_gradient
+                if bounded:
+                    radius *= 2.0
+            else:
+                radius = 0.5 * step
         if best is None:
             result = self._fallback(x0, big_p, ref, warm, failed.status, iterations, start,
                                     failed.message, context, failed.slack)
             return dataclasses.replace(result, value_constraint=dataclasses.replace(
                 result.value_constraint, linearisations=len(statuses),
                 statuses=tuple(statuses)))
-        solve, value, model = best
+        solve, value, model, meets = best
         record = ValueConstraintRecord(value=float(value), slack=solve.slack,
-                                       margin=float(fs.margin),
-                                       satisfied=bool(value >= fs.margin - tol),
+                                       margin=float(fs.margin), satisfied=bool(meets),
                                        linearisations=len(statuses), statuses=tuple(statuses),
                                        model_value=model)
         return self._result(solve, start, record, iterations)

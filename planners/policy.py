@@ -183,7 +183,7 @@ class PlannerPolicy:
                 controls[i] = np.nan
                 self._errors[i] = True
             self._log.append((result.status.value, result.source.value, result.iterations,
-                              result.solve_time_s))
+                              result.solve_time_s, result.value_constraint))
         return controls
 
     def planner_errors(self) -> np.ndarray:
@@ -196,7 +196,10 @@ class PlannerPolicy:
         return list(self._last)
 
     def statistics(self) -> dict:
-        """Counts per ``status/source``, iterations and solve times since ``reset``."""
+        """Counts per ``status/source``, iterations and solve times since ``reset``; with a
+        ``first_step`` constraint also ``value_constraint``: counts of solves per call
+        (``linearisations``), of solved calls whose true value met the margin (``satisfied``) or
+        not (``unsatisfied``), and of solved calls with slack > 1e-6 (``slack_positive``)."""
         if not self._log:
             return {"calls": 0}
         times = np.array([entry[3] for entry in self._log])
@@ -207,4 +210,17 @@ class PlannerPolicy:
                 "solve_time_p99_s": float(np.percentile(times, 99)),
                 "solve_time_max_s": float(times.max()), "solve_time_total_s": float(times.sum()),
                 "iterations_p50": float(np.percentile(iters, 50)),
-                "iterations_max": int(iters.max())}
+                "iterations_max": int(iters.max()), **_constraint_summary(self._log)}
+
+
+def _constraint_summary(log) -> dict:
+    records = [(entry[0], entry[4]) for entry in log if entry[4] is not None]
+    if not records:
+        return {}
+    solved = [r for status, r in records if status == "solved"]
+    lin = Counter(r.linearisations for _, r in records)
+    return {"value_constraint": {
+        "linearisations": {str(k): lin[k] for k in sorted(lin)},
+        "satisfied": sum(r.satisfied for r in solved),
+        "unsatisfied": sum(not r.satisfied for r in solved),
+        "slack_positive": sum(bool(r.slack > 1e-6) for r in solved)}}

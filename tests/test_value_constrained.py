@@ -5,6 +5,8 @@ the registered ego. References: the shield's own value source (``GridValueSource
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -157,3 +159,244 @@ def test_mpc_vc_is_registered_and_its_rows_record_the_shield(name):
     assert row.ego == "mpc-vc" and row.trials == 5
     assert row.shield_record is not None
     assert row.shield_record["value_source"].startswith(f"{name}/")
+
+
+# --- the linearised value constraint (crossing-18d's learned critic) ------------------------------
+
+def _quadratic_value(centre, scale):
+    """``Q(u) = 1 - |(u - centre) / scale|^2`` and its gradient: concave, so each tangent lies
+    above it and a linearised solve leaves the true value below the margin (re-linearisation
+    must close the gap)."""
+    centre, scale = np.asarray(centre, float), np.asarray(scale, float)
+
+    def value_and_gradient(context, u):
+        d = (np.asarray(u) - centre) / scale
+        return 1.0 - float(d @ d), -2.0 * d / scale
+
+    return value_and_gradient
+
+
+def test_linearised_constraint_reaches_the_exact_rows_solution(crossing5d, planners5d):
+    """Against an independent answer: the same concave value written as exact NLP rows
+    (``FirstStepConstraint``) gives the solution the sequential linearisation must reach."""
+    import casadi as ca
+
+    from planners import FirstStepConstraint, LinearisedValueConstraint
+
+    plain, _, condition = planners5d
+    z = JointState(STATE[None], BELIEF[None])
+    P, _ = _solve_inputs(crossing5d, condition, z)
+    nominal = plain.plan(STATE[:3], parameters=P)
+    centre, scale, margin = nominal.u0 - np.array([3.0, 0.0]), np.array([3.0, 1.0]), 0.5
+    value = _quadratic_value(centre, scale)
+    assert value(None, nominal.u0)[0] < margin - 0.4  # the plain control violates it
+    x0, u0 = ca.SX.sym("x0", 3), ca.SX.sym("u0", 2)
+    theta, shared = ca.SX.sym("theta", 0), ca.SX.sym("shared", 0)
+    d = (u0 - centre) / scale
+    exact = FirstStepConstraint(rows=ca.Function("q", [x0, u0, theta, shared],
+                                                 [1 - ca.dot(d, d)]), margin=margin)
+    linearised = LinearisedValueConstraint(value_and_gradient=value, control_dim=2,
+                                           context_dim=1, margin=margin, max_linearisations=8)
+    problem = crossing_problem(crossing5d)
+    reference = MPCPlanner(problem, MPCConfig(), first_step=exact).plan(
+        STATE[:3], parameters=P, constraint_parameters=np.zeros(0))
+    result = MPCPlanner(problem, MPCConfig(), first_step=linearised).plan(
+        STATE[:3], parameters=P, constraint_parameters=np.zeros(1))
+    assert reference.solved and result.solved
+    record = result.value_constraint
+    assert record.satisfied and record.value >= margin - 1e-4
+    assert record.value == pytest.approx(value(None, result.u0)[0], abs=1e-12)
+    assert 2 <= record.linearisations <= 8  # the first tangent over-estimates the value
+    assert record.statuses == ("solved",) * record.linearisations
+    # the trust region stops at a point that meets the margin near the exact optimum
+    # (measured: u0 within 0.03, cost 146.04 against 146.01, 8 solves)
+    np.testing.assert_allclose(result.u0, reference.u0, atol=0.05)
+    assert result.cost == pytest.approx(reference.cost, rel=1e-3)
+    assert json.loads(json.dumps(record.as_dict()))["linearisations"] == record.linearisations
+
+
+def test_a_linear_value_needs_one_linearisation(crossing5d, planners5d):
+    """A linear value is its own linearisation: one solve, the model value equals the true one."""
+    from planners import LinearisedValueConstraint
+
+    plain, _, condition = planners5d
+    z = JointState(STATE[None], BELIEF[None])
+    P, _ = _solve_inputs(crossing5d, condition, z)
+    nominal = plain.plan(STATE[:3], parameters=P)
+    slope = np.array([0.3, -0.1])
+    margin = 0.5 + float(slope @ nominal.u0) + 0.2  # the plain control misses it by 0.2
+
+    def value(context, u):
+        return 0.5 + float(slope @ u), slope
+
+    constraint = LinearisedValueConstraint(value_and_gradient=value, control_dim=2,
+                                           context_dim=1, margin=margin)
+    result = MPCPlanner(crossing_problem(crossing5d), MPCConfig(), first_step=constraint).plan(
+        STATE[:3], parameters=P, constraint_parameters=np.zeros(1))
+    record = result.value_constraint
+    assert result.solved and record.linearisations == 1 and record.satisfied
+    assert record.model_value == pytest.approx(record.value, abs=1e-9)
+    assert record.value == pytest.approx(margin, abs=1e-4)  # active
+
+
+@pytest.mark.parametrize("failure", ["nan", "raise"])
+def test_a_failing_value_is_a_solver_error_with_its_status(crossing5d, failure):
+    from planners import LinearisedValueConstraint, PlanSource
+
+    def value(context, u):
+        if failure == "raise":
+            raise RuntimeError("broken network")
+        return float("nan"), np.zeros(2)
+
+    constraint = LinearisedValueConstraint(value_and_gradient=value, control_dim=2,
+                                           context_dim=1, margin=0.0)
+    result = MPCPlanner(crossing_problem(crossing5d), MPCConfig(), first_step=constraint).plan(
+        STATE[:3], constraint_parameters=np.zeros(1))
+    assert result.status is PlanStatus.SOLVER_ERROR and not result.solved
+    assert result.source is PlanSource.STOPPING
+    assert result.value_constraint.statuses == ("solver_error",)
+    assert not result.value_constraint.satisfied
+
+
+@pytest.mark.parametrize(("field", "value", "match"), [
+    ("control_dim", 0, "control_dim: expected an integer >= 1"),
+    ("max_linearisations", 0, "max_linearisations: expected an integer >= 1"),
+    ("margin", float("nan"), "margin: expected a finite number"),
+    ("penalty", 0.0, "penalty: expected > 0"),
+])
+def test_linearised_constraint_validation(field, value, match):
+    from planners import LinearisedValueConstraint
+
+    args = dict(value_and_gradient=lambda c, u: (0.0, np.zeros(2)), control_dim=2,
+                context_dim=1, margin=0.0)
+    args[field] = value
+    with pytest.raises(ValueError, match=match):
+        LinearisedValueConstraint(**args)
+
+
+# crossing-18d states (seed-1 starts driven by the plain MPC against a standing human): at
+# FEASIBLE the plain MPC's first control has the learned Q = 0.449 below the margin 0.501 and
+# a grid search over the control box finds Q up to 0.60; at INFEASIBLE the best Q over the box
+# is -0.011 (a 61 x 61 grid search)
+FEASIBLE = (np.array([29.338426474511706, 3.7777869696125665, 12.920591305666967,
+                      0.010708339551858792, 0.018867459073539074, 87.9019189075915,
+                      15.767852407699895]),
+            np.array([0.5467380119748936, 0.45326198802510637, 0.0972650399747617,
+                      0.0972650399747617, 0.0972650399747617, 0.09601929815023287,
+                      0.09601929815023287, 0.1297291765761067, 0.13246510410660847,
+                      0.12698600154626702, 0.12698600154626702]))
+INFEASIBLE = (np.array([34.80968971448035, 3.9004526189355246, 14.318569651490249,
+                        0.02634448044906401, -0.004184378437216907, 87.68191890759147,
+                        15.767852407699895]),
+              np.array([0.6370298556951776, 0.3629701443048224, 0.07006050399802993,
+                        0.07006050399802993, 0.07006050399802993, 0.06740296793346999,
+                        0.06740296793346999, 0.1662297770119193, 0.17697013884586382,
+                        0.1559063181405936, 0.1559063181405936]))
+
+
+@pytest.fixture(scope="module")
+def crossing18d():
+    return games.scenario("crossing-18d")
+
+
+@pytest.fixture(scope="module")
+def learned18d(crossing18d):
+    return make_value_source("deception-game", crossing18d).value_function
+
+
+@pytest.fixture(scope="module")
+def planners18d(crossing18d):
+    problem = crossing_problem(crossing18d)
+    condition = ValueCondition()(crossing18d)
+    return (MPCPlanner(problem, MPCConfig()), MPCPlanner(problem, MPCConfig(),
+                                                         first_step=condition), condition)
+
+
+def _grid_best(learned, z, scenario, n=61):
+    lo, hi = scenario.dynamics.ego.control_lower, scenario.dynamics.ego.control_upper
+    a, w = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
+    grid = np.stack([a.ravel(), w.ravel()], axis=1)
+    many = JointState(np.repeat(z.physical, len(grid), 0), np.repeat(z.belief, len(grid), 0))
+    return float(np.max(learned.q_value(many, grid)))
+
+
+def test_network_value_and_gradient_are_the_learned_q_and_its_tangent(crossing18d, learned18d,
+                                                                       planners18d):
+    """``Q`` equals ``LearnedGame.q_value`` (the shield's own critic) and ``dQ/du`` central
+    differences of it; the NLP's row is ``c + g . (u - ubar)`` with those numbers."""
+    _, constrained, condition = planners18d
+    rng = np.random.default_rng(0)
+    z = crossing18d.sample_initial(2, np.arange(30), None)
+    z = JointState(np.vstack([z.physical, FEASIBLE[0], INFEASIBLE[0]]),
+                   np.vstack([z.belief, FEASIBLE[1], INFEASIBLE[1]]))
+    lo, hi = crossing18d.dynamics.ego.control_lower, crossing18d.dynamics.ego.control_upper
+    u = rng.uniform(lo + 0.1, hi - 0.1, (len(z.physical), 2))
+    contexts = condition.parameters(z)
+    h, worst = 1e-2, 0.0
+    rows = condition.rows_for(5)
+    for i in range(len(u)):
+        zi = z[i:i + 1]
+        q, g = condition.evaluate(contexts[i], u[i])
+        assert q == pytest.approx(learned18d.q_value(zi, u[i][None])[0], abs=1e-5)
+        fd = np.array([(learned18d.q_value(zi, (u[i] + h * e)[None])[0]
+                        - learned18d.q_value(zi, (u[i] - h * e)[None])[0]) / (2 * h)
+                       for e in np.eye(2)])
+        worst = max(worst, float(np.max(np.abs(fd - g)) / max(np.max(np.abs(g)), 1e-3)))
+        step = np.array([0.3, -0.2])
+        row = float(rows(np.zeros(5), u[i] + step, condition.theta(q, g, u[i]), np.zeros(0)))
+        assert row == pytest.approx(q + g @ step, abs=1e-12)
+        assert constrained.first_step_value(z.physical[i, :5], u[i], contexts[i]) == q
+    # ReLU networks are piecewise linear: a central difference over a kink misses by a share
+    assert worst < 0.05
+
+
+def test_learned_constraint_is_met_where_the_plain_mpc_violates_it(crossing18d, learned18d,
+                                                                   planners18d):
+    plain, constrained, condition = planners18d
+    z = JointState(FEASIBLE[0][None], FEASIBLE[1][None])
+    P = opponent_parameters(predict_opponent(crossing18d, z, 20))[0]
+    nominal = plain.plan(FEASIBLE[0][:5], parameters=P)
+    assert nominal.solved
+    assert learned18d.q_value(z, nominal.u0[None])[0] < condition.margin - 0.04
+    result = constrained.plan(FEASIBLE[0][:5], parameters=P,
+                              constraint_parameters=condition.parameters(z)[0])
+    assert result.solved
+    record = result.value_constraint
+    q = learned18d.q_value(z, result.u0[None])[0]  # the shield's critic, not the linearisation
+    assert q >= condition.margin - 1e-4 and record.satisfied
+    assert record.value == pytest.approx(q, abs=1e-5)
+    assert record.slack <= 1e-6 and record.linearisations >= 2
+    assert record.statuses == ("solved",) * record.linearisations
+    assert result.cost > nominal.cost
+
+
+def test_learned_constraint_reports_slack_where_no_control_meets_it(crossing18d, learned18d,
+                                                                    planners18d):
+    _, constrained, condition = planners18d
+    z = JointState(INFEASIBLE[0][None], INFEASIBLE[1][None])
+    best = _grid_best(learned18d, z, crossing18d)
+    assert best < condition.margin - 0.4
+    P = opponent_parameters(predict_opponent(crossing18d, z, 20))[0]
+    result = constrained.plan(INFEASIBLE[0][:5], parameters=P,
+                              constraint_parameters=condition.parameters(z)[0])
+    record = result.value_constraint
+    assert result.solved and not record.satisfied and record.slack > 0.4
+    q = learned18d.q_value(z, result.u0[None])[0]
+    assert record.value == pytest.approx(q, abs=1e-5)
+    assert q >= best - 0.02  # close to the best value any control in the box reaches
+
+
+def test_a_failed_learned_solve_hands_the_step_to_the_shield(crossing18d):
+    ego = make_ego("mpc-vc", crossing18d, config=MPCConfig(max_iterations=1))
+    trials = np.arange(3)
+    initial = crossing18d.sample_initial(1, trials, None)
+    ego.reset(crossing18d, initial, trials, 1)
+    decision = ego.act(initial, 0)
+    for plan in ego.nominal.last_plans():
+        assert plan.status is PlanStatus.MAX_ITERATIONS
+        assert plan.value_constraint.statuses == ("max_iterations",)
+        assert plan.value_constraint.linearisations == 1
+    assert np.all(ego.last_decision.reason == int(Reason.PLANNER_ERROR))
+    assert np.all(decision.intervened) and np.all(np.isfinite(decision.control))
+    stats = ego.nominal.statistics()
+    assert stats["value_constraint"]["linearisations"] == {"1": 3}

@@ -21,7 +21,10 @@ Rows (times in ms, from ``PlanResult.solve_time_s``, i.e. the whole ``plan`` cal
 * ``mpc-closed-loop-sim``, ``ilqr-closed-loop-sim``: 20 trials of the simulator against the
   noisily rational human, planner time (``ego_time_s``) apart from the whole simulation;
 * ``mpc-vc-n20``: the value-constrained MPC on crossing-5d (``value_constrained_row``) against the
-  plain MPC on the same 20 kept starts, same run.
+  plain MPC on the same 20 kept starts, same run;
+* ``mpc-vc-18d-n20``: the same on crossing-18d (``value_constrained_18d_row``: the learned critic
+  linearised per solve; the first 20 seed-0 starts of the scenario's distribution), reported
+  only (the issue's 2x target is the crossing-5d row's).
 
 Every latency row has ``p50``, ``p99``, ``max``, ``failures`` (solves not ``solved``),
 ``outcomes`` (counts per status/source), ``iterations_p50/max``, ``closed_loop_cost`` (mean over
@@ -249,6 +252,37 @@ def value_constrained_row(trials: int) -> dict:
                      ("ratio_to_baseline", "<=", 2)), **environment()}
 
 
+def value_constrained_18d_row(trials: int) -> dict:
+    """``mpc-vc-18d-n20``: ``mpc-vc`` and the plain MPC on crossing-18d (the same N = 20 fatrop
+    MPC, compiled), each on the first ``trials`` seed-0 starts of the scenario's initial-state
+    distribution against the modelled belief adversary; as ``value_constrained_row``, plus the
+    ``value_constraint`` counts of ``PlannerPolicy.statistics`` (solves per call, solved calls
+    whose true Q met the margin or not, slack > 0)."""
+    from games.simulate import simulate as run_trials
+
+    from ..registry import make_ego, make_opponent
+
+    scenario = make_scenario("crossing-18d")
+    stats = {}
+    for name in ("mpc", "mpc-vc"):
+        ego = make_ego(name, scenario)
+        run_trials(scenario, ego, make_opponent("belief-adversary", scenario), seed=0,
+                   trials=np.arange(trials), record=False)
+        stats[name] = getattr(ego, "nominal", ego).statistics()
+    vc, plain = stats["mpc-vc"], stats["mpc"]
+    failures = sum(v for k, v in vc["outcomes"].items() if not k.startswith("solved"))
+    return {"name": "mpc-vc-18d-n20", "unit": "ms", "scenario": "crossing-18d",
+            "p50": 1e3 * vc["solve_time_p50_s"], "p99": 1e3 * vc["solve_time_p99_s"],
+            "max": 1e3 * vc["solve_time_max_s"], "solves": vc["calls"], "failures": failures,
+            "outcomes": vc["outcomes"], "iterations_p50": vc["iterations_p50"],
+            "iterations_max": vc["iterations_max"],
+            **vc.get("value_constraint", {}),
+            "baseline": 1e3 * plain["solve_time_p50_s"], "baseline_name": "mpc-n20 (crossing-18d)",
+            "baseline_p99": 1e3 * plain["solve_time_p99_s"],
+            "ratio_to_baseline": vc["solve_time_p50_s"] / plain["solve_time_p50_s"],
+            **environment()}
+
+
 def run(quick: bool = False) -> list[dict]:
     steps = 30 if quick else STEPS
     scenario = make_scenario("crossing-18d")
@@ -310,4 +344,5 @@ def run(quick: bool = False) -> list[dict]:
     rows.append(_simulation_row("mpc-closed-loop-sim", "mpc", environment(), trials))
     rows.append(_simulation_row("ilqr-closed-loop-sim", "ilqr", environment(), trials))
     rows.append(value_constrained_row(trials))
+    rows.append(value_constrained_18d_row(trials))
     return rows
