@@ -107,7 +107,7 @@ class PlannerPolicy:
                              f"{tuple(dict.fromkeys(PREDICTIONS + INTERSECTION_PREDICTIONS))}, "
                              f"got {self.prediction!r}")
         self._last: list[PlanResult | None] = []
-        self._log: list[tuple[str, str, int, float]] = []
+        self._log: list[tuple] = []  # (status, source, iterations, seconds, value record)
         self._scenario: Scenario | None = None
         self._constraint = None
         self._errors = np.zeros(0, dtype=bool)

@@ -46,8 +46,8 @@ paper), mpc (the MPC planner unshielded) and mpc+deception-game (the MPC shielde
 Deception Game value with the shield configuration stored in its checkpoint by dgshield
 calibrate-shield, the same shield as dgshield compare --ego mpc+deception-game; the override
 flags replace parts of it, and every row records what ran) and, when named in --egos, mpc-vc
-(the MPC whose first control must keep the learned Q(z, u_0) >= margin, with the same shield
-behind it; slow: about 0.8 s per step). Opponents: belief-adversary
+(the MPC whose first control must keep the learned Q(z, u_0) >= margin, the critic linearised
+per solve, with the same shield behind it). Opponents: belief-adversary
 (learned, projected onto the inferred bound: modelled), belief-adversary-unmodeled (the same,
 unprojected), physical-adversary (the learned non-belief adversary of the robust game) and
 noisily-rational.
@@ -57,8 +57,8 @@ limit. The table shows the failure rate (incompletion rate) and the completion t
 the JSON rows are those of dgshield compare."""
 
 EGOS = ("map", "contingency", "robust", "deception-game", "mpc", "mpc+deception-game")
-# on request only: the value-constrained MPC embeds the 346 k-weight networks in its NLP
-# (about 0.8 s per solve interpreted, docs/value_constraint.md), hours for a 1000-trial cell
+# on request only: the value-constrained MPC is not one of the paper's rows (a few ms per solve
+# with the critic linearised outside the NLP, docs/value_constraint.md)
 OPTIONAL_EGOS = ("mpc-vc",)
 OPPONENTS = ("belief-adversary", "belief-adversary-unmodeled", "physical-adversary",
              "noisily-rational")
@@ -94,8 +94,8 @@ def add_cell_arguments(parser, egos_help: str, opponents: tuple[str, ...]) -> No
 
 def add_arguments(parser) -> None:
     add_cell_arguments(parser, "comma-separated subset of " + ", ".join(EGOS + OPTIONAL_EGOS)
-                       + " (default: all but " + ", ".join(OPTIONAL_EGOS) + ", which embeds the "
-                       "value networks in the MPC and takes about 0.8 s per step)", OPPONENTS)
+                       + " (default: all but " + ", ".join(OPTIONAL_EGOS) + ", the value-"
+                       "constrained MPC, not one of the paper's rows)", OPPONENTS)
     parser.add_argument("--distribution", default="demo",
                         help="initial-state distribution (default demo, the authors' evaluation "
                              "starts)")
