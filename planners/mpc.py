@@ -463,7 +463,9 @@ class MPCPlanner:
         that bounded the step doubles). A rejected step halves the region to half the step,
         around the same ``p``. Stop when an accepted ``u`` meets the margin, was not bounded by
         the region, and the row was inactive or the linearisation exact at ``u`` (within
-        ``constraint_tolerance``), or after ``max_linearisations`` solves. Returns the last
+        ``constraint_tolerance``), after the second solve whose row needed slack (no control
+        met the linearised margin: the shield will decide), or after ``max_linearisations``
+        solves. Returns the last
         accepted solution that meets the margin (each one has no larger MPC cost than the one
         before: the previous point satisfied the solve's row), else the solved one of largest
         Q (the shield checks it like any nominal control), else the fallback plan with the
@@ -475,6 +477,7 @@ class MPCPlanner:
         point = w0[lay.u_index[0]].copy()
         statuses, iterations, best, failed = [], 0, None, None
         radius = math.inf  # the trust region, as a share of the box's width per control
+        unreachable = 0  # solves whose linearised row needed slack
         value, gradient, problem = _evaluate(fs, context, point)
         point_value = value
         for _ in range(fs.max_linearisations):
@@ -507,6 +510,9 @@ class MPCPlanner:
             bounded = bounds is not None and step >= radius - 1e-6
             accept = meets or (point_value < fs.margin - tol and u_value > point_value)
             w0, lam = solve.duals.w, (solve.duals.lam_x, solve.duals.lam_g)
+            unreachable += bool(not meets and solve.slack > 1e-6)
+            if unreachable >= 2:
+                break  # twice no control met the linearised margin: the shield decides
             if accept:
                 if meets and not bounded and (model > fs.margin + tol
                                               or abs(model - u_value) <= tol):
