@@ -470,7 +470,10 @@ class MPCPlanner:
         before: the previous point satisfied the solve's row), else the solved one of largest
         Q (the shield checks it like any nominal control), else the fallback plan with the
         status of the failed solve. Each solve starts from the last solution (iterate and
-        multipliers); the record holds every solve's status."""
+        multipliers); one that stops at the iteration limit is solved once more from the same
+        iterate without multipliers (the cold solver: on crossing-18d this halved the failed
+        calls). The record holds every solve's status (``linearisations`` counts the solves,
+        the retry included)."""
         fs, lay, pb = self.first_step, self.layout, self.problem
         tol = self.config.constraint_tolerance
         lo, hi, width = pb.control_lower, pb.control_upper, pb.control_upper - pb.control_lower
@@ -493,6 +496,11 @@ class MPCPlanner:
             solve = self._solve(x0, big_p, ref, theta, w0, lam, start, bounds)
             statuses.append(solve.status.value)
             iterations += solve.iterations
+            if solve.status is PlanStatus.MAX_ITERATIONS and lam is not None:
+                lam = None  # once: the cold solver (barrier from 0.1), the same primal start
+                solve = self._solve(x0, big_p, ref, theta, w0, lam, start, bounds)
+                statuses.append(solve.status.value)
+                iterations += solve.iterations
             if solve.status is not PlanStatus.SOLVED:
                 failed = solve
                 break
