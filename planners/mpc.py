@@ -36,6 +36,12 @@ sqpmethod cannot be interrupted, so for them the budget is checked when the call
 over budget reports ``TIME_BUDGET_EXCEEDED`` and does not use its solution (a real-time loop would
 not have it in time). With no budget (the default) closed-loop results do not depend on the speed of
 the machine.
+
+A first-step constraint (``planners.value_constraint``) adds a slack after ``u_0`` and its rows
+after stage 0's gap rows. A ``LinearisedValueConstraint`` (a value evaluated outside the NLP)
+makes one call a short trust-region SQP on its one row: several solves of the same compiled
+NLP, each re-linearised at the last solution (``MPCPlanner._plan_linearised``); the plan's
+``iterations`` add up the solves' iterations and its record lists their statuses.
 """
 
 from __future__ import annotations
