@@ -36,6 +36,12 @@ sqpmethod cannot be interrupted, so for them the budget is checked when the call
 over budget reports ``TIME_BUDGET_EXCEEDED`` and does not use its solution (a real-time loop would
 not have it in time). With no budget (the default) closed-loop results do not depend on the speed of
 the machine.
+
+A first-step constraint (``planners.value_constraint``) adds a slack after ``u_0`` and its rows
+after stage 0's gap rows. A ``LinearisedValueConstraint`` (a value evaluated outside the NLP)
+makes one call a short trust-region SQP on its one row: several solves of the same compiled
+NLP, each re-linearised at the last solution (``MPCPlanner._plan_linearised``); the plan's
+``iterations`` add up the solves' iterations and its record lists their statuses.
 """
 
 from __future__ import annotations
@@ -55,7 +61,11 @@ from .codegen import compile_nlp_dependencies
 from .fallback import check_state, check_warm_start, fallback_plan
 from .ocp import HorizonFunctions, OptimalControlProblem
 from .plan import PlanResult, PlanSource, PlanStatus
-from .value_constraint import FirstStepConstraint, ValueConstraintRecord
+from .value_constraint import (
+    FirstStepConstraint,
+    LinearisedValueConstraint,
+    ValueConstraintRecord,
+)
 
 __all__ = ["MPCConfig", "MPCPlanner", "MPC_SOLVERS"]
 
@@ -175,6 +185,32 @@ class _Layout:
 
 
 @dataclass(frozen=True)
+class _Solve:
+    """One NLP solve inside ``MPCPlanner.plan`` (U, X, cost, ... only when solved)."""
+
+    status: PlanStatus
+    message: str
+    iterations: int
+    U: np.ndarray | None = None
+    X: np.ndarray | None = None
+    cost: float = math.nan
+    violation: float = math.nan
+    duals: object = None
+    slack: float | None = None
+
+
+def _evaluate(fs: LinearisedValueConstraint, context, u0) -> tuple[float, np.ndarray, str]:
+    """``(Q, dQ/du0, problem)``: ``problem`` is "" or why the value cannot be used."""
+    try:
+        value, gradient = fs.evaluate(context, u0)
+    except Exception as exc:  # noqa: BLE001 - a failing value is a failed plan, reported
+        return math.nan, np.full(fs.control_dim, math.nan), f"value_and_gradient raised: {exc}"
+    if not (np.isfinite(value) and np.all(np.isfinite(gradient))):
+        return value, gradient, f"value_and_gradient not finite at u0 = {u0}"
+    return value, gradient, ""
+
+
+@dataclass(frozen=True)
 class _Duals:
     """The solver's last iterate and multipliers (for the next warm start)."""
 
@@ -202,8 +238,9 @@ class MPCPlanner:
             raise TypeError(f"config: expected an MPCConfig, got {type(self.config).__name__}")
         self.horizon = self.config.horizon
         if first_step is not None:
-            if not isinstance(first_step, FirstStepConstraint):
-                raise TypeError(f"first_step: expected a FirstStepConstraint or None, got "
+            if not isinstance(first_step, (FirstStepConstraint, LinearisedValueConstraint)):
+                raise TypeError(f"first_step: expected a FirstStepConstraint, a "
+                                f"LinearisedValueConstraint or None, got "
                                 f"{type(first_step).__name__}")
             first_step.check_shapes(problem.state_dim, problem.control_dim)
         self.first_step = first_step
@@ -217,6 +254,7 @@ class MPCPlanner:
         n, m, npar = pb.state_dim, pb.control_dim, pb.parameter_dim
         nc = pb.num_path_constraints
         self.layout = lay = _Layout(n, m, nc, big_n, fs.num_rows if fs is not None else 0)
+        rows = fs.rows_for(n) if fs is not None else None
         xs = [ca.SX.sym(f"x{k}", n) for k in range(big_n + 1)]
         us = [ca.SX.sym(f"u{k}", m) for k in range(big_n)]
         ref = ca.SX.sym("r", n)
@@ -232,7 +270,7 @@ class MPCPlanner:
                 shared = ca.SX.sym("shared", fs.shared_dim)
                 extra_params = [theta, shared]
                 w.append(slack)
-                g.append(fs.rows(xs[0], us[0], theta, shared) - fs.margin + slack)
+                g.append(rows(xs[0], us[0], theta, shared) - fs.margin + slack)
                 cost += fs.penalty * slack
             if k >= 1 and nc:
                 g += pb.path_rows(xs[k], big_p[:, k])
@@ -254,7 +292,7 @@ class MPCPlanner:
             lbw[lay.slack_index], ubw[lay.slack_index] = 0.0, np.inf
             x0, u0 = ca.SX.sym("x0", n), ca.SX.sym("u0", m)
             self._first_rows = ca.Function("first_step_rows", [x0, u0, *extra_params],
-                                           [fs.rows(x0, u0, *extra_params)])
+                                           [rows(x0, u0, *extra_params)])
         self._lbw, self._ubw = lbw, ubw
         self._lbg = ca.DM(np.zeros(lay.size_g))
         self._ubg = ca.DM(np.where(lay.equality, 0.0, np.inf))
@@ -316,20 +354,32 @@ class MPCPlanner:
     # --- one call -----------------------------------------------------------------------------
     def plan(self, x0, *, parameters=None, reference=None,
              warm_start: PlanResult | None = None, constraint_parameters=None) -> PlanResult:
-        """Solve from ``x0``; see the class and module docstrings. ``constraint_parameters``
-        (``(p_row,)``): the first-step constraint's ``theta`` for this solve (required with a
+        """Solve from ``x0``; see the class and module docstrings. ``constraint_parameters``:
+        the first-step constraint's ``theta (p_row,)`` for this solve, or for a
+        ``LinearisedValueConstraint`` its context ``(context_dim,)`` (required with a
         ``first_step`` constraint, refused without one)."""
         start = time.perf_counter()
-        pb, lay, big_n, fs = self.problem, self.layout, self.horizon, self.first_step
+        pb, fs = self.problem, self.first_step
         x0 = check_state(x0, pb.state_dim)
-        big_p = pb.parameters(parameters, big_n)
+        big_p = pb.parameters(parameters, self.horizon)
         ref = (pb.reference if reference is None
                else check_state(reference, pb.state_dim, "reference"))
-        warm = check_warm_start(warm_start, big_n, pb)
+        warm = check_warm_start(warm_start, self.horizon, pb)
         theta = self._check_theta(constraint_parameters)
-        extra = [] if fs is None else [theta, fs.shared]
-        args = dict(p=np.concatenate([ref, big_p.reshape(-1), *extra]), lbg=self._lbg,
-                    ubg=self._ubg)
+        w0, lam = self._initial_guess(x0, warm)
+        if isinstance(fs, LinearisedValueConstraint):
+            return self._plan_linearised(x0, big_p, ref, warm, theta, w0, lam, start)
+        solve = self._solve(x0, big_p, ref, theta, w0, lam, start)
+        if solve.status is not PlanStatus.SOLVED:
+            return self._fallback(x0, big_p, ref, warm, solve.status, solve.iterations, start,
+                                  solve.message, theta, solve.slack)
+        record = (None if fs is None
+                  else self._record(x0, solve.U[0], theta, solve.slack, solve.status))
+        return self._result(solve, start, record)
+
+    def _initial_guess(self, x0, warm) -> tuple[np.ndarray, tuple | None]:
+        """The initial iterate ``w0`` and the multipliers to start from (None: cold)."""
+        pb, lay, big_n = self.problem, self.layout, self.horizon
         duals = warm.duals if warm is not None and isinstance(warm.duals, _Duals) else None
         if duals is not None and duals.w.size != lay.size_w:
             duals = None  # a plan of another planner (e.g. the plain MPC's): primal start only
@@ -343,30 +393,42 @@ class MPCPlanner:
             w0[lay.x_index] = self.functions.rollout_states(x0, U0)
             w0[lay.u_index] = U0
         w0[lay.x_index[0]] = x0
+        lam = None
+        if duals is not None and self.config.warm_start_duals:
+            lam = (duals.lam_x[shift_w], duals.lam_g[shift_g])
+        return w0, lam
+
+    def _solve(self, x0, big_p, ref, theta, w0, lam, start, u0_bounds=None) -> _Solve:
+        """One NLP solve from ``w0`` (and multipliers ``lam``) with the constraint parameters
+        ``theta`` (the NLP's) and, if given, ``u0_bounds = (lower, upper)`` on ``u_0`` instead of
+        the control box; the status as described in the module docstring."""
+        pb, lay, fs = self.problem, self.layout, self.first_step
+        extra = [] if fs is None else [theta, fs.shared]
+        w0 = w0.copy()
         if fs is not None:  # the slack that makes the initial u_0 feasible
-            w0[lay.slack_index] = max(0.0, fs.margin - self._first_value(x0, w0[lay.u_index[0]],
-                                                                         theta))
+            w0[lay.slack_index] = max(0.0, fs.margin - self._model_value(
+                x0, w0[lay.u_index[0]], theta))
         lbw, ubw = self._lbw.copy(), self._ubw.copy()
         lbw[lay.x_index[0]] = x0
         ubw[lay.x_index[0]] = x0
-        args.update(x0=w0, lbx=lbw, ubx=ubw)
-        use_duals = duals is not None and self.config.warm_start_duals
-        if use_duals:
-            args["lam_x0"] = duals.lam_x[shift_w]
-            args["lam_g0"] = duals.lam_g[shift_g]
-        solver = self._solvers["warm" if use_duals else "cold"]
+        if u0_bounds is not None:
+            lbw[lay.u_index[0]], ubw[lay.u_index[0]] = u0_bounds
+        args = dict(p=np.concatenate([ref, big_p.reshape(-1), *extra]), lbg=self._lbg,
+                    ubg=self._ubg, x0=w0, lbx=lbw, ubx=ubw)
+        if lam is not None:
+            args["lam_x0"], args["lam_g0"] = lam
+        solver = self._solvers["cold" if lam is None else "warm"]
         try:
             out = solver(**args)
             stats = solver.stats()
         except RuntimeError as exc:  # an exception inside the solver
-            return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, 0, start,
-                                  f"solver raised: {exc}", theta)
+            return _Solve(PlanStatus.SOLVER_ERROR, f"solver raised: {exc}", 0)
         iterations = int(stats.get("iter_count", 0))
         w = np.asarray(out["x"]).reshape(-1)
-        U = w[lay.u_index]
+        slack = float(w[lay.slack_index]) if fs is not None else None
         if not np.all(np.isfinite(w)):
-            return self._fallback(x0, big_p, ref, warm, PlanStatus.SOLVER_ERROR, iterations,
-                                  start, "non-finite solution", theta)
+            return _Solve(PlanStatus.SOLVER_ERROR, "non-finite solution", iterations)
+        U = w[lay.u_index]
         in_box = not (np.any(U < pb.control_lower - _BOX_TOL)
                       or np.any(U > pb.control_upper + _BOX_TOL))
         U = np.clip(U, pb.control_lower, pb.control_upper)
@@ -379,19 +441,113 @@ class MPCPlanner:
         if budget is not None and elapsed > budget and status is not PlanStatus.INFEASIBLE:
             status, message = PlanStatus.TIME_BUDGET_EXCEEDED, f"{elapsed:.4g} s > {budget} s"
         if status is not PlanStatus.SOLVED:
-            return self._fallback(x0, big_p, ref, warm, status, iterations, start, message,
-                                  theta, float(w[lay.slack_index]) if fs is not None else None)
+            return _Solve(status, message, iterations, slack=slack)
+        if fs is not None:
+            cost += fs.penalty * slack
         duals = _Duals(w, np.asarray(out["lam_x"]).reshape(-1),
                        np.asarray(out["lam_g"]).reshape(-1))
-        record = None
-        if fs is not None:
-            slack = float(w[lay.slack_index])
-            record = self._record(x0, U[0], theta, slack)
-            cost += fs.penalty * slack
-        return PlanResult(u0=U[0].copy(), U=U, X=X, status=status, source=PlanSource.OPTIMIZER,
-                          cost=cost, constraint_violation=violation, iterations=iterations,
-                          solve_time_s=time.perf_counter() - start, duals=duals, message=message,
-                          value_constraint=record)
+        return _Solve(status, message, iterations, U, X, cost, violation, duals, slack)
+
+    def _result(self, solve: _Solve, start: float, record, iterations=None) -> PlanResult:
+        U = solve.U
+        return PlanResult(u0=U[0].copy(), U=U, X=solve.X, status=solve.status,
+                          source=PlanSource.OPTIMIZER, cost=solve.cost,
+                          constraint_violation=solve.violation,
+                          iterations=solve.iterations if iterations is None else iterations,
+                          solve_time_s=time.perf_counter() - start, duals=solve.duals,
+                          message=solve.message, value_constraint=record)
+
+    # --- sequential linearisation of a value outside the NLP -------------------------------------
+    def _plan_linearised(self, x0, big_p, ref, warm, context, w0, lam, start) -> PlanResult:
+        """``LinearisedValueConstraint``: a trust-region SQP on the one nonlinear row.
+
+        Linearise the true Q at ``p``, the initial guess's ``u_0`` (the shifted previous plan's
+        second control; cold: the box point nearest zero), and solve with ``u_0`` inside a
+        trust region around ``p`` (none on the first solve); evaluate Q at the solution ``u``.
+        The step is accepted when Q(u) meets the margin (``margin - constraint_tolerance``), or
+        when neither Q(p) nor Q(u) does and Q(u) > Q(p); then ``p = u`` (and a trust region
+        that bounded the step doubles). A rejected step halves the region to half the step,
+        around the same ``p``. Stop when an accepted ``u`` meets the margin, was not bounded by
+        the region, and the row was inactive or the linearisation exact at ``u`` (within
+        ``constraint_tolerance``), after the second solve whose row needed slack (no control
+        met the linearised margin: the shield will decide), or after ``max_linearisations``
+        solves. Returns the last
+        accepted solution that meets the margin (each one has no larger MPC cost than the one
+        before: the previous point satisfied the solve's row), else the solved one of largest
+        Q (the shield checks it like any nominal control), else the fallback plan with the
+        status of the failed solve. Each solve starts from the last solution (iterate and
+        multipliers); one that stops at the iteration limit is solved once more from the same
+        iterate without multipliers (the cold solver: on crossing-18d this halved the failed
+        calls). The record holds every solve's status (``linearisations`` counts the solves,
+        the retry included)."""
+        fs, lay, pb = self.first_step, self.layout, self.problem
+        tol = self.config.constraint_tolerance
+        lo, hi, width = pb.control_lower, pb.control_upper, pb.control_upper - pb.control_lower
+        point = w0[lay.u_index[0]].copy()
+        statuses, iterations, best, failed = [], 0, None, None
+        radius = math.inf  # the trust region, as a share of the box's width per control
+        unreachable = 0  # solves whose linearised row needed slack
+        value, gradient, problem = _evaluate(fs, context, point)
+        point_value = value
+        for _ in range(fs.max_linearisations):
+            if problem:  # no value at the point (a solved plan of unknown value is not returned)
+                failed = _Solve(PlanStatus.SOLVER_ERROR, problem, 0)
+                statuses.append(failed.status.value)
+                break
+            theta = fs.theta(value, gradient, point)
+            bounds = None
+            if np.isfinite(radius):
+                bounds = (np.maximum(lo, point - radius * width),
+                          np.minimum(hi, point + radius * width))
+            solve = self._solve(x0, big_p, ref, theta, w0, lam, start, bounds)
+            statuses.append(solve.status.value)
+            iterations += solve.iterations
+            if solve.status is PlanStatus.MAX_ITERATIONS and lam is not None:
+                lam = None  # once: the cold solver (barrier from 0.1), the same primal start
+                solve = self._solve(x0, big_p, ref, theta, w0, lam, start, bounds)
+                statuses.append(solve.status.value)
+                iterations += solve.iterations
+            if solve.status is not PlanStatus.SOLVED:
+                failed = solve
+                break
+            u = solve.U[0].copy()
+            u_value, u_gradient, problem = _evaluate(fs, context, u)
+            if problem:
+                failed = _Solve(PlanStatus.SOLVER_ERROR, problem, 0)
+                statuses.append(failed.status.value)
+                break
+            model = self._model_value(x0, u, theta)
+            meets = u_value >= fs.margin - tol
+            if meets or best is None or (not best[3] and u_value > best[1]):
+                best = (solve, u_value, model, meets)
+            step = np.max(np.abs(u - point) / width)
+            bounded = bounds is not None and step >= radius - 1e-6
+            accept = meets or (point_value < fs.margin - tol and u_value > point_value)
+            w0, lam = solve.duals.w, (solve.duals.lam_x, solve.duals.lam_g)
+            unreachable += bool(not meets and solve.slack > 1e-6)
+            if unreachable >= 2:
+                break  # twice no control met the linearised margin: the shield decides
+            if accept:
+                if meets and not bounded and (model > fs.margin + tol
+                                              or abs(model - u_value) <= tol):
+                    break  # a KKT point of the linearised problem where it is exact enough
+                point, point_value, value, gradient = u, u_value, u_value, u_gradient
+                if bounded:
+                    radius *= 2.0
+            else:
+                radius = 0.5 * step
+        if best is None:
+            result = self._fallback(x0, big_p, ref, warm, failed.status, iterations, start,
+                                    failed.message, context, failed.slack)
+            return dataclasses.replace(result, value_constraint=dataclasses.replace(
+                result.value_constraint, linearisations=len(statuses),
+                statuses=tuple(statuses)))
+        solve, value, model, meets = best
+        record = ValueConstraintRecord(value=float(value), slack=solve.slack,
+                                       margin=float(fs.margin), satisfied=bool(meets),
+                                       linearisations=len(statuses), statuses=tuple(statuses),
+                                       model_value=model)
+        return self._result(solve, start, record, iterations)
 
     # --- the first-step constraint --------------------------------------------------------------
     def _check_theta(self, theta) -> np.ndarray | None:
@@ -401,33 +557,50 @@ class MPCPlanner:
                 raise ValueError("constraint_parameters: expected None (this planner has no "
                                  "first_step constraint), got values")
             return None
+        size = (fs.context_dim if isinstance(fs, LinearisedValueConstraint)
+                else fs.parameter_dim)
         if theta is None:
-            raise ValueError(f"constraint_parameters: expected {fs.parameter_dim} values for the "
+            raise ValueError(f"constraint_parameters: expected {size} values for the "
                              f"first_step constraint, got None")
         theta = np.asarray(theta, dtype=np.float64).reshape(-1)
-        if theta.size != fs.parameter_dim or not np.all(np.isfinite(theta)):
-            raise ValueError(f"constraint_parameters: expected {fs.parameter_dim} finite values, "
+        if theta.size != size or not np.all(np.isfinite(theta)):
+            raise ValueError(f"constraint_parameters: expected {size} finite values, "
                              f"got {theta.size}")
         return theta
 
     def first_step_value(self, x0, u0, constraint_parameters) -> float:
-        """``min_i q_i(x0, u0; theta, shared)``: the first-step constraint's game value."""
+        """The first-step constraint's true game value at ``u0``: ``min_i q_i(x0, u0; theta,
+        shared)``, or a linearised constraint's ``value_and_gradient(context, u0)``."""
         if self.first_step is None:
             raise ValueError("first_step_value: this planner has no first_step constraint")
-        return self._first_value(check_state(x0, self.problem.state_dim),
-                                 check_state(u0, self.problem.control_dim, "u0"),
-                                 self._check_theta(constraint_parameters))
+        return self._true_value(check_state(x0, self.problem.state_dim),
+                                check_state(u0, self.problem.control_dim, "u0"),
+                                self._check_theta(constraint_parameters))
 
-    def _first_value(self, x0, u0, theta) -> float:
+    def _model_value(self, x0, u0, theta) -> float:
+        """``min_i`` of the NLP's rows at ``u0`` (for a linearised constraint, the row)."""
         rows = self._first_rows(x0, u0, theta, self.first_step.shared)
         return float(np.min(np.asarray(rows)))
 
-    def _record(self, x0, u0, theta, slack: float) -> ValueConstraintRecord:
+    def _true_value(self, x0, u0, theta) -> float:
         fs = self.first_step
-        value = self._first_value(x0, u0, theta)
-        return ValueConstraintRecord(value=value, slack=slack, margin=float(fs.margin),
+        if isinstance(fs, LinearisedValueConstraint):
+            try:
+                return fs.evaluate(theta, u0)[0]
+            except Exception:  # noqa: BLE001 - recorded as NaN (not evaluated)
+                return math.nan
+        return self._model_value(x0, u0, theta)
+
+    def _record(self, x0, u0, theta, slack: float | None,
+                status: PlanStatus) -> ValueConstraintRecord:
+        fs = self.first_step
+        value = self._true_value(x0, u0, theta)
+        model = math.nan if isinstance(fs, LinearisedValueConstraint) else value
+        return ValueConstraintRecord(value=value, slack=math.nan if slack is None else slack,
+                                     margin=float(fs.margin),
                                      satisfied=bool(value >= fs.margin
-                                                    - self.config.constraint_tolerance))
+                                                    - self.config.constraint_tolerance),
+                                     statuses=(status.value,), model_value=model)
 
     def _status(self, stats: dict, violation: float, iterations: int) -> tuple[PlanStatus, str]:
         tol = self.config.constraint_tolerance
@@ -454,5 +627,5 @@ class MPCPlanner:
                                message, self.config.constraint_tolerance)
         if self.first_step is None:
             return result
-        record = self._record(x0, result.u0, theta, math.nan if slack is None else slack)
+        record = self._record(x0, result.u0, theta, slack, status)
         return dataclasses.replace(result, value_constraint=record)
