@@ -52,6 +52,11 @@ def ray_cluster(tmp_path_factory):
     port = _free_port()
     ray_cli = Path(sys.executable).with_name("ray")
     out = tmp / "head.log"
+    # On some machines Ray 2.61's default authentication mode is token (seen on 2026-12-21), and
+    # ray start then refuses to start without ~/.ray/auth_token; ray.init of a local instance
+    # creates that file by itself, so do what it does (a no-op when the file exists)
+    subprocess.run([str(ray_cli), "get-auth-token", "--generate"], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     with open(out, "w") as fh:
         head = subprocess.Popen(
             [str(ray_cli), "start", "--head", "--block", "--num-cpus=2", f"--port={port}",
