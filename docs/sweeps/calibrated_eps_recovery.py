@@ -32,7 +32,7 @@ def main(out: str) -> None:
     for name, recovery in VARIANTS.items():
         rows, _ = compare(sc, ["mpc+deception-game"], ["belief-adversary-unmodeled",
                                                         "noisily-rational"],
-                          trials=500, seed=1, distribution="demo", progress=False, workers=2,
+                          trials=500, seed=1, distribution="demo", progress=False, workers=1,
                           shield_overrides={"recovery": {"source": "robust", **recovery}})
         for r in rows:
             d = r.as_dict()

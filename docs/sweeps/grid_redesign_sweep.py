@@ -28,6 +28,10 @@ from learned_values.grid.solve import solve_variants
 # the log-odds by (u + 2) ln(4) / k, the thresholds k steps from 0.
 SIGMA_1MS_K4 = math.sqrt(16.0 / math.log(4.0))
 
+# option (1) of docs/grid_redesign_notes.md: the default p_x axis with 1 m cells before the line
+FINE_X = tuple(float(x) for x in np.unique(np.concatenate([
+    np.arange(40.0, 84.0, 1.0), np.arange(84.0, 96.01, 0.5), [97.0, 98.0, 100.0, 102.0, 104.0]])))
+
 COARSE_X = tuple(float(x) for x in np.unique(np.concatenate([
     np.arange(40.0, 84.1, 4.0), np.arange(85.0, 96.01, 1.0), [98.0, 100.0, 102.0, 104.0]])))
 
@@ -64,6 +68,8 @@ def main() -> None:
                     help="only robust, pedestrian, segway (no Deception Game value)")
     ap.add_argument("--coarse-x", action="store_true",
                     help="p_x nodes 4 m apart before 84 m and 1 m apart to 96 m (exploration)")
+    ap.add_argument("--fine-x", action="store_true",
+                    help="p_x nodes 1 m apart before 84 m (the default has 2 m), 0.5 m to 96 m")
     ap.add_argument("--dtype", default="float32")
     ap.add_argument("--speed-nodes", type=int, default=6)
     ap.add_argument("--max-iterations", type=int, default=400)
@@ -73,8 +79,12 @@ def main() -> None:
     options = design["options"]
     scenario = games.scenario("crossing-5d", **options)
     extra = {}
+    if args.coarse_x and args.fine_x:
+        raise SystemExit("--coarse-x and --fine-x: expected at most one, got both")
     if args.coarse_x:
         extra["ego_x_nodes"] = COARSE_X
+    if args.fine_x:
+        extra["ego_x_nodes"] = FINE_X
     config = CrossingGridConfig(speed_nodes=args.speed_nodes, opponent_low_edge="clamp",
                                 **design["config"], **extra)
     settings = SolverSettings(tolerance=1e-4, max_iterations=args.max_iterations,
