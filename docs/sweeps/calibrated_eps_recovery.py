@@ -5,6 +5,8 @@ seed 1 (never the evaluation seed 0), 500 trials, unmodelled belief adversary an
 rational human.
 
 Run from the repository root: ``python docs/sweeps/calibrated_eps_recovery.py OUT.json``.
+``--evaluate VARIANT OUT.json`` runs one variant (by its index in ``VARIANTS``) on the evaluation
+seed 0 instead, 1000 trials, as Table 2 does.
 """
 
 from __future__ import annotations
@@ -25,18 +27,24 @@ VARIANTS = {
 }
 
 
-def main(out: str) -> None:
+def main(out: str, only: int | None = None) -> None:
     os.environ["DGSHIELD_CHECKPOINTS"] = f"crossing-18d/deception-game={CKPT}"
     sc = games.scenario("crossing-18d").with_thresholds([0.4995, 0.111])
     results = []
-    for name, recovery in VARIANTS.items():
+    variants = list(VARIANTS.items())
+    trials, seed = (500, 1) if only is None else (1000, 0)
+    if only is not None:
+        variants = [variants[only]]
+    for name, recovery in variants:
         rows, _ = compare(sc, ["mpc+deception-game"], ["belief-adversary-unmodeled",
                                                         "noisily-rational"],
-                          trials=500, seed=1, distribution="demo", progress=False, workers=1,
+                          trials=trials, seed=seed, distribution="demo", progress=False,
+                          workers=1 if only is None else 2,
                           shield_overrides={"recovery": {"source": "robust", **recovery}})
         for r in rows:
             d = r.as_dict()
-            results.append({"variant": name, "opponent": r.opponent,
+            results.append({"variant": name, "opponent": r.opponent, "seed": seed,
+                            "trials": trials,
                             "failure_rate": r.failure_rate, "failure_ci95": d["failure_ci95"],
                             "incompletion_rate": r.incompletion_rate,
                             "completion_time_mean": d["completion_time_mean"]})
@@ -48,4 +56,7 @@ def main(out: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    if sys.argv[1] == "--evaluate":
+        main(sys.argv[3], only=int(sys.argv[2]))
+    else:
+        main(sys.argv[1])
