@@ -223,33 +223,47 @@ def value_constrained_row(trials: int) -> dict:
     table1, seed 0, against the modelled belief adversary), each solve's time from the planners'
     own statistics; ``ratio_to_baseline`` is the p50 of ``mpc-vc``'s solves over the plain MPC's.
     The loops differ after the first intervention (each ego drives its own trajectory)."""
-    from games.simulate import simulate as run_trials
     from learned_values import grid_values
 
     from ..commands.table1 import draw_trials
-    from ..registry import make_ego, make_opponent
 
     scenario = make_scenario("crossing-5d")
     ids, initial, _, _ = draw_trials(scenario, grid_values(scenario)["deception-game"],
                                      trials=trials, seed=0, accept_margin=0.02)
+    vc, plain = _vc_and_plain_statistics(scenario, ids, initial)
+    return {**_vc_row("mpc-vc-n20", scenario, vc, plain),
+            **target("p50 <= 2x the plain MPC's, same run",
+                     ("ratio_to_baseline", "<=", 2)), **environment()}
+
+
+def _vc_and_plain_statistics(scenario, ids, initial=None) -> tuple[dict, dict]:
+    """``PlannerPolicy.statistics()`` of ``mpc-vc`` and of the plain ``mpc`` after the trials
+    ``ids`` (from ``initial`` when given) of seed 0 against the modelled belief adversary."""
+    from games.simulate import simulate as run_trials
+
+    from ..registry import make_ego, make_opponent
+
     stats = {}
     for name in ("mpc", "mpc-vc"):
         ego = make_ego(name, scenario)
         run_trials(scenario, ego, make_opponent("belief-adversary", scenario), seed=0,
                    trials=ids, initial=initial, record=False)
         stats[name] = getattr(ego, "nominal", ego).statistics()
-    vc, plain = stats["mpc-vc"], stats["mpc"]
+    return stats["mpc-vc"], stats["mpc"]
+
+
+def _vc_row(name: str, scenario, vc: dict, plain: dict, **extra) -> dict:
+    """The solve-time fields of an ``mpc-vc`` row against the plain MPC of the same run."""
     failures = sum(v for k, v in vc["outcomes"].items() if not k.startswith("solved"))
-    return {"name": "mpc-vc-n20", "unit": "ms", "scenario": "crossing-5d",
+    return {"name": name, "unit": "ms", "scenario": scenario.name,
             "p50": 1e3 * vc["solve_time_p50_s"], "p99": 1e3 * vc["solve_time_p99_s"],
             "max": 1e3 * vc["solve_time_max_s"], "solves": vc["calls"], "failures": failures,
             "outcomes": vc["outcomes"], "iterations_p50": vc["iterations_p50"],
-            "iterations_max": vc["iterations_max"],
-            "baseline": 1e3 * plain["solve_time_p50_s"], "baseline_name": "mpc-n20 (crossing-5d)",
+            "iterations_max": vc["iterations_max"], **extra,
+            "baseline": 1e3 * plain["solve_time_p50_s"],
+            "baseline_name": f"mpc-n20 ({scenario.name})",
             "baseline_p99": 1e3 * plain["solve_time_p99_s"],
-            "ratio_to_baseline": vc["solve_time_p50_s"] / plain["solve_time_p50_s"],
-            **target("p50 <= 2x the plain MPC's, same run",
-                     ("ratio_to_baseline", "<=", 2)), **environment()}
+            "ratio_to_baseline": vc["solve_time_p50_s"] / plain["solve_time_p50_s"]}
 
 
 def value_constrained_18d_row(trials: int) -> dict:
@@ -258,28 +272,9 @@ def value_constrained_18d_row(trials: int) -> dict:
     distribution against the modelled belief adversary; as ``value_constrained_row``, plus the
     ``value_constraint`` counts of ``PlannerPolicy.statistics`` (solves per call, solved calls
     whose true Q met the margin or not, slack > 0)."""
-    from games.simulate import simulate as run_trials
-
-    from ..registry import make_ego, make_opponent
-
     scenario = make_scenario("crossing-18d")
-    stats = {}
-    for name in ("mpc", "mpc-vc"):
-        ego = make_ego(name, scenario)
-        run_trials(scenario, ego, make_opponent("belief-adversary", scenario), seed=0,
-                   trials=np.arange(trials), record=False)
-        stats[name] = getattr(ego, "nominal", ego).statistics()
-    vc, plain = stats["mpc-vc"], stats["mpc"]
-    failures = sum(v for k, v in vc["outcomes"].items() if not k.startswith("solved"))
-    return {"name": "mpc-vc-18d-n20", "unit": "ms", "scenario": "crossing-18d",
-            "p50": 1e3 * vc["solve_time_p50_s"], "p99": 1e3 * vc["solve_time_p99_s"],
-            "max": 1e3 * vc["solve_time_max_s"], "solves": vc["calls"], "failures": failures,
-            "outcomes": vc["outcomes"], "iterations_p50": vc["iterations_p50"],
-            "iterations_max": vc["iterations_max"],
-            **vc.get("value_constraint", {}),
-            "baseline": 1e3 * plain["solve_time_p50_s"], "baseline_name": "mpc-n20 (crossing-18d)",
-            "baseline_p99": 1e3 * plain["solve_time_p99_s"],
-            "ratio_to_baseline": vc["solve_time_p50_s"] / plain["solve_time_p50_s"],
+    vc, plain = _vc_and_plain_statistics(scenario, np.arange(trials))
+    return {**_vc_row("mpc-vc-18d-n20", scenario, vc, plain, **vc.get("value_constraint", {})),
             **environment()}
 
 
