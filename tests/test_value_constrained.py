@@ -43,12 +43,17 @@ def source5d(crossing5d):
     return make_value_source("deception-game", crossing5d).value_function
 
 
-@pytest.fixture(scope="module")
-def planners5d(crossing5d):
-    problem = crossing_problem(crossing5d)
-    condition = ValueCondition()(crossing5d)
+def _planner_pair(scenario):
+    """The plain MPC, the value-constrained one, and its first-step condition."""
+    problem = crossing_problem(scenario)
+    condition = ValueCondition()(scenario)
     return (MPCPlanner(problem, MPCConfig()), MPCPlanner(problem, MPCConfig(),
                                                          first_step=condition), condition)
+
+
+@pytest.fixture(scope="module")
+def planners5d(crossing5d):
+    return _planner_pair(crossing5d)
 
 
 def _solve_inputs(scenario, condition, z):
@@ -306,10 +311,7 @@ def learned18d(crossing18d):
 
 @pytest.fixture(scope="module")
 def planners18d(crossing18d):
-    problem = crossing_problem(crossing18d)
-    condition = ValueCondition()(crossing18d)
-    return (MPCPlanner(problem, MPCConfig()), MPCPlanner(problem, MPCConfig(),
-                                                         first_step=condition), condition)
+    return _planner_pair(crossing18d)
 
 
 def _grid_best(learned, z, scenario, n=61):
