@@ -8,6 +8,7 @@ import torch
 
 import games
 from games.simulate import simulate
+from games.violation import bound_violation
 from learned_values.isaacs.best_response import (
     ActorOpponent,
     BestResponseConfig,
@@ -67,3 +68,31 @@ def test_bad_configs_are_refused():
         BestResponseConfig(env_steps=0)
     with pytest.raises(ValueError, match="gamma"):
         BestResponseConfig(gamma=1.0)
+
+
+class _ObservingEgo(FullSpeedAhead):
+    """Records what the trainer tells it after each step, as games.simulate does."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen = []
+
+    def observe(self, z, opponent_action, active=None):
+        self.seen.append((z.physical.copy(), z.belief.copy(),
+                          np.asarray(opponent_action).copy(), np.asarray(active).copy()))
+
+
+def test_training_feeds_the_egos_violation_monitor_the_applied_actions():
+    sc = games.scenario("crossing-18d")
+    cfg = BestResponseConfig(env_steps=200, num_envs=8, warmup_steps=100, steps_per_round=100,
+                             updates_per_round=1, batch_size=16, hidden=(8,), seed=0)
+    ego = _ObservingEgo()
+    train_best_response(sc, ego, cfg)
+    assert len(ego.seen) >= 200 // 8
+    lo, hi = sc.dynamics.opponent.control_lower, sc.dynamics.opponent.control_upper
+    for x, b, u, active in ego.seen:
+        assert x.shape[0] == 8 and u.shape == (8, 2) and active.dtype == bool
+        assert np.all((u >= lo - 1e-9) & (u <= hi + 1e-9))
+        # a projected opponent: what was applied lies inside the inferred bound of z's belief
+        # (the raw warm-up actions are uniform over the whole box, so mostly outside it)
+        assert not bound_violation(sc.game.space, x, b, u)[active].any()

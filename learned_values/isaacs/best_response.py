@@ -130,6 +130,7 @@ def train_best_response(scenario: Scenario, ego, cfg: BestResponseConfig, *,
     critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.lr)
     replay = _Replay(cfg.replay_capacity, obs_dim, ego_box[0].size, opp.control_dim)
     n, steps, rounds, since = int(cfg.num_envs), 0, 0, 0
+    observe_ego = getattr(ego, "observe", None)
     outcomes: list[float] = []
     start = time.perf_counter()
     while steps < cfg.env_steps:
@@ -153,7 +154,9 @@ def train_best_response(scenario: Scenario, ego, cfg: BestResponseConfig, *,
                 with torch.no_grad():
                     a, _ = actor.sample(torch.from_numpy(obs.astype(np.float32)))
                 u_o = a.numpy().astype(np.float64)
-            z2, _ = scenario.game.step_unchecked(z, u_e, u_o, project=cfg.projected)
+            z2, applied = scenario.game.step_unchecked(z, u_e, u_o, project=cfg.projected)
+            if observe_ego is not None:  # the ego's violation monitor sees what was applied,
+                observe_ego(z, applied, alive.copy())  # as in games.simulate
             ends = step_outcome(scenario.margins, z2.physical, alive)
             g, hit, done = ends.failure_margin, ends.failed, ends.ended
             rows = np.flatnonzero(alive)
