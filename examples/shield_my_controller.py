@@ -18,7 +18,8 @@ human, z = NoisilyRationalHuman(), scenario.sample_initial(seed=1, trials=[0])
 human.reset(scenario, z, np.array([0]), seed=1)
 for t in range(scenario.max_steps):
     decision = guard.filter(z[0], my_controller(z.physical[0]))
-    z, _ = scenario.game.step(z, decision.control[None], human.act(z, None, t), project=False)
+    z, u_o = scenario.game.step(z, decision.control[None], human.act(z, None, t), project=False)
+    guard.observe(None, u_o[0])  # the human's applied action: the violation monitor's input
     if decision.intervened:
         print(f"t = {t * scenario.dt:.1f} s: {decision.reasons()[0]}")
     g, l = scenario.margins.failure(z.physical)[0], scenario.margins.target(z.physical)[0]

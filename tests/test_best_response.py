@@ -61,6 +61,9 @@ def test_the_exploit_command_reports_rows_with_the_training_summary(tmp_path):
     assert row["opponent"] == "best-response" and row["trials"] == 10
     assert row["exploit"]["env_steps"] >= 600 and row["exploit"]["config"]["projected"]
     assert (tmp_path / "adv" / "best-response.safetensors").exists()
+    progress = (tmp_path / "adv" / "best-response.progress.jsonl").read_text().splitlines()
+    log = (tmp_path / "adv" / "best-response.log.jsonl").read_text().splitlines()
+    assert progress == log and len(progress) == row["exploit"]["rounds"]
 
 
 def test_bad_configs_are_refused():

@@ -20,7 +20,8 @@ def _states(sc, n, rng):
         x[:, 3] = rng.uniform(-3.1, 3.1, n)
         x[:, 4] = rng.choice([0.34, -0.34, 0.35, 0.0], n)  # steering at and near the bounds
         types = rng.dirichlet(np.full(2, 0.5), n)
-        types[: n // 8] = [0.2, 0.8]  # on the threshold (plausible within 1e-9)
+        eps = sc.hypotheses.families[0].threshold
+        types[: n // 8] = [eps, 1 - eps]  # on the threshold (plausible within 1e-9)
         types[n // 8: n // 4] = [1 - 1e-6, 1e-6]  # the segway ruled out
         goals = rng.dirichlet(np.full(9, 0.3), n)
         goals[: n // 6] = np.eye(9)[rng.integers(9, size=n // 6)] * (1 - 8e-6) + 1e-6

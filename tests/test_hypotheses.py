@@ -239,11 +239,13 @@ def test_threshold_reached_by_rounding_counts_as_plausible(crossing5d, crossing1
     assert bound.active.all()
     assert bound.contains(np.array([1.5]))  # pedestrian-only action
     np.testing.assert_array_equal(bound.project(np.array([2.0])), [2.0])
-    # crossing-18d: the same for the type, and a goal at 1 - 0.95
+    # crossing-18d at the designer's thresholds 0.2 / 0.05: the same for the type, and a goal
+    # at 1 - 0.95
+    designer = crossing18d.with_thresholds([0.2, 0.05])
     goals = np.full(9, 0.95 / 8)
     goals[0] = 1.0 - 0.95
     b = np.concatenate([[b_ped, 0.8], goals])
-    assert crossing18d.hypotheses.plausible(b).all()
+    assert designer.hypotheses.plausible(b).all()
     # clearly below the threshold is not plausible
     bound = crossing5d.hypotheses.inferred_bound(np.array([50.0, 3.0, 12.0, 5.0]),
                                                  np.array([0.19, 0.81]))

@@ -417,7 +417,7 @@ def test_checkpoint_round_trip(tiny_artifact, crossing18d):
         assert torch.equal(art.critic(obs, u, u), lrn.critic(obs, u, u))
     meta = art.metadata
     assert meta["scenario"] == "crossing-18d" and meta["game"] == "deception"
-    assert meta["thresholds"] == {"type": 0.2, "goal": 0.05}
+    assert meta["thresholds"] == {"type": 0.4995, "goal": 0.111}
     assert meta["observation_names"] == list(crossing18d.observation_names)
     assert set(meta["versions"]) >= {"torch", "numpy", "safetensors", "python"}
     assert art.config == tiny_config()
@@ -434,31 +434,32 @@ def test_checkpoint_refuses_mismatches(tiny_artifact, scenario, game, match):
         checkpoint.load_artifact(path, scenario(), game=game)
 
 
-def test_calibrated_thresholds_travel_from_the_config_to_the_checkpoint(tmp_path):
-    """A run for other belief thresholds (``dgshield train --thresholds``) records them in its
-    config and checkpoint; loading then asks for a scenario built with them. The robust game,
+def test_other_thresholds_travel_from_the_config_to_the_checkpoint(tmp_path):
+    """A run for other belief thresholds (``dgshield train --thresholds``; here the paper's
+    designer epsilon, the default being the calibrated one) records them in its config and
+    checkpoint; loading then asks for a scenario built with them. The robust game,
     which no threshold enters, loads either way."""
     from learned_values.isaacs import Trainer
 
     default = games.scenario("crossing-18d")
-    calibrated = default.with_thresholds([0.4995, 0.111])
+    designer = default.with_thresholds([0.2, 0.05])
     cfg = tiny_config()
-    cfg = dataclasses.replace(cfg, game=dataclasses.replace(cfg.game, thresholds=(0.4995, 0.111)))
+    cfg = dataclasses.replace(cfg, game=dataclasses.replace(cfg.game, thresholds=(0.2, 0.05)))
     with pytest.raises(ValueError, match="thresholds"):
         Trainer(default, cfg, tmp_path / "run", progress=False, tensorboard=False)
     assert config.config_from_dict(config.config_to_dict(cfg)) == cfg
     for game in ("deception", "robust"):
         g_cfg = tiny_config("crossing-18d", game)
         g_cfg = dataclasses.replace(g_cfg, game=dataclasses.replace(g_cfg.game,
-                                                                    thresholds=(0.4995, 0.111)))
-        lrn = _learner(calibrated, g_cfg)
+                                                                    thresholds=(0.2, 0.05)))
+        lrn = _learner(designer, g_cfg)
         path = tmp_path / f"{game}.safetensors"
-        checkpoint.save_artifact(path, calibrated, g_cfg, lrn.ego, lrn.opponent, lrn.critic,
+        checkpoint.save_artifact(path, designer, g_cfg, lrn.ego, lrn.opponent, lrn.critic,
                                  steps={"env_steps": 0})
         meta = checkpoint.read_metadata(path)
-        assert meta["thresholds"] == {"type": 0.4995, "goal": 0.111}
-        assert meta["config"]["game"]["thresholds"] == [0.4995, 0.111]
-        assert checkpoint.load_artifact(path, calibrated).config == g_cfg
+        assert meta["thresholds"] == {"type": 0.2, "goal": 0.05}
+        assert meta["config"]["game"]["thresholds"] == [0.2, 0.05]
+        assert checkpoint.load_artifact(path, designer).config == g_cfg
         if game == "deception":
             with pytest.raises(ValueError, match="thresholds"):
                 checkpoint.load_artifact(path, default)
@@ -474,23 +475,23 @@ def test_registry_loads_a_checkpoint_for_the_scenario_thresholds(tmp_path, monke
     from learned_values.isaacs import policies
 
     default = games.scenario("crossing-18d")
-    calibrated = default.with_thresholds([0.4995, 0.111])
+    designer = default.with_thresholds([0.2, 0.05])
     cfg = tiny_config()
-    cfg = dataclasses.replace(cfg, game=dataclasses.replace(cfg.game, thresholds=(0.4995, 0.111)))
-    lrn = _learner(calibrated, cfg)
+    cfg = dataclasses.replace(cfg, game=dataclasses.replace(cfg.game, thresholds=(0.2, 0.05)))
+    lrn = _learner(designer, cfg)
     path = tmp_path / "cal.safetensors"
-    checkpoint.save_artifact(path, calibrated, cfg, lrn.ego, lrn.opponent, lrn.critic,
+    checkpoint.save_artifact(path, designer, cfg, lrn.ego, lrn.opponent, lrn.critic,
                              steps={"env_steps": 0})
     monkeypatch.setenv(policies.CHECKPOINTS_ENV, f"crossing-18d/deception-game={path}")
-    z = calibrated.sample_initial(0, range(3))
-    obs = torch.from_numpy(observe(calibrated, "deception", z).astype(np.float32))
+    z = designer.sample_initial(0, range(3))
+    obs = torch.from_numpy(observe(designer, "deception", z).astype(np.float32))
     with torch.no_grad():
         expected = lrn.ego.deterministic(obs).numpy()
-    ego = registry.make_ego("deception-game", calibrated)
-    ego.reset(calibrated, z, 3, 0)
+    ego = registry.make_ego("deception-game", designer)
+    ego.reset(designer, z, 3, 0)
     np.testing.assert_allclose(ego.act(z, 0), expected, rtol=1e-5, atol=1e-6)
-    registry.make_ego("contingency", calibrated)
-    registry.make_value_source("deception-game", calibrated)
+    registry.make_ego("contingency", designer)
+    registry.make_value_source("deception-game", designer)
     with pytest.raises(ValueError, match="thresholds"):
         registry.make_ego("deception-game", default)
 
@@ -509,8 +510,8 @@ def test_thresholds_option_builds_the_scenario():
 
     base = games.scenario("crossing-18d")
     assert apply_thresholds(base, None) is base
-    got = apply_thresholds(base, "0.4995,0.111")
-    assert [f.threshold for f in got.hypotheses.families] == [0.4995, 0.111]
+    got = apply_thresholds(base, "0.2,0.05")
+    assert [f.threshold for f in got.hypotheses.families] == [0.2, 0.05]
 
 
 def test_checkpoint_refuses_foreign_files(tmp_path, crossing18d):
@@ -651,6 +652,7 @@ def test_map_belief_is_one_hot_at_the_argmax(crossing18d):
 
 
 def test_contingency_belief_rules_by_hand(crossing18d):
+    designer = crossing18d.with_thresholds([0.2, 0.05])  # the thresholds the cases are built on
     uniform_goals = np.full(9, 1 / 9)
     # type: b_P = 0.15 <= 0.2 -> one-hot segway; goals untouched (none <= 0.05)
     b1 = np.concatenate([[0.15, 0.85], uniform_goals])
@@ -659,7 +661,7 @@ def test_contingency_belief_rules_by_hand(crossing18d):
     b2 = np.concatenate([[0.5, 0.5], goals])
     # four low goals: "more than 4" is not met -> nothing pruned
     b3 = np.concatenate([[0.5, 0.5], np.array([0.02] * 4 + [0.46, 0.2, 0.1, 0.1, 0.06])])
-    out, pruned = contingency_belief(crossing18d, np.stack([b1, b2, b3]))
+    out, pruned = contingency_belief(designer, np.stack([b1, b2, b3]))
     assert pruned.tolist() == [True, True, False]
     np.testing.assert_allclose(out[0], np.concatenate([[0.0, 1.0], uniform_goals]))
     np.testing.assert_allclose(out[1, 2:], [0] * 5 + [0.3 / 0.9, 0.3 / 0.9, 0.2 / 0.9, 0.1 / 0.9])

@@ -170,14 +170,15 @@ def test_belief_lines_in_seconds_until_the_end(run):
         np.testing.assert_allclose(line.get_xdata(), np.arange(end + 1) * scenario.dt)
         np.testing.assert_allclose(line.get_ydata(), result.belief[2, :end + 1, k])
     thresholds = [ln.get_ydata()[0] for ln in fig.axes[0].lines if ln.get_linestyle() == "--"]
-    assert thresholds == [pytest.approx(0.2)]
+    assert thresholds == [pytest.approx(scenario.hypotheses.families[0].threshold)]
     assert fig.axes[0].get_xlim() == pytest.approx((0.0, end * scenario.dt))
     heat = _by_gid(fig, "belief_goal")
     assert len(heat) == (1 if scenario.name == "crossing-18d" else 0)
     if heat:
         cells = heat[0].get_array()                               # (goals, T+1), masked < eps
         np.testing.assert_allclose(cells.data, result.belief[2, :end + 1, 2:11].T)
-        np.testing.assert_array_equal(cells.mask, result.belief[2, :end + 1, 2:11].T < 0.05)
+        eps_goal = scenario.hypotheses.families[1].threshold
+        np.testing.assert_array_equal(cells.mask, result.belief[2, :end + 1, 2:11].T < eps_goal)
 
 
 def test_outcome_in_the_title(run):

@@ -42,7 +42,8 @@ def test_factory_options_and_time_limit():
 def test_crossing18d_documented_parameters(crossing18d):
     space = crossing18d.hypotheses
     types, goals = space.families
-    assert (types.threshold, goals.threshold) == (0.2, 0.05)
+    # calibrated (games/scenarios/crossing18d.py docstring, docs/recovery.md)
+    assert (types.threshold, goals.threshold) == (0.4995, 0.111)
     assert types.names == ("pedestrian", "segway") and goals.size == 9
     assert crossing18d.dt == 0.1 and crossing18d.max_steps == 100
     assert crossing18d.dynamics.ego.wheelbase == 2.9

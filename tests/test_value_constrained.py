@@ -279,24 +279,24 @@ def test_linearised_constraint_validation(field, value, match):
         LinearisedValueConstraint(**args)
 
 
-# crossing-18d states (seed-1 starts driven by the plain MPC against a standing human): at
-# FEASIBLE the plain MPC's first control has the learned Q = 0.449 below the margin 0.501 and
-# a grid search over the control box finds Q up to 0.60; at INFEASIBLE the best Q over the box
-# is -0.011 (a 61 x 61 grid search)
-FEASIBLE = (np.array([29.338426474511706, 3.7777869696125665, 12.920591305666967,
-                      0.010708339551858792, 0.018867459073539074, 87.9019189075915,
-                      15.767852407699895]),
-            np.array([0.5467380119748936, 0.45326198802510637, 0.0972650399747617,
-                      0.0972650399747617, 0.0972650399747617, 0.09601929815023287,
-                      0.09601929815023287, 0.1297291765761067, 0.13246510410660847,
-                      0.12698600154626702, 0.12698600154626702]))
-INFEASIBLE = (np.array([34.80968971448035, 3.9004526189355246, 14.318569651490249,
-                        0.02634448044906401, -0.004184378437216907, 87.68191890759147,
-                        15.767852407699895]),
-              np.array([0.6370298556951776, 0.3629701443048224, 0.07006050399802993,
-                        0.07006050399802993, 0.07006050399802993, 0.06740296793346999,
-                        0.06740296793346999, 0.1662297770119193, 0.17697013884586382,
-                        0.1559063181405936, 0.1559063181405936]))
+# crossing-18d states (seed-1 starts driven by the plain MPC against a standing human; found for
+# the bundled checkpoint of 2026-12-22, shield margin 1.001): at FEASIBLE the plain MPC's first
+# control has the learned Q = 0.923 below the margin and a grid search over the control box finds
+# Q up to 1.112; at INFEASIBLE the best Q over the box is 0.451 (a 61 x 61 grid search)
+FEASIBLE = (np.array([81.84186464961725, 4.623747262308111, 14.978374052586409,
+                      -0.04114251733641572, -0.06521704176485191, 80.97307021809068,
+                      1.2217845544900596]),
+            np.array([0.9697755198939944, 0.030224480106005685, 0.15527940663827866,
+                      0.15527940663827866, 0.12233762868366796, 0.12233762868366796,
+                      0.12233762868366796, 0.09017121213427372, 0.09017121213427372,
+                      0.07104293820194564, 0.07104293820194564]))
+INFEASIBLE = (np.array([78.99208023700635, 4.3439878431593995, 15.012043181153492,
+                        0.14751073588681995, 0.05965436360416349, 87.55553356660948,
+                        2.035939176102063]),
+              np.array([0.9697755198939944, 0.030224480106005685, 0.14632811793239456,
+                        0.14632811793239456, 0.14632811793239456, 0.11603069666754298,
+                        0.11603069666754298, 0.0903473275992055, 0.0903473275992055,
+                        0.07661782202805624, 0.07164177564126298]))
 
 
 @pytest.fixture(scope="module")
@@ -334,7 +334,7 @@ def test_network_value_and_gradient_are_the_learned_q_and_its_tangent(crossing18
     lo, hi = crossing18d.dynamics.ego.control_lower, crossing18d.dynamics.ego.control_upper
     u = rng.uniform(lo + 0.1, hi - 0.1, (len(z.physical), 2))
     contexts = condition.parameters(z)
-    h, worst = 1e-2, 0.0
+    h, worst = 3e-3, 0.0  # small enough to stay off most ReLU kinks, large against float32
     rows = condition.rows_for(5)
     for i in range(len(u)):
         zi = z[i:i + 1]

@@ -17,11 +17,21 @@ Failure margin g (>= 0 safe; the authors' constraint with its sign flipped) is t
 
 Target margin ``l = x - 120`` (completion: rear axle past x = 120 m, the authors' notebook).
 
-Hypotheses: type (threshold 0.2) pedestrian vx in [-0.75, 0.75], vy in [-2, 2] with likelihood
+Hypotheses: type (threshold 0.4995) pedestrian vx in [-0.75, 0.75], vy in [-2, 2] with likelihood
 components at vy = -1 and +1; segway vx in [-0.75, 0.75], vy in [-8, 0] with its component at
-vy = -5; the likelihood reads vy only. Goal (threshold 0.05): band ``v_nom +- (0.2, 3.0)`` with
+vy = -5; the likelihood reads vy only. Goal (threshold 0.111): band ``v_nom +- (0.2, 3.0)`` with
 ``v_nom = clip(-0.4 (p_h - g), full box)``. Both with sigma = 16 / sqrt(2) m/s (authors'
 GenNorm alpha = 16, beta = 2). Belief floor 1e-6.
+
+Thresholds (epsilon): calibrated from data, not the designer's 0.2 / 0.05 of the paper. ``dgshield
+calibrate --scenario crossing-18d --data nr18_seed1.npz --holdout nr18_seed2.npz --alpha 0.05``
+(logs of the noisily rational human on seeds 1 and 2; docs/recovery.md) chose by split conformal
+the largest epsilon, i.e. the tightest inferred bound, whose rate of observed actions outside the
+bound is at most 5 % (4.66 % on the held-out log; 3.25 % at the designer's epsilon); the
+bundled Deception Game checkpoint was trained for them (docs/isaacs.md, "Experiment: crossing-18d
+trained for the calibrated epsilon"). The designer's thresholds stay available as
+``make(type_threshold=0.2, goal_threshold=0.05)`` or ``--thresholds 0.2,0.05``, with their
+checkpoint in docs/results/designer_eps_18d/.
 
 Deliberate departures from the authors' code (each a fix): the belief is updated once per step
 from the pre-step state; the projection is the exact nearest point of the union of the plausible
@@ -178,7 +188,12 @@ def _opponent_position(x: np.ndarray) -> np.ndarray:
     return x[..., 5:7]
 
 
-def make(*, type_threshold: float = 0.2, goal_threshold: float = 0.05, time_limit_s: float = 10.0,
+DESIGNER_THRESHOLDS = (0.2, 0.05)  # the paper's epsilon (type, goal)
+CALIBRATED_THRESHOLDS = (0.4995, 0.111)  # the default: dgshield calibrate, alpha 0.05
+
+
+def make(*, type_threshold: float = CALIBRATED_THRESHOLDS[0],
+         goal_threshold: float = CALIBRATED_THRESHOLDS[1], time_limit_s: float = 10.0,
          speed_term: bool = True, belief_floor: float = 1e-6) -> Scenario:
     space = _hypotheses(type_threshold, goal_threshold)
     physical = CrossingDynamics(Bicycle5D(), Human2D())

@@ -164,8 +164,11 @@ def _check(meta: dict, expected: dict, path) -> None:
     for key, want in expected.items():
         got = meta.get(key)
         if got != want:
+            hint = ("; a checkpoint for other belief thresholds comes from `dgshield train "
+                    "--thresholds ...` and is used through DGSHIELD_CHECKPOINTS (see "
+                    "learned_values.isaacs.policies)" if key == "thresholds" else "")
             raise ValueError(f"{path}: checkpoint field {key!r} does not match: expected "
-                             f"{want!r}, got {got!r}")
+                             f"{want!r}, got {got!r}{hint}")
 
 
 def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artifact:

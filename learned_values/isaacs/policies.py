@@ -28,6 +28,10 @@ value source, ``dgshield table2``, the benchmarks), set ``DGSHIELD_CHECKPOINTS``
 ``NAME=PATH`` entries separated by ``os.pathsep``, e.g.
 ``crossing-18d/deception-game=runs/18d/model.safetensors`` (``dgshield table2 --checkpoint``
 does this); the file's metadata is checked as for the bundled one, and worker processes inherit it.
+The bundled crossing-18d Deception Game checkpoint is for the scenario's default (calibrated)
+thresholds; the one trained for the paper's designer epsilon is
+``docs/results/designer_eps_18d/model.safetensors`` (``--thresholds 0.2,0.05 --checkpoint
+crossing-18d/deception-game=docs/results/designer_eps_18d/model.safetensors``).
 """
 
 from __future__ import annotations
