@@ -185,3 +185,125 @@ def test_the_compiled_step_refuses_an_admissible_set():
     space = sc.hypotheses.with_admissible(BoxSet((-1.0, -1.0), (1.0, 1.0)))
     with pytest.raises(NotImplementedError, match="admissible set"):
         joint_program(replace(sc, game=replace(sc.game, space=space)))
+
+
+# --- the compiled kernel against the numpy reference -----------------------------------------
+
+def near_route_states(rng, n):
+    """Opponent poses around every route (entry, arc, exit and just behind the start), inside
+    and outside the corridor, any speed; the ego parked far away."""
+    x = np.zeros((n, 8))
+    x[:, 0], x[:, 1], x[:, 3] = ix.CENTRE, -60.0, np.pi / 2
+    which = rng.integers(0, len(ix.ROUTES), n)
+    s = rng.uniform(-5.0, 60.0, n)
+    for k, route in enumerate(ix.ROUTES.values()):
+        rows = which == k
+        p, h = route.point(s[rows])
+        normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
+        x[rows, 4:6] = p + rng.uniform(-1.6, 1.6, rows.sum())[:, None] * normal
+        x[rows, 7] = h + rng.normal(0.0, 0.25, rows.sum())
+    x[:, 6] = rng.uniform(0.0, 10.0, n)
+    return x
+
+
+def anywhere_states(rng, n):
+    x = near_route_states(rng, n)
+    x[:, 4] = rng.uniform(-15.0, 15.0, n)
+    x[:, 5] = rng.uniform(-15.0, 45.0, n)
+    x[:, 7] = rng.uniform(-4.0, 4.0, n)
+    return x
+
+
+def assert_same_intervals(lane, x):
+    lo, hi = ix.lane_discipline().box(x)  # a fresh set: no cache from another call
+    ref_lo, ref_hi = lane.reference_box(x)
+    np.testing.assert_array_equal(lo, ref_lo)
+    np.testing.assert_array_equal(hi, ref_hi)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), kind=st.sampled_from(["near", "anywhere"]),
+       speed=st.sampled_from(["random", "zero", "max"]))
+def test_the_kernel_gives_the_reference_intervals(lane, seed, kind, speed):
+    """Bit for bit. The kernel is the reference's arithmetic row by row, in the same order and
+    without fast-math; its outputs are grid points, bisection midpoints and their mean, so the
+    slacks (which involve libm's sin / cos / atan2 / tan) enter only through the signs of
+    ``slack >= 0`` and the route with the largest slack. A libm that differed from numpy's in
+    the last bits would change an interval only where a slack lies within those bits of 0 (or
+    two routes' slacks within them of each other), which random states do not produce; where
+    it does, the difference is one bisection step or more, and this test says so."""
+    rng = np.random.default_rng(seed)
+    x = (near_route_states if kind == "near" else anywhere_states)(rng, 64)
+    if speed != "random":
+        x[:, 6] = 0.0 if speed == "zero" else ix.vehicle().speed_bounds[1]
+    assert_same_intervals(lane, x)
+
+
+def test_the_kernel_gives_the_reference_intervals_on_many_states(lane):
+    """4000 poses of every kind at once, the kinds of interval all present (both edges, one, the
+    crossing middle), and the states of edge-seeking in-set episodes."""
+    rng = np.random.default_rng(11)
+    x = np.concatenate([near_route_states(rng, 3000), anywhere_states(rng, 1000)])
+    lo, hi = lane.reference_box(x)
+    free_hi, free_lo = hi[:, 1] >= 0.5, lo[:, 1] <= -0.5
+    assert np.any(free_hi & free_lo) and np.any(~free_hi & ~free_lo)
+    assert np.any(lo[:, 1] == hi[:, 1]) and np.any(lo[:, 1] < hi[:, 1])
+    assert_same_intervals(lane, x)
+    car = ix.vehicle()
+    x = approach_states(rng, 32)
+    for t in range(60):
+        assert_same_intervals(lane, x)
+        lo, hi = lane.reference_box(x)
+        u = lo + rng.uniform(0, 1, lo.shape) ** 0.1 * (hi - lo) if t % 2 else hi
+        x[:, 4:8] = car.step_unchecked(x[:, 4:8], u)
+
+
+def test_the_kernel_on_batch_shapes_route_boundaries_and_nan(lane):
+    rng = np.random.default_rng(12)
+    x = near_route_states(rng, 24)
+    lo, hi = ix.lane_discipline().box(x.reshape(4, 6, 8))
+    assert lo.shape == hi.shape == (4, 6, 2)
+    np.testing.assert_array_equal(lo.reshape(24, 2), lane.reference_box(x)[0])
+    np.testing.assert_array_equal(ix.lane_discipline().box(x[3])[1], lane.reference_box(x[3])[1])
+    # exactly on the route's piece boundaries, and a NaN row (the reference's answer: [0, 0])
+    edges = []
+    for route in ix.ROUTES.values():
+        for s in (0.0, route.entry, route.entry + route.arc_length):
+            p, h = route.point(np.array(s))
+            edges.append([ix.CENTRE, -60.0, 0.0, np.pi / 2, p[0], p[1], 7.0, h])
+    edges.append([ix.CENTRE, -60.0, 0.0, np.pi / 2, np.nan, 10.0, 5.0, -np.pi / 2])
+    assert_same_intervals(lane, np.array(edges))
+    assert np.all(lane.reference_box(np.array(edges[-1:]))[1][:, 1] == 0.0)
+
+
+def test_the_kernel_is_used_and_the_reference_on_request(lane):
+    from dataclasses import replace
+
+    fast, slow = ix.lane_discipline(), replace(ix.lane_discipline(), compiled=False)
+    assert fast == slow  # the same set; compiled only chooses how it is computed
+    x = near_route_states(np.random.default_rng(13), 8)
+    fast.box(x)
+    slow.box(x)
+    assert fast._cache["program"] is not None and "program" not in slow._cache
+    with pytest.raises(ValueError, match=r"state: expected shape \(..., n\) with n > 7"):
+        fast.box(np.zeros((3, 4)))
+
+
+def test_routes_of_another_kind_use_the_reference():
+    """The kernel encodes ``Route``'s geometry; a user's own route object gets the numpy path
+    (here a subclass whose ``point`` is shifted: the kernel would not know)."""
+    from dataclasses import replace
+
+    class Shifted(ix.Route):
+        def point(self, s):
+            p, h = super().point(s)
+            return p + np.array([0.3, 0.0]), h
+
+    routes = tuple(Shifted(r.name, r.start, r.heading, r.entry, r.radius, r.turn)
+                   for r in ix.ROUTES.values())
+    lane = replace(ix.lane_discipline(), routes=routes)
+    x = near_route_states(np.random.default_rng(14), 64)
+    lo, hi = lane.box(x)
+    assert lane._cache["program"] is None
+    np.testing.assert_array_equal(hi, lane.reference_box(x)[1])
+    assert not np.array_equal(hi, ix.lane_discipline().box(x)[1])

@@ -49,6 +49,15 @@ margin gets the one-point interval of full counter-steering on that side; the se
 empty. The invariance (a driver whose every action lies in the set stays in the union of
 corridors) is tested with random in-set actions through the vehicle model
 (``tests/test_lane_discipline.py``); it holds to the model's RK4 error, not by proof.
+
+Computation
+-----------
+``RouteCorridorSet.reference_box`` is the definition above in numpy, batched (about 17 ms per
+call at batch 1, 85 ms at 256 on one core); ``box`` runs the same arithmetic row by row in a
+numba kernel (``lane_discipline_compiled``, imported on the first call, so ``import games``
+stays free of numba; about 0.07 ms at batch 1, 8 ms at 256) and falls back to the reference
+without numba or with ``compiled=False``. The two give bit-identical intervals (tested with
+Hypothesis and on episodes; ``lane_discipline_compiled`` says why that is robust).
 """
 
 from __future__ import annotations
@@ -66,7 +75,10 @@ class RouteCorridorSet:
     the corridor of one of ``routes`` (module docstring); acceleration in its physical range.
 
     ``routes``: objects with ``point(s) -> (position, heading)``, ``project(position) -> s``,
-    ``radius`` and ``turn`` (``games.scenarios.intersection.Route``)."""
+    ``radius`` and ``turn`` (``games.scenarios.intersection.Route``). ``compiled``: compute
+    ``box`` with the numba kernel (default; used where numba is available and every route is
+    exactly a ``Route``, whose geometry the kernel encodes) or with ``reference_box``; it does
+    not change the set (and is not part of equality)."""
 
     routes: tuple
     half_width: float
@@ -80,7 +92,8 @@ class RouteCorridorSet:
     pose_index: tuple[int, int, int, int] = (4, 5, 6, 7)
     grid: int = 11
     iterations: int = 6
-    _cache: dict = field(default_factory=dict, compare=False, repr=False, hash=False)
+    compiled: bool = field(default=True, compare=False)
+    _cache: dict = field(default_factory=dict, init=False, compare=False, repr=False, hash=False)
 
     def __post_init__(self):
         if not self.routes:
@@ -212,12 +225,51 @@ class RouteCorridorSet:
         """``(lower, upper)`` ``(..., 2)``: the acceleration box and the steering interval of the
         route with the largest slack now (computed for that route only; the last call's result
         is reused for the same states, as the simulator, the opponent and the violation monitor
-        ask for the bound of one state in turn)."""
+        ask for the bound of one state in turn).
+
+        Computed by the compiled kernel (``lane_discipline_compiled``, numba, imported on the
+        first call) where numba is available and ``compiled`` is True, else by
+        ``reference_box``; the two give the same intervals (tested)."""
         state = np.asarray(state, float)
+        if state.ndim == 0 or state.shape[-1] <= max(self.pose_index):
+            raise ValueError(f"state: expected shape (..., n) with n > {max(self.pose_index)} "
+                             f"(pose at {self.pose_index}), got {state.shape}")
         key = (state.shape, state.tobytes())
         if self._cache.get("key") == key:
             lower, upper = self._cache["value"]
             return lower.copy(), upper.copy()
+        program = self._program() if self.compiled else None
+        if program is None:
+            lower, upper = self.reference_box(state)
+        else:
+            from .lane_discipline_compiled import steering_intervals
+
+            pose = np.ascontiguousarray(state[..., list(self.pose_index)].reshape(-1, 4))
+            steer = steering_intervals(program, pose).reshape(state.shape[:-1] + (2,))
+            shape = state.shape[:-1]
+            lower = np.stack([np.full(shape, float(self.control_lower[0])), steer[..., 0]],
+                             axis=-1)
+            upper = np.stack([np.full(shape, float(self.control_upper[0])), steer[..., 1]],
+                             axis=-1)
+        self._cache.update(key=key, value=(lower.copy(), upper.copy()))
+        return lower, upper
+
+    def _program(self):
+        """The compiled kernel's arrays (built once), or None without numba or for routes
+        other than ``Route`` (the kernel encodes that class's geometry)."""
+        if "program" not in self._cache:
+            from . import lane_discipline_compiled as compiled
+            from .intersection import Route
+
+            supported = compiled.HAVE_NUMBA and all(type(r) is Route for r in self.routes)
+            self._cache["program"] = compiled.corridor_program(self) if supported else None
+        return self._cache["program"]
+
+    def reference_box(self, state: np.ndarray, belief: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """``box`` in numpy, batched over the states (the definition the compiled kernel
+        follows; no cache): about 17 ms per call at batch 1 (docs/intersection.md)."""
+        state = np.asarray(state, float)
         position, heading, v = self._pose(state)
         dists = self._distances(v)
         slack = np.stack([np.minimum(*self.slacks(r, position, heading)) for r in self.routes])
@@ -235,7 +287,6 @@ class RouteCorridorSet:
         shape = heading.shape
         lower = np.stack([np.full(shape, self.control_lower[0]), d_lo], axis=-1)
         upper = np.stack([np.full(shape, self.control_upper[0]), d_hi], axis=-1)
-        self._cache.update(key=key, value=(lower.copy(), upper.copy()))
         return lower, upper
 
     def centre(self, state: np.ndarray, belief: np.ndarray | None = None) -> np.ndarray:
