@@ -52,10 +52,10 @@ corridors) is tested with random in-set actions through the vehicle model
 
 Computation
 -----------
-``RouteCorridorSet.reference_box`` is the definition above in numpy, batched (about 17 ms per
-call at batch 1, 85 ms at 256 on one core); ``box`` runs the same arithmetic row by row in a
+``RouteCorridorSet.reference_box`` is the definition above in numpy, batched (8-17 ms per
+call at batch 1, 81 ms at 256 on one shared core); ``box`` runs the same arithmetic row by row in a
 numba kernel (``lane_discipline_compiled``, imported on the first call, so ``import games``
-stays free of numba; about 0.07 ms at batch 1, 8 ms at 256) and falls back to the reference
+stays free of numba; 0.04 ms at batch 1, 8 ms at 256) and falls back to the reference
 without numba or with ``compiled=False``. The two give bit-identical intervals (tested with
 Hypothesis and on episodes; ``lane_discipline_compiled`` says why that is robust).
 """
@@ -268,7 +268,7 @@ class RouteCorridorSet:
     def reference_box(self, state: np.ndarray, belief: np.ndarray | None = None
                       ) -> tuple[np.ndarray, np.ndarray]:
         """``box`` in numpy, batched over the states (the definition the compiled kernel
-        follows; no cache): about 17 ms per call at batch 1 (docs/intersection.md)."""
+        follows; no cache): 8-17 ms per call at batch 1 (docs/intersection.md)."""
         state = np.asarray(state, float)
         position, heading, v = self._pose(state)
         dists = self._distances(v)

@@ -1,7 +1,7 @@
 """``RouteCorridorSet.box`` compiled (numba): the lane-discipline steering interval row by row.
 
 The numpy reference (``RouteCorridorSet.reference_box``) spends its time between small array
-calls: about 17 ms per call at batch 1 on one core. This kernel is the same computation written
+calls: 8-17 ms per call at batch 1 on one core. This kernel is the same computation written
 for one row, in the same order and with the same expressions (route frame, slacks, the grid of
 steerings, the bisections, the route with the largest slack, the midpoint when both edges
 bind), so that it returns the same intervals; ``tests/test_lane_discipline.py`` compares the two
