@@ -384,6 +384,13 @@ class HypothesisSpace:
         return sum(f.size for f in self.families)
 
     @property
+    def marginal_slice(self) -> slice:
+        """The belief entries that are probabilities: ``belief[..., marginal_slice]`` holds the
+        families' marginals (in the order of ``slices()``); the entries after it are the belief
+        parameters (``parameter_names``), which are not probabilities."""
+        return slice(0, self.num_marginals)
+
+    @property
     def belief_dim(self) -> int:
         return self.num_marginals + len(self.parameter_names)
 
@@ -437,6 +444,21 @@ class HypothesisSpace:
                 raise ValueError(f"{name}: expected the {fam.name!r} marginal to sum to 1, got "
                                  f"{bad:.6g}")
         return belief
+
+    def belief_ok(self, belief, *, tol: float = 1e-6, sum_tol: float = 1e-6) -> np.ndarray:
+        """``(...,)`` bool: which beliefs ``(..., belief_dim)`` are valid, without raising (the
+        per-row twin of ``validate_belief``, for filters that decide row by row): every entry
+        finite (the parameters included), the marginals >= -tol and each family's marginal
+        summing to 1 within ``sum_tol``; the parameters are not checked for sign or sum. A wrong
+        last dimension is a ValueError (a caller's error, not a bad row)."""
+        belief = np.asarray(belief, dtype=np.float64)
+        if belief.ndim == 0 or belief.shape[-1] != self.belief_dim:
+            raise ValueError(f"belief: expected shape (..., {self.belief_dim}), got {belief.shape}")
+        ok = np.all(np.isfinite(belief), axis=-1)
+        ok &= np.all(belief[..., self.marginal_slice] >= -tol, axis=-1)
+        for sl in self.slices():
+            ok &= np.abs(belief[..., sl].sum(axis=-1) - 1.0) <= sum_tol
+        return ok
 
     # --- sets --------------------------------------------------------------------------------
     def family_boxes(self, state: np.ndarray, belief: np.ndarray | None = None

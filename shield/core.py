@@ -2,8 +2,11 @@
 
 ``Shield.filter(z, u_nom)`` (batched; an unbatched state gives an unbatched decision):
 
-1. Rows whose state is not finite or whose belief is off the simplex get the default control
-   (``BAD_STATE``): nothing the shield relies on can be trusted there.
+1. Rows whose state or belief is not finite, or whose belief's marginals are off the simplex,
+   get the default control (``BAD_STATE``): nothing the shield relies on can be trusted there.
+   Only the marginals (``HypothesisSpace.marginal_slice``) are probabilities; the belief
+   parameters after them (e.g. ``intersection-neural``'s nominal actions and history) are
+   checked for finiteness only (``HypothesisSpace.belief_ok``).
 2. The fallback control ``u_fb = fallback.control(z)`` is computed (a failure, a non-finite or an
    out-of-box fallback gives the default control, ``FALLBACK_ERROR``, even where the monitor
    would certify ``u_nom``: a certificate promises that the fallback can take over). Switch mode
@@ -245,8 +248,12 @@ class Shield:
         self._held = np.zeros(0, dtype=np.int64)
         self._n, self._m = scenario.dynamics.state_dim, ego.control_dim
         self._nb = scenario.hypotheses.belief_dim
-        self._family_starts = np.array([sl.start for sl in scenario.hypotheses.slices()],
-                                       dtype=np.int64)
+        # where each family's marginal starts, then where the marginals end (the belief
+        # parameters after them are checked for finiteness only)
+        space = scenario.hypotheses
+        self._num_marginals = space.num_marginals
+        self._family_bounds = np.array([sl.start for sl in space.slices()]
+                                       + [space.num_marginals], dtype=np.int64)
         self._osqp = None
         self._program = self._compiled_program()
         if self._program is not None:  # compile (or load from numba's cache) now, not mid-loop
@@ -357,8 +364,9 @@ class Shield:
         if x.shape != (self._n,) or b.shape != (self._nb,) or u.shape != (self._m,):
             raise ValueError(f"expected physical ({self._n},), belief ({self._nb},), control "
                              f"({self._m},), got {x.shape}, {b.shape}, {u.shape}")
-        sums = np.add.reduceat(b, self._family_starts)
-        if not (np.isfinite(x).all() and np.isfinite(b).all() and b.min() >= -BELIEF_TOL
+        marginals = b[:self._num_marginals]
+        sums = np.add.reduceat(marginals, self._family_bounds[:-1])
+        if not (np.isfinite(x).all() and np.isfinite(b).all() and marginals.min() >= -BELIEF_TOL
                 and np.abs(sums - 1.0).max() <= BELIEF_SUM_TOL):
             return self.default_control.copy(), Reason.BAD_STATE, math.nan
         if not (np.isfinite(u).all() and (u >= self._lo - BOX_TOL).all()
@@ -384,10 +392,10 @@ class Shield:
         out = np.empty(shape_u)
         if self._switch:
             code, q = self._fast.switch_single(self._program, x, b, u, self._margin,
-                                          self._family_starts, self._box, out)
+                                          self._family_bounds, self._box, out)
         else:
             code, q = self._fast.blend_single(self._program, x, b, u, self._margin,
-                                         self.config.blend_offset, self._family_starts,
+                                         self.config.blend_offset, self._family_bounds,
                                          self._box, out)
         return out, _REASONS[code], q
 
@@ -485,11 +493,10 @@ class Shield:
                 b.shape != (x.shape[0], space.belief_dim):
             raise ValueError(f"state: expected physical (N, {self.scenario.dynamics.state_dim}) "
                              f"and belief (N, {space.belief_dim}), got {x.shape}, {b.shape}")
-        ok = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(b), axis=1)
-        ok &= np.all(b >= -BELIEF_TOL, axis=1)
-        for sl in space.slices():
-            ok &= np.abs(b[:, sl].sum(axis=1) - 1.0) <= BELIEF_SUM_TOL
-        return ok
+        # every entry finite; the simplex only on the marginals (space.marginal_slice): the
+        # belief parameters (a mode's nominal action, a predictor's history) are not probabilities
+        return np.all(np.isfinite(x), axis=1) & space.belief_ok(b, tol=BELIEF_TOL,
+                                                                 sum_tol=BELIEF_SUM_TOL)
 
     def _fallback_rows(self, z: JointState):
         """``(controls (N, m), ok (N,))``: the fallback's controls, the default control on the

@@ -14,11 +14,12 @@ The kernels are the general path's rules written for one row, in the same order 
 same tolerances, and return the same ``Reason`` codes (tested against ``Shield.filter`` on random,
 boundary and corrupted inputs):
 
-``switch_single``: a state that is not finite or a belief off the simplex -> the default control
-(``BAD_STATE``); a nominal that is not finite or outside the box -> the fallback
-(``BAD_NOMINAL``); ``Q(z, u_nom) >= margin`` -> ``u_nom`` (``CERTIFIED``); otherwise the fallback
-(``SWITCHED``, or ``NONFINITE_VALUE`` for a NaN value). A fallback that is not finite gives the
-default control (``FALLBACK_ERROR``).
+``switch_single``: a state or belief that is not finite, or marginals off the simplex (the
+belief parameters are checked for finiteness only) -> the default control (``BAD_STATE``); a
+nominal that is not finite or outside the box -> the fallback (``BAD_NOMINAL``);
+``Q(z, u_nom) >= margin`` -> ``u_nom`` (``CERTIFIED``); otherwise the fallback (``SWITCHED``,
+or ``NONFINITE_VALUE`` for a NaN value). A fallback that is not finite gives the default
+control (``FALLBACK_ERROR``).
 
 ``blend_single``: the same up to the rejection, then the blend of ``shield.core``: ``Q`` and
 ``dQ/du`` at the fallback control, the closed-form projection of ``u_nom`` onto the box and the
@@ -60,20 +61,23 @@ _FALLBACK_ERROR = int(Reason.FALLBACK_ERROR)
 
 
 @njit(cache=True, nogil=True)
-def state_ok(x, b, family_starts):
-    """Finite state, finite belief >= -BELIEF_TOL, every family summing to 1 within
-    BELIEF_SUM_TOL."""
+def state_ok(x, b, family_bounds):
+    """Finite state and belief; the marginals >= -BELIEF_TOL and every family summing to 1
+    within BELIEF_SUM_TOL. ``family_bounds (F + 1,)``: where each family's marginal starts, then
+    where the marginals end (``HypothesisSpace.num_marginals``); the belief parameters after it
+    are checked for finiteness only (``HypothesisSpace.belief_ok``)."""
     for v in x:
         if not np.isfinite(v):
             return False
     for v in b:
-        if not np.isfinite(v) or v < -BELIEF_TOL:
+        if not np.isfinite(v):
             return False
-    nf = family_starts.shape[0]
+    nf = family_bounds.shape[0] - 1
     for f in range(nf):
-        stop = family_starts[f + 1] if f + 1 < nf else b.shape[0]
         s = 0.0
-        for i in range(family_starts[f], stop):
+        for i in range(family_bounds[f], family_bounds[f + 1]):
+            if b[i] < -BELIEF_TOL:
+                return False
             s += b[i]
         if abs(s - 1.0) > BELIEF_SUM_TOL:
             return False
@@ -101,13 +105,13 @@ def _fallback(P, x, b, lo, hi, default, out, reason):
 
 
 @njit(cache=True, nogil=True)
-def switch_single(P, x, b, u, margin, family_starts, box, out):
+def switch_single(P, x, b, u, margin, family_bounds, box, out):
     """Value monitor + switch for one state; the control goes to ``out``. ``box (4, m)``: the
     ego box's lower and upper bounds, the default control and the blend weights (one array: each
     array argument costs about 0.15 us to pass). Returns ``(reason, Q(z, u_nom))`` (NaN where not
     evaluated)."""
     lo, hi, default = box[0], box[1], box[2]
-    if not state_ok(x, b, family_starts):
+    if not state_ok(x, b, family_bounds):
         out[:] = default
         return _BAD_STATE, math.nan
     if not _in_box(u, lo, hi):
@@ -166,11 +170,11 @@ def closed_form_single(u_nom, lo, hi, a, bound, w, out):
 
 
 @njit(cache=True, nogil=True)
-def blend_single(P, x, b, u, margin, offset, family_starts, box, out):
+def blend_single(P, x, b, u, margin, offset, family_bounds, box, out):
     """Value monitor + closed-form blend for one state (see the module docstring; ``box`` as for
     ``switch_single``). Returns ``(reason, Q(z, u_nom))``; the control goes to ``out``."""
     lo, hi, default, w = box[0], box[1], box[2], box[3]
-    if not state_ok(x, b, family_starts):
+    if not state_ok(x, b, family_bounds):
         out[:] = default
         return _BAD_STATE, math.nan
     if not _in_box(u, lo, hi):

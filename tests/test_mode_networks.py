@@ -425,3 +425,61 @@ def test_the_admissible_input_is_checked(lane, setup):
     with pytest.raises(TypeError, match="admissible: expected a bool"):
         ModeAdversary(lane["lay"], setup[2]["actor"].inputs.norm, box, box, 0.05, (2.0, 0.1),
                       admissible="yes")
+
+
+# --- the numpy twin of the deterministic forward passes (mode_networks_numpy) ---------------
+
+def _twin_cases(lane):
+    """(space, physical, belief) on which torch and numpy are compared: the lane states (cut
+    rows and level-0 rows), every weight below the threshold, an empty admissible set."""
+    lay, space = lane["lay"], lane["space"]
+    physical, belief = lane["physical"], lane["belief"]
+    w, nominal, past = lay.unpack(belief)
+    implausible = lay.pack(np.full_like(w, 0.01), nominal, past)
+    return {"lane states": (space, physical, belief),
+            "no plausible mode": (space, physical, implausible),
+            "empty admissible set": (space.with_admissible(_EmptySteering()), physical, belief)}
+
+
+@pytest.mark.parametrize("case", ["lane states", "no plausible mode", "empty admissible set"])
+def test_the_numpy_twin_equals_torch(lane, case):
+    """Actor, adversary (deterministic) and the twin critic's minimum, within float32 rounding;
+    the twin's adversary actions lie in the inferred bound."""
+    from learned_values.isaacs.mode_game import untrained_mode_game
+    from learned_values.isaacs.mode_networks_numpy import NumpyModeNetworks
+
+    space, physical, belief = _twin_cases(lane)[case]
+    game = untrained_mode_game(lane["sc"], seed=3, hidden=32, head=(32,))
+    twin = NumpyModeNetworks(game.actor, game.adversary, game.critic)
+    z = np.concatenate([physical, belief], axis=-1)
+    rng = np.random.default_rng(5)
+    u_e = rng.uniform([-5.0, -0.5], [5.0, 0.5], (len(z), 2))
+    lo, hi = space.admissible_box(physical, belief)
+    with torch.no_grad():
+        adm = (t(np.array(lo)), t(np.array(hi)))
+        want_actor = game.actor.deterministic(t(z)).numpy()
+        want_adv = game.adversary.deterministic(t(z), t(u_e), adm).numpy()
+        want_q = game.critic(t(z), t(u_e), t(want_adv)).min(dim=0).values.numpy()
+    got_adv = twin.adversary(z, u_e, (lo, hi))
+    np.testing.assert_allclose(twin.actor(z), want_actor, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got_adv, want_adv, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(twin.critic(z, u_e, want_adv), want_q, rtol=1e-5, atol=1e-5)
+    assert np.all(space.inferred_bound(physical, belief).contains(got_adv, tol=1e-5))
+    assert len(np.unique(np.round(want_q, 4))) > len(z) // 2  # not a constant network
+
+
+def test_the_numpy_game_equals_the_torch_game(lane):
+    """``ModeGame(backend="numpy")`` against the torch game, on the free game (no admissible
+    input) and on the lane game, through the shield's protocols."""
+    from learned_values.isaacs.mode_game import untrained_mode_game
+
+    free = games.scenario("intersection-neural-free", updater=lane["sc"].updater)
+    z = games.JointState(lane["physical"], lane["belief"])
+    u_e = np.tile([1.0, -0.1], (len(lane["physical"]), 1))
+    for sc in (lane["sc"], free):
+        a, b = (untrained_mode_game(sc, seed=4, hidden=32, head=(32,), backend=backend)
+                for backend in ("torch", "numpy"))
+        np.testing.assert_allclose(b.control(z), a.control(z), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(b.action(z, u_e), a.action(z, u_e), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(b.q_value(z, u_e), a.q_value(z, u_e), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(b.value(z), a.value(z), rtol=1e-5, atol=1e-5)
