@@ -25,10 +25,11 @@ Prints one JSON object:
   most likely mode's nominal action (projected onto the bound by the monitor). Each imagined
   step runs the predictor and the bound, so this is the cost of the learning dynamics inside
   one rollout-monitor decision, not of a learned value. The monitor is timed rather than
-  ``shield.Shield.filter`` because the shield refuses every state of this scenario today
-  (``shield_reasons``: ``Shield._valid_rows`` requires every belief entry >= 0, the belief
-  parameters included, so a negative nominal steering or position in the history is
-  ``BAD_STATE``);
+  ``shield.Shield.filter`` because the shield refused every state of this scenario when this
+  was measured (``shield_reasons``: ``Shield._valid_rows`` required every belief entry >= 0,
+  the belief parameters included, so a negative nominal steering or position in the history
+  was ``BAD_STATE``; fixed since, and the shield's decision is timed by
+  ``docs/intersection_shield_bench.py``);
 * ``value_check_estimate_batch1``: what a value-monitor decision would cost once a value is
   trained: the predictor's ``update``, then at that joint state the admissible box, the
   imagined adversary's action (``ModeAdversary.deterministic`` with the admissible input) and

@@ -272,3 +272,29 @@ def test_the_mode_game_refuses_bad_input(intersection):
                                 hidden=16, head=(16,))
     with pytest.raises(ValueError, match="actor: expected a mode layout of this scenario"):
         ModeGame(sc, other.actor, game.adversary, game.critic, trained=False)
+
+
+def test_the_gymnasium_wrapper_runs_on_intersection_neural(intersection):
+    pytest.importorskip("torch")
+    pytest.importorskip("gymnasium")
+    import shield
+    from dgshield.envs import CrossingEnv
+    from learned_values.isaacs.mode_game import untrained_mode_game
+    from planners.opponents import RandomInBound
+
+    sc, _ = intersection
+    game = untrained_mode_game(sc, seed=1, hidden=32, head=(32,))
+    guard = Shield(sc, fallback=game, value_function=game, adversary=game, monitor="value")
+    env = shield.ShieldWrapper(CrossingEnv(sc, RandomInBound()), guard)
+    env.reset(seed=0)
+    lo, hi = sc.dynamics.ego.control_lower, sc.dynamics.ego.control_upper
+    for action in ([5.0, 0.7], [np.nan, 0.0], [1.0, 0.0], [0.0, -0.1]):
+        _, _, terminated, truncated, info = env.step(np.array(action))
+        d = info["shield"]
+        assert d["reason"] not in ("BAD_STATE", "MONITOR_ERROR", "FALLBACK_ERROR")
+        u = np.array(d["control"])
+        assert np.all(np.isfinite(u)) and np.all((u >= lo) & (u <= hi))
+        if not np.all((np.array(action) >= lo) & (np.array(action) <= hi)):
+            assert d["reason"] == "BAD_NOMINAL"
+        if terminated or truncated:
+            break
