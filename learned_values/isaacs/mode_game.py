@@ -74,7 +74,9 @@ class ModeGame:
                              f"{'has' if space.admissible is not None else 'has no'} admissible "
                              f"set), got admissible={adversary.admissible}")
         self.scenario, self.trained, self.backend = scenario, bool(trained), backend
-        self.actor, self.adversary, self.critic = (net.eval() for net in (actor, adversary, critic))
+        # used as given (no .eval(): the networks have no dropout or batch norm, and a trainer's
+        # networks must not change mode behind its back)
+        self.actor, self.adversary, self.critic = actor, adversary, critic
         ego = scenario.dynamics.ego
         self._lo, self._hi = ego.control_lower, ego.control_upper
         self._n, self._nb, self._m = n, space.belief_dim, ego.control_dim
