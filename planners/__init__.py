@@ -17,12 +17,14 @@ from .policy import PlannerPolicy
 from .prediction import opponent_parameters, predict_opponent
 from .value_constraint import (
     FirstStepConstraint,
+    HorizonValueConstraint,
     LinearisedValueConstraint,
     ValueConstraintRecord,
 )
 
 __all__ = [
-    "FirstStepConstraint", "FullSpeedAhead", "ILQRConfig", "ILQRPlanner", "LaneKeeper",
+    "FirstStepConstraint", "FullSpeedAhead", "HorizonValueConstraint", "ILQRConfig",
+    "ILQRPlanner", "LaneKeeper",
     "LinearDynamics", "LinearisedValueConstraint", "MPCConfig",
     "MPCPlanner", "NoisilyRationalHuman", "OptimalControlProblem", "Planner", "PlanResult",
     "PlanSource", "PlanStatus",

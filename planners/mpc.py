@@ -63,6 +63,7 @@ from .ocp import HorizonFunctions, OptimalControlProblem
 from .plan import PlanResult, PlanSource, PlanStatus
 from .value_constraint import (
     FirstStepConstraint,
+    HorizonValueConstraint,
     LinearisedValueConstraint,
     ValueConstraintRecord,
 )
@@ -98,6 +99,10 @@ class MPCConfig:
     warm_mu_init: float = 1e-3
     """fatrop: the barrier parameter a warm-started solve begins with (cold: 0.1); 1e-3
     measured best (docs/planners.md: 4 instead of 5 iterations at p50, same closed-loop cost)"""
+    retry_cold: bool = False
+    """a warm-started solve that stops at the iteration limit is solved once more from the same
+    iterate without multipliers (the cold solver); both statuses go to the value-constraint
+    record (the linearised constraint always retries, ``MPCPlanner._plan_linearised``)"""
     compiled: bool = False
     """compile the NLP functions to C (cached on disk, see ``planners.codegen``); about 15 s the
     first time on a machine, then a load; falls back to the interpreted functions without a C
@@ -128,20 +133,32 @@ class _Layout:
 
     With a first-step constraint of ``first_rows`` rows, stage 0 also holds the slack ``s``
     (after ``u_0``) and the constraint's rows (after stage 0's gap rows): fatrop's stage
-    structure (a stage's rows depend on its own state and controls only)."""
+    structure (a stage's rows depend on its own state and controls only). A horizon constraint
+    of ``horizon_rows`` rows per stage at ``horizon_stages`` (k in 1 .. N) puts stage k's slack
+    after ``u_{k-1}`` (after the first-step slack in stage 0) and its rows after stage k-1's
+    gap rows (and first-step rows): the rows read ``x_k = f(x_{k-1}, u_{k-1})``."""
 
-    def __init__(self, n: int, m: int, nc: int, horizon: int, first_rows: int = 0):
+    def __init__(self, n: int, m: int, nc: int, horizon: int, first_rows: int = 0,  # noqa: C901
+                 horizon_stages: tuple = (), horizon_rows: int = 0):  # (index bookkeeping)
         big_n = horizon
-        stride = n + m
-        extra = 1 if first_rows else 0
-
-        def base(k):
-            return 0 if k == 0 else k * stride + extra
-
-        self.size_w = big_n * stride + n + extra
-        self.x_index = np.array([[base(k) + i for i in range(n)] for k in range(big_n + 1)])
-        self.u_index = np.array([[base(k) + n + i for i in range(m)] for k in range(big_n)])
+        stages = tuple(horizon_stages) if horizon_rows else ()
+        extra = [0] * big_n  # slack variables after u_j
+        if first_rows:
+            extra[0] += 1
+        for k in stages:
+            extra[k - 1] += 1
+        starts, offset = [], 0
+        for j in range(big_n + 1):
+            starts.append(offset)
+            offset += n + (m + extra[j] if j < big_n else 0)
+        self.size_w = offset
+        self.x_index = np.array([[starts[k] + i for i in range(n)] for k in range(big_n + 1)])
+        self.u_index = np.array([[starts[k] + n + i for i in range(m)] for k in range(big_n)])
         self.slack_index = n + m if first_rows else None
+        self.horizon_stages = stages
+        self.horizon_slack_index = np.array(
+            [starts[k - 1] + n + m + (1 if (first_rows and k == 1) else 0) for k in stages],
+            dtype=np.int64)
         shift_w = np.empty(self.size_w, dtype=np.int64)
         for k in range(big_n + 1):
             shift_w[self.x_index[k]] = self.x_index[min(k + 1, big_n)]
@@ -149,8 +166,12 @@ class _Layout:
             shift_w[self.u_index[k]] = self.u_index[min(k + 1, big_n - 1)]
         if first_rows:
             shift_w[self.slack_index] = self.slack_index
+        position = {k: i for i, k in enumerate(stages)}
+        for i, k in enumerate(stages):  # stage k's slack takes stage k+1's when it has one
+            shift_w[self.horizon_slack_index[i]] = self.horizon_slack_index[
+                position.get(k + 1, i)]
         self.shift_w = shift_w
-        gap, path, row = {}, {}, 0
+        gap, path, horizon_g, row = {}, {}, {}, 0
         self.first_rows = np.zeros(0, dtype=np.int64)
         for k in range(big_n):
             gap[k] = np.arange(row, row + n)
@@ -158,12 +179,17 @@ class _Layout:
             if k == 0 and first_rows:
                 self.first_rows = np.arange(row, row + first_rows)
                 row += first_rows
+            if k + 1 in position:
+                horizon_g[k + 1] = np.arange(row, row + horizon_rows)
+                row += horizon_rows
             if k >= 1 and nc:
                 path[k] = np.arange(row, row + nc)
                 row += nc
         if nc:
             path[big_n] = np.arange(row, row + nc)
             row += nc
+        self.horizon_rows = (np.concatenate([horizon_g[k] for k in stages]) if stages
+                             else np.zeros(0, dtype=np.int64))
         self.size_g = row
         shift_g = np.empty(row, dtype=np.int64)
         for k, rows in gap.items():
@@ -171,6 +197,8 @@ class _Layout:
         for k, rows in path.items():
             shift_g[rows] = path[min(k + 1, big_n)]
         shift_g[self.first_rows] = self.first_rows
+        for k, rows in horizon_g.items():
+            shift_g[rows] = horizon_g.get(k + 1, rows)
         self.shift_g = shift_g
         self.equality = np.zeros(row, dtype=bool)
         for rows in gap.values():
@@ -197,6 +225,7 @@ class _Solve:
     violation: float = math.nan
     duals: object = None
     slack: float | None = None
+    horizon_slacks: np.ndarray | None = None
 
 
 def _evaluate(fs: LinearisedValueConstraint, context, u0) -> tuple[float, np.ndarray, str]:
@@ -208,6 +237,21 @@ def _evaluate(fs: LinearisedValueConstraint, context, u0) -> tuple[float, np.nda
     if not (np.isfinite(value) and np.all(np.isfinite(gradient))):
         return value, gradient, f"value_and_gradient not finite at u0 = {u0}"
     return value, gradient, ""
+
+
+def _checked_horizon(horizon_value, first_step, problem, horizon):
+    """``horizon_value`` validated against the first-step constraint and the problem."""
+    if horizon_value is None:
+        return None
+    if not isinstance(horizon_value, HorizonValueConstraint):
+        raise TypeError(f"horizon_value: expected a HorizonValueConstraint or None, got "
+                        f"{type(horizon_value).__name__}")
+    if not isinstance(first_step, FirstStepConstraint):
+        raise ValueError(f"horizon_value: expected a FirstStepConstraint as first_step with it "
+                         f"(the horizon rows extend the first-step value condition of exact "
+                         f"rows), got {type(first_step).__name__}")
+    horizon_value.check_shapes(problem.state_dim, horizon)
+    return horizon_value
 
 
 @dataclass(frozen=True)
@@ -228,7 +272,8 @@ class MPCPlanner:
     """
 
     def __init__(self, problem: OptimalControlProblem, config: MPCConfig | None = None, *,
-                 first_step: FirstStepConstraint | None = None):
+                 first_step: FirstStepConstraint | None = None,
+                 horizon_value: HorizonValueConstraint | None = None):
         if not isinstance(problem, OptimalControlProblem):
             raise TypeError(f"problem: expected an OptimalControlProblem, got "
                             f"{type(problem).__name__}")
@@ -244,16 +289,22 @@ class MPCPlanner:
                                 f"{type(first_step).__name__}")
             first_step.check_shapes(problem.state_dim, problem.control_dim)
         self.first_step = first_step
+        self.horizon_value = _checked_horizon(horizon_value, first_step, problem, self.horizon)
         self.functions = HorizonFunctions(problem, self.horizon)
         self.compiled = self.config.compiled  # set to False if compilation was not possible
         self._build()
 
     # --- construction ---------------------------------------------------------------------
     def _build(self) -> None:
-        pb, big_n, fs = self.problem, self.horizon, self.first_step
+        pb, big_n, fs, hv = self.problem, self.horizon, self.first_step, self.horizon_value
         n, m, npar = pb.state_dim, pb.control_dim, pb.parameter_dim
         nc = pb.num_path_constraints
-        self.layout = lay = _Layout(n, m, nc, big_n, fs.num_rows if fs is not None else 0)
+        self.layout = lay = _Layout(n, m, nc, big_n, fs.num_rows if fs is not None else 0,
+                                    hv.stages if hv is not None else (),
+                                    hv.num_rows if hv is not None else 0)
+        horizon_theta = (ca.SX.sym("theta_h", hv.parameter_dim, len(hv.stages))
+                         if hv is not None else None)
+        horizon_slacks = {}
         rows = fs.rows_for(n) if fs is not None else None
         xs = [ca.SX.sym(f"x{k}", n) for k in range(big_n + 1)]
         us = [ca.SX.sym(f"u{k}", m) for k in range(big_n)]
@@ -272,6 +323,14 @@ class MPCPlanner:
                 w.append(slack)
                 g.append(rows(xs[0], us[0], theta, shared) - fs.margin + slack)
                 cost += fs.penalty * slack
+            if hv is not None and k + 1 in hv.stages:  # V at x_{k+1} = f(x_k, u_k), stage k
+                i = hv.stages.index(k + 1)
+                slack_h = ca.SX.sym(f"s_h{k + 1}")
+                horizon_slacks[k + 1] = slack_h
+                w.append(slack_h)
+                g.append(hv.rows(pb.dynamics(xs[k], us[k]), horizon_theta[:, i]) - hv.margin
+                         + slack_h)
+                cost += hv.penalty * slack_h
             if k >= 1 and nc:
                 g += pb.path_rows(xs[k], big_p[:, k])
             cost += pb.stage_cost(xs[k], us[k], ref)
@@ -280,6 +339,8 @@ class MPCPlanner:
             g += pb.path_rows(xs[big_n], big_p[:, big_n])
         cost += pb.terminal_cost(xs[big_n], ref)
         w, g = ca.vertcat(*w), ca.vertcat(*g)
+        if hv is not None:
+            extra_params.append(ca.vec(horizon_theta))
         params = ca.vertcat(ref, ca.vec(big_p), *extra_params)
         nlp = {"x": w, "f": cost, "g": g, "p": params}
         # bounds that do not change between calls (x_0's entries are set per call)
@@ -291,8 +352,16 @@ class MPCPlanner:
         if fs is not None:
             lbw[lay.slack_index], ubw[lay.slack_index] = 0.0, np.inf
             x0, u0 = ca.SX.sym("x0", n), ca.SX.sym("u0", m)
-            self._first_rows = ca.Function("first_step_rows", [x0, u0, *extra_params],
-                                           [rows(x0, u0, *extra_params)])
+            self._first_rows = ca.Function("first_step_rows", [x0, u0, *extra_params[:2]],
+                                           [rows(x0, u0, *extra_params[:2])])
+        if hv is not None:
+            lbw[lay.horizon_slack_index], ubw[lay.horizon_slack_index] = 0.0, np.inf
+            big_x = ca.SX.sym("X", n, big_n + 1)
+            theta_h = ca.SX.sym("theta_h", hv.parameter_dim, len(hv.stages))
+            minima = [ca.mmin(hv.rows(big_x[:, k], theta_h[:, i]))
+                      for i, k in enumerate(hv.stages)]
+            self._horizon_minima = ca.Function("horizon_value_minima", [big_x, theta_h],
+                                               [ca.vertcat(*minima)])
         self._lbw, self._ubw = lbw, ubw
         self._lbg = ca.DM(np.zeros(lay.size_g))
         self._ubg = ca.DM(np.where(lay.equality, 0.0, np.inf))
@@ -353,11 +422,15 @@ class MPCPlanner:
 
     # --- one call -----------------------------------------------------------------------------
     def plan(self, x0, *, parameters=None, reference=None,
-             warm_start: PlanResult | None = None, constraint_parameters=None) -> PlanResult:
+             warm_start: PlanResult | None = None, constraint_parameters=None,
+             horizon_parameters=None) -> PlanResult:
         """Solve from ``x0``; see the class and module docstrings. ``constraint_parameters``:
         the first-step constraint's ``theta (p_row,)`` for this solve, or for a
         ``LinearisedValueConstraint`` its context ``(context_dim,)`` (required with a
-        ``first_step`` constraint, refused without one)."""
+        ``first_step`` constraint, refused without one). ``horizon_parameters``: the horizon
+        constraint's context (required with a ``horizon_value`` constraint, refused without
+        one); its stages' ``theta`` come from ``horizon_value.parameters(context, X, P)`` with
+        ``X`` the rollout of the initial guess's controls from ``x0``."""
         start = time.perf_counter()
         pb, fs = self.problem, self.first_step
         x0 = check_state(x0, pb.state_dim)
@@ -367,15 +440,57 @@ class MPCPlanner:
         warm = check_warm_start(warm_start, self.horizon, pb)
         theta = self._check_theta(constraint_parameters)
         w0, lam = self._initial_guess(x0, warm)
+        theta_h = self._horizon_theta(horizon_parameters, x0, w0, big_p)
         if isinstance(fs, LinearisedValueConstraint):
             return self._plan_linearised(x0, big_p, ref, warm, theta, w0, lam, start)
-        solve = self._solve(x0, big_p, ref, theta, w0, lam, start)
+        solve = self._solve(x0, big_p, ref, theta, w0, lam, start, theta_h=theta_h)
+        statuses = (solve.status.value,)
+        if (solve.status is PlanStatus.MAX_ITERATIONS and lam is not None
+                and self.config.retry_cold):  # once: the cold solver from the same iterate
+            first = solve.iterations
+            solve = self._solve(x0, big_p, ref, theta, w0, None, start, theta_h=theta_h)
+            statuses += (solve.status.value,)
+            solve = dataclasses.replace(solve, iterations=first + solve.iterations)
         if solve.status is not PlanStatus.SOLVED:
-            return self._fallback(x0, big_p, ref, warm, solve.status, solve.iterations, start,
-                                  solve.message, theta, solve.slack)
+            result = self._fallback(x0, big_p, ref, warm, solve.status, solve.iterations, start,
+                                    solve.message, theta, solve.slack, theta_h,
+                                    solve.horizon_slacks)
+            if fs is None:
+                return result
+            return dataclasses.replace(result, value_constraint=dataclasses.replace(
+                result.value_constraint, statuses=statuses, linearisations=len(statuses)))
         record = (None if fs is None
-                  else self._record(x0, solve.U[0], theta, solve.slack, solve.status))
+                  else self._record(x0, solve.U[0], theta, solve.slack, solve.status,
+                                    theta_h, solve.X, solve.horizon_slacks))
+        if record is not None and len(statuses) > 1:
+            record = dataclasses.replace(record, statuses=statuses,
+                                         linearisations=len(statuses))
         return self._result(solve, start, record)
+
+    def _horizon_theta(self, context, x0, w0, big_p) -> np.ndarray | None:
+        """The horizon constraint's ``theta (stages, p_row)`` around the initial guess."""
+        hv = self.horizon_value
+        if hv is None:
+            if context is not None:
+                raise ValueError("horizon_parameters: expected None (this planner has no "
+                                 "horizon_value constraint), got values")
+            return None
+        if context is None:
+            raise ValueError("horizon_parameters: expected the horizon_value constraint's "
+                             "context, got None")
+        guess = self.functions.rollout_states(x0, w0[self.layout.u_index])
+        theta_h = np.asarray(hv.parameters(np.asarray(context, dtype=np.float64), guess,
+                                           big_p), dtype=np.float64)
+        shape = (len(hv.stages), hv.parameter_dim)
+        if theta_h.shape != shape or not np.all(np.isfinite(theta_h)):
+            raise ValueError(f"horizon_value.parameters: expected {shape} finite values, got "
+                             f"shape {theta_h.shape}")
+        return theta_h
+
+    def _horizon_values(self, X, theta_h) -> np.ndarray:
+        """``(stages,)``: the minimum of the horizon rows at each horizon stage of ``X``."""
+        X = np.asarray(X, dtype=np.float64).reshape(self.horizon + 1, -1)
+        return np.asarray(self._horizon_minima(X.T, np.asarray(theta_h).T)).reshape(-1)
 
     def _initial_guess(self, x0, warm) -> tuple[np.ndarray, tuple | None]:
         """The initial iterate ``w0`` and the multipliers to start from (None: cold)."""
@@ -398,16 +513,24 @@ class MPCPlanner:
             lam = (duals.lam_x[shift_w], duals.lam_g[shift_g])
         return w0, lam
 
-    def _solve(self, x0, big_p, ref, theta, w0, lam, start, u0_bounds=None) -> _Solve:
+    def _solve(self, x0, big_p, ref, theta, w0, lam, start, u0_bounds=None,
+               theta_h=None) -> _Solve:
         """One NLP solve from ``w0`` (and multipliers ``lam``) with the constraint parameters
-        ``theta`` (the NLP's) and, if given, ``u0_bounds = (lower, upper)`` on ``u_0`` instead of
-        the control box; the status as described in the module docstring."""
-        pb, lay, fs = self.problem, self.layout, self.first_step
+        ``theta`` (the NLP's), the horizon constraint's ``theta_h (stages, p_row)`` and, if
+        given, ``u0_bounds = (lower, upper)`` on ``u_0`` instead of the control box; the status
+        as described in the module docstring."""
+        pb, lay, fs, hv = self.problem, self.layout, self.first_step, self.horizon_value
         extra = [] if fs is None else [theta, fs.shared]
+        if hv is not None:
+            # ca.vec of the (p_row, stages) symbol: stage by stage, i.e. theta_h's rows in order
+            extra.append(np.asarray(theta_h, dtype=np.float64).reshape(-1))
         w0 = w0.copy()
         if fs is not None:  # the slack that makes the initial u_0 feasible
             w0[lay.slack_index] = max(0.0, fs.margin - self._model_value(
                 x0, w0[lay.u_index[0]], theta))
+        if hv is not None:  # and the horizon slacks that make the initial states feasible
+            w0[lay.horizon_slack_index] = np.maximum(0.0, hv.margin - self._horizon_values(
+                w0[lay.x_index], theta_h))
         lbw, ubw = self._lbw.copy(), self._ubw.copy()
         lbw[lay.x_index[0]] = x0
         ubw[lay.x_index[0]] = x0
@@ -426,6 +549,7 @@ class MPCPlanner:
         iterations = int(stats.get("iter_count", 0))
         w = np.asarray(out["x"]).reshape(-1)
         slack = float(w[lay.slack_index]) if fs is not None else None
+        slacks_h = w[lay.horizon_slack_index].copy() if hv is not None else None
         if not np.all(np.isfinite(w)):
             return _Solve(PlanStatus.SOLVER_ERROR, "non-finite solution", iterations)
         U = w[lay.u_index]
@@ -441,12 +565,15 @@ class MPCPlanner:
         if budget is not None and elapsed > budget and status is not PlanStatus.INFEASIBLE:
             status, message = PlanStatus.TIME_BUDGET_EXCEEDED, f"{elapsed:.4g} s > {budget} s"
         if status is not PlanStatus.SOLVED:
-            return _Solve(status, message, iterations, slack=slack)
+            return _Solve(status, message, iterations, slack=slack, horizon_slacks=slacks_h)
         if fs is not None:
             cost += fs.penalty * slack
+        if hv is not None:
+            cost += hv.penalty * float(np.sum(slacks_h))
         duals = _Duals(w, np.asarray(out["lam_x"]).reshape(-1),
                        np.asarray(out["lam_g"]).reshape(-1))
-        return _Solve(status, message, iterations, U, X, cost, violation, duals, slack)
+        return _Solve(status, message, iterations, U, X, cost, violation, duals, slack,
+                      slacks_h)
 
     def _result(self, solve: _Solve, start: float, record, iterations=None) -> PlanResult:
         U = solve.U
@@ -591,16 +718,25 @@ class MPCPlanner:
                 return math.nan
         return self._model_value(x0, u0, theta)
 
-    def _record(self, x0, u0, theta, slack: float | None,
-                status: PlanStatus) -> ValueConstraintRecord:
-        fs = self.first_step
+    def _record(self, x0, u0, theta, slack: float | None, status: PlanStatus, theta_h=None,
+                X=None, slacks_h=None) -> ValueConstraintRecord:
+        fs, hv = self.first_step, self.horizon_value
         value = self._true_value(x0, u0, theta)
         model = math.nan if isinstance(fs, LinearisedValueConstraint) else value
+        horizon = {}
+        if hv is not None:
+            stages = len(hv.stages)
+            values = (self._horizon_values(X, theta_h) if X is not None
+                      else np.full(stages, math.nan))
+            slacks = np.full(stages, math.nan) if slacks_h is None else slacks_h
+            horizon = dict(horizon_stages=hv.stages,
+                           horizon_values=tuple(float(v) for v in values),
+                           horizon_slacks=tuple(float(v) for v in slacks))
         return ValueConstraintRecord(value=value, slack=math.nan if slack is None else slack,
                                      margin=float(fs.margin),
                                      satisfied=bool(value >= fs.margin
                                                     - self.config.constraint_tolerance),
-                                     statuses=(status.value,), model_value=model)
+                                     statuses=(status.value,), model_value=model, **horizon)
 
     def _status(self, stats: dict, violation: float, iterations: int) -> tuple[PlanStatus, str]:
         tol = self.config.constraint_tolerance
@@ -622,10 +758,11 @@ class MPCPlanner:
         return PlanStatus.SOLVER_ERROR, text
 
     def _fallback(self, x0, big_p, ref, warm, status, iterations, start, message,
-                  theta=None, slack=None) -> PlanResult:
+                  theta=None, slack=None, theta_h=None, slacks_h=None) -> PlanResult:
         result = fallback_plan(self.functions, x0, big_p, ref, warm, status, iterations, start,
                                message, self.config.constraint_tolerance)
         if self.first_step is None:
             return result
-        record = self._record(x0, result.u0, theta, slack, status)
+        record = self._record(x0, result.u0, theta, slack, status, theta_h,
+                              result.X if theta_h is not None else None, None)
         return dataclasses.replace(result, value_constraint=record)

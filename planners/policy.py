@@ -83,6 +83,10 @@ class PlannerPolicy:
     first_step: Callable | None = None
     """MPC only: ``first_step(scenario) -> FirstStepConstraint``, a value condition on the first
     control (None: the plain MPC)"""
+    horizon_value: Callable | None = None
+    """MPC with ``first_step`` only: ``horizon_value(scenario) -> HorizonValueConstraint``,
+    value rows along the horizon (None: none); its ``context(z)`` is computed for the running
+    trials each step and passed to the solve"""
     hand_failures: bool = False
     """give a NaN control (and a ``planner_errors()`` flag) where the solve did not succeed,
     instead of the plan's own fallback (shifted previous plan or stopping controls)"""
@@ -102,6 +106,10 @@ class PlannerPolicy:
                 self.first_step)):
             raise ValueError(f"first_step: expected a callable with planner 'mpc', got "
                              f"{self.first_step!r} with planner {self.planner!r}")
+        if self.horizon_value is not None and (self.first_step is None or not callable(
+                self.horizon_value)):
+            raise ValueError(f"horizon_value: expected a callable with a first_step, got "
+                             f"{self.horizon_value!r} with first_step {self.first_step!r}")
         if self.prediction not in PREDICTIONS + INTERSECTION_PREDICTIONS:
             raise ValueError(f"prediction: expected one of "
                              f"{tuple(dict.fromkeys(PREDICTIONS + INTERSECTION_PREDICTIONS))}, "
@@ -110,12 +118,13 @@ class PlannerPolicy:
         self._log: list[tuple] = []  # (status, source, iterations, seconds, value record)
         self._scenario: Scenario | None = None
         self._constraint = None
+        self._horizon = None
         self._errors = np.zeros(0, dtype=bool)
 
     def __getstate__(self):
         state = dict(self.__dict__)
         state.update(_planner=None, _key=None, _scenario=None, _last=[], _log=[],
-                     _constraint=None)
+                     _constraint=None, _horizon=None)
         return state
 
     @property
@@ -135,7 +144,10 @@ class PlannerPolicy:
                             collision_margin=self.collision_margin, road_margin=self.road_margin)
             if self.first_step is not None:
                 self._constraint = self.first_step(scenario)
-                self._planner = MPCPlanner(problem, self.config, first_step=self._constraint)
+                self._horizon = (None if self.horizon_value is None
+                                 else self.horizon_value(scenario))
+                self._planner = MPCPlanner(problem, self.config, first_step=self._constraint,
+                                           horizon_value=self._horizon)
             else:
                 kind = MPCPlanner if self.planner == "mpc" else ILQRPlanner
                 self._planner = kind(problem, self.config)
@@ -173,8 +185,12 @@ class PlannerPolicy:
             parameters = opponent_parameters(positions, present=self.prediction != "none")
         theta = (None if self._constraint is None
                  else np.asarray(self._constraint.parameters(z[running]), dtype=np.float64))
+        contexts = (None if self._horizon is None
+                    else np.asarray(self._horizon.context(z[running]), dtype=np.float64))
         for j, i in enumerate(running):
             extra = {} if theta is None else {"constraint_parameters": theta[j]}
+            if contexts is not None:
+                extra["horizon_parameters"] = contexts[j]
             result = planner.plan(ego_state[i], parameters=parameters[j],
                                   warm_start=self._last[i], **extra)
             self._last[i] = result

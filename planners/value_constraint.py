@@ -29,6 +29,20 @@ solution), at most ``max_linearisations`` solves per call (``planners.mpc``,
 docs/value_constraint.md). The L1 penalty is exact for each linearised problem; the plan
 record reports the true value.
 
+Optionally (``HorizonValueConstraint``, the issue's "V >= margin along the horizon under a
+frozen belief") the later stages get rows too::
+
+    v_j(f(x_{k-1}, u_{k-1}); theta_k) - margin_h + s_k >= 0,  s_k >= 0,  cost + rho_h s_k
+                                                             (k in stages, a subset of 1 .. N)
+
+``v_j`` are CasADi expressions whose minimum is the value ``V(x_k, b)`` of a value source with
+the belief ``b`` frozen at the current one and the opponent at its predicted position for stage
+k (``theta_k``, per-solve parameters computed outside the NLP around an initial guess of the
+plan). Each stage has its own slack (an exact L1 penalty per row, as for the first step); the
+row of stage k is written in stage k-1's variables (through the dynamics), so that it sits in
+stage k-1 of fatrop's structure like the first-step rows in stage 0, and stage N needs no
+control of its own.
+
 This module knows nothing of value sources (``planners`` imports no ``learned_values``): the
 application builds a ``FirstStepConstraint`` or ``LinearisedValueConstraint`` from one
 (``dgshield.plugins.value_constrained``).
@@ -43,7 +57,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-__all__ = ["FirstStepConstraint", "LinearisedValueConstraint", "ValueConstraintRecord"]
+__all__ = ["FirstStepConstraint", "HorizonValueConstraint", "LinearisedValueConstraint",
+           "ValueConstraintRecord"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,6 +191,62 @@ class LinearisedValueConstraint:
                              f"{self.control_dim}")
 
 
+@dataclass(frozen=True, eq=False)
+class HorizonValueConstraint:
+    """``V(x_k, frozen belief) >= margin`` at the stages ``stages`` (see the module docstring).
+
+    ``rows(x (n), theta (p_row)) -> (r,)``: the values whose minimum is ``V`` at state ``x``
+    with the stage's parameters ``theta``; ``parameters(context (c,), X (N+1, n), P (N+1, p))
+    -> (len(stages), p_row)`` gives each stage's ``theta`` from the policy's per-solve
+    ``context`` (e.g. the frozen belief), an initial guess ``X`` of the plan's states (the
+    planner passes the rollout of its initial controls from the current state) and the stage
+    parameters ``P`` (the opponent prediction); ``context(z) -> (B, c)`` gives the contexts of a
+    batch of joint states (the policy calls it). ``stages``: increasing integers in ``1 .. N``.
+    ``penalty``: rho of each stage's L1 penalty. ``describe``: JSON-ready text for records.
+    """
+
+    rows: ca.Function
+    margin: float
+    stages: tuple
+    parameters: Callable
+    context: Callable | None = None
+    penalty: float = 1e4
+    describe: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.rows, ca.Function) or self.rows.n_in() != 2:
+            raise TypeError(f"rows: expected a casadi.Function of (x, theta), got {self.rows!r}")
+        if not np.isfinite(self.margin):
+            raise ValueError(f"margin: expected a finite number, got {self.margin}")
+        if not self.penalty > 0:
+            raise ValueError(f"penalty: expected > 0, got {self.penalty}")
+        stages = tuple(self.stages)
+        if (not stages or not all(isinstance(k, (int, np.integer)) and k >= 1 for k in stages)
+                or any(b <= a for a, b in zip(stages, stages[1:], strict=False))):
+            raise ValueError(f"stages: expected increasing integers >= 1, got {self.stages!r}")
+        object.__setattr__(self, "stages", tuple(int(k) for k in stages))
+        if not callable(self.parameters):
+            raise TypeError(f"parameters: expected a callable, got {self.parameters!r}")
+
+    @property
+    def num_rows(self) -> int:
+        """Rows per stage."""
+        return int(self.rows.size1_out(0))
+
+    @property
+    def parameter_dim(self) -> int:
+        """``theta`` per stage."""
+        return int(self.rows.numel_in(1))
+
+    def check_shapes(self, state_dim: int, horizon: int) -> None:
+        if self.rows.numel_in(0) != state_dim:
+            raise ValueError(f"rows: expected input x ({state_dim},), got "
+                             f"({self.rows.numel_in(0)},)")
+        if self.stages[-1] > horizon:
+            raise ValueError(f"stages: expected stages in 1 .. {horizon} (the horizon), got "
+                             f"{self.stages}")
+
+
 @dataclass(frozen=True)
 class ValueConstraintRecord:
     """What the first-step value constraint did in one solve (``PlanResult.value_constraint``).
@@ -188,6 +259,12 @@ class ValueConstraintRecord:
     ``PlanStatus`` value, in order) and ``model_value`` (the linearised row at the returned
     ``u0``; NaN for a fallback plan); for a ``FirstStepConstraint`` they are 1, the one status
     and ``value``.
+
+    With a ``HorizonValueConstraint``: ``horizon_stages`` (its stages), ``horizon_values`` (the
+    minimum of its rows at each stage of the returned plan, the fallback plan's when the solve
+    failed) and
+    ``horizon_slacks`` (the solver's slack of each stage; NaN when the solve failed); empty
+    tuples without one.
     """
 
     value: float
@@ -197,8 +274,14 @@ class ValueConstraintRecord:
     linearisations: int = 1
     statuses: tuple = ()
     model_value: float = math.nan
+    horizon_stages: tuple = ()
+    horizon_values: tuple = ()
+    horizon_slacks: tuple = ()
 
     def as_dict(self) -> dict:
         return {"value": self.value, "slack": self.slack, "margin": self.margin,
                 "satisfied": self.satisfied, "linearisations": self.linearisations,
-                "statuses": list(self.statuses), "model_value": self.model_value}
+                "statuses": list(self.statuses), "model_value": self.model_value,
+                "horizon_stages": list(self.horizon_stages),
+                "horizon_values": list(self.horizon_values),
+                "horizon_slacks": list(self.horizon_slacks)}

@@ -402,3 +402,223 @@ def test_a_failed_learned_solve_hands_the_step_to_the_shield(crossing18d):
     assert np.all(decision.intervened) and np.all(np.isfinite(decision.control))
     stats = ego.nominal.statistics()
     assert stats["value_constraint"]["linearisations"] == {"1": 3}
+
+
+# --- the horizon value constraint (V >= margin along the horizon, belief frozen) ------------------
+
+# a seed-1 Table 1 start (reach-avoid branch) where the plain mpc-vc plan's states have the
+# frozen-belief value (opponent at the MAP prediction) 1.369 at least over stages 2..10
+# (found by a search; docs/value_constraint.md)
+HSTATE = np.array([51.48359109621298, 2.107235020648356, 12.916517567060026, 13.699061232385514])
+HBELIEF = np.array([0.8838756150904105, 0.11612438490958954])
+HSTAGES = tuple(range(2, 11))
+
+
+def _frozen_values(value, X, P, belief):
+    """``GridValue.value_of`` (the shield's grid reading) at the plan's states with the
+    opponent at the prediction and the belief frozen: the independent reference."""
+    physical = np.column_stack([X[:, 0], X[:, 1], X[:, 2], P[:, 1]])
+    return value.value_of(physical, np.repeat(belief[None], len(X), 0))
+
+
+@pytest.fixture(scope="module")
+def horizon_case(crossing5d, source5d, planners5d):
+    _, constrained, condition = planners5d
+    z = JointState(HSTATE[None], HBELIEF[None])
+    assert not source5d.values.outside("deception-game", z)[0]  # the reach-avoid branch
+    P, theta = _solve_inputs(crossing5d, condition, z)
+    plain = constrained.plan(HSTATE[:3], parameters=P, constraint_parameters=theta)
+    assert plain.solved
+    value = source5d.values.values["deception-game"]
+    return z, P, theta, plain, value
+
+
+def _horizon_planner(scenario, condition, margin, stages=HSTAGES, config=None):
+    from dgshield.plugins.value_constrained import HorizonCondition
+
+    horizon = HorizonCondition(stages=stages, margin=margin, margin_offset=0.0)(scenario)
+    planner = MPCPlanner(crossing_problem(scenario), config or MPCConfig(),
+                         first_step=condition, horizon_value=horizon)
+    return planner, horizon
+
+
+def test_horizon_rows_equal_the_grid_value(crossing5d, source5d):
+    """Inside each stage's window the rows' minimum is ``GridValue.value_of`` (both the
+    reach-avoid and the avoid-only variant)."""
+    from learned_values.grid.casadi_value import HorizonGridValue
+
+    rng = np.random.default_rng(4)
+    n = 60
+    guess = np.stack([rng.uniform(50, 99, n), rng.uniform(1.5, 10.0, n), rng.uniform(2, 18, n)],
+                     axis=1)
+    yh = rng.uniform(-2, 16, n)
+    b0 = rng.uniform(0.05, 0.95)
+    belief = np.array([b0, 1 - b0])
+    for variant in ("deception-game", "deception-game-avoid"):
+        value = source5d.values.values[variant]
+        rows = HorizonGridValue(value)
+        theta = rows.stage_parameters(value, belief, yh, np.ones(n), guess)
+        ny, nv, nx = rows.window
+        axes = (theta[:, ny + nv:ny + nv + nx], theta[:, :ny], theta[:, ny:ny + nv])
+        for k, axis in enumerate(axes):  # the guess lies inside its window ...
+            assert np.all((axis[:, 0] <= guess[:, k]) & (guess[:, k] <= axis[:, -1]))
+        # ... and so do these states, drawn anywhere in each window
+        x = np.stack([rng.uniform(a[:, 0], a[:, -1]) for a in axes], axis=1)
+        mine = np.array([float(np.min(np.asarray(rows.rows(x[i], theta[i])))) for i in range(n)])
+        physical = np.column_stack([x[:, 0], x[:, 1], x[:, 2], yh])
+        reference = value.value_of(physical, np.repeat(belief[None], n, 0))
+        assert np.all(np.isfinite(reference))
+        np.testing.assert_allclose(mine, reference, atol=1e-9)
+
+
+def test_horizon_constraint_binds_where_the_plan_would_violate_it(crossing5d, planners5d,
+                                                                 horizon_case):
+    _, _, condition = planners5d
+    z, P, theta, plain, value = horizon_case
+    before = _frozen_values(value, plain.X, P, HBELIEF)[list(HSTAGES)]
+    margin = float(before.min()) + 0.15  # the plain plan misses it by 0.15
+    planner, horizon = _horizon_planner(crossing5d, condition, margin)
+    result = planner.plan(HSTATE[:3], parameters=P, constraint_parameters=theta,
+                          horizon_parameters=horizon.context(z)[0])
+    assert result.solved
+    record = result.value_constraint
+    after = _frozen_values(value, result.X, P, HBELIEF)[list(HSTAGES)]
+    assert np.all(after >= margin - 1e-4)  # by the grid's own reading, not the rows
+    assert after.min() <= margin + 1e-3  # active
+    assert record.horizon_stages == HSTAGES
+    np.testing.assert_allclose(record.horizon_values, after, atol=1e-6)
+    assert max(record.horizon_slacks) <= 1e-6
+    assert record.statuses == ("solved",) and record.satisfied
+    assert result.cost > plain.cost
+
+
+def test_horizon_penalty_is_zero_where_the_rows_hold(crossing5d, planners5d, horizon_case):
+    """With a margin the plain plan already meets, the horizon rows change nothing: the same
+    plan, every slack zero, the cost without penalty."""
+    _, _, condition = planners5d
+    z, P, theta, plain, value = horizon_case
+    before = _frozen_values(value, plain.X, P, HBELIEF)[list(HSTAGES)]
+    planner, horizon = _horizon_planner(crossing5d, condition, float(before.min()) - 0.3)
+    result = planner.plan(HSTATE[:3], parameters=P, constraint_parameters=theta,
+                          horizon_parameters=horizon.context(z)[0])
+    assert result.solved
+    assert max(result.value_constraint.horizon_slacks) <= 1e-7
+    np.testing.assert_allclose(result.U, plain.U, atol=1e-4)
+    assert result.cost == pytest.approx(plain.cost, rel=1e-4)  # both to the solver tolerance
+
+
+def test_horizon_slack_is_the_shortfall_where_the_margin_cannot_be_met(crossing5d, planners5d,
+                                                                      horizon_case):
+    """A margin above what any plan reaches at stage 2 (the value rises at most so fast):
+    the solve succeeds with slack = margin - value at the binding stage (exact L1)."""
+    _, _, condition = planners5d
+    z, P, theta, plain, value = horizon_case
+    planner, horizon = _horizon_planner(crossing5d, condition, 5.0, stages=(2,))
+    result = planner.plan(HSTATE[:3], parameters=P, constraint_parameters=theta,
+                          horizon_parameters=horizon.context(z)[0])
+    assert result.solved
+    record = result.value_constraint
+    reached = _frozen_values(value, result.X, P, HBELIEF)[2]
+    assert reached < 5.0 - 1.0
+    assert record.horizon_slacks[0] == pytest.approx(5.0 - reached, abs=1e-5)
+
+
+def test_a_failed_horizon_solve_records_its_statuses(crossing5d, planners5d, horizon_case):
+    """``max_iterations=1`` with a warm start and ``retry_cold``: both solves' statuses in the
+    record, the fallback plan's horizon values, no slacks."""
+    _, _, condition = planners5d
+    z, P, theta, plain, value = horizon_case
+    good, horizon = _horizon_planner(crossing5d, condition, 0.3)
+    ctx = horizon.context(z)[0]
+    warm = good.plan(HSTATE[:3], parameters=P, constraint_parameters=theta,
+                     horizon_parameters=ctx)
+    assert warm.solved
+    failing, _ = _horizon_planner(crossing5d, condition, 0.3,
+                                  config=MPCConfig(max_iterations=1, retry_cold=True))
+    result = failing.plan(HSTATE[:3], parameters=P, constraint_parameters=theta,
+                          horizon_parameters=ctx, warm_start=warm)
+    assert not result.solved
+    record = result.value_constraint
+    assert record.statuses == ("max_iterations", "max_iterations")
+    assert np.all(np.isnan(record.horizon_slacks))
+    np.testing.assert_allclose(record.horizon_values,
+                               _frozen_values(value, result.X, P, HBELIEF)[list(HSTAGES)],
+                               atol=1e-6)  # the fallback plan's states (inside the windows)
+
+
+def test_horizon_warm_start_agrees_with_cold(crossing5d, planners5d, horizon_case):
+    """The shifted layout (horizon slacks and rows) gives the cold solve's plan."""
+    _, _, condition = planners5d
+    z, P, theta, plain, value = horizon_case
+    planner, horizon = _horizon_planner(crossing5d, condition, 1.0)
+    previous = planner.plan(HSTATE[:3], parameters=P, constraint_parameters=theta,
+                            horizon_parameters=horizon.context(z)[0])
+    assert previous.solved
+    z1, _ = crossing5d.game.step(z, previous.u0[None], np.zeros((1, 1)))
+    P1, theta1 = _solve_inputs(crossing5d, condition, z1)
+    ctx = horizon.context(z1)[0]
+    warm = planner.plan(z1.physical[0, :3], parameters=P1, constraint_parameters=theta1,
+                        horizon_parameters=ctx, warm_start=previous)
+    cold = planner.plan(z1.physical[0, :3], parameters=P1, constraint_parameters=theta1,
+                        horizon_parameters=ctx)
+    assert warm.solved and cold.solved
+    np.testing.assert_allclose(warm.u0, cold.u0, atol=1e-3)
+
+
+def test_horizon_layout_indices_partition_the_variables():
+    from planners.mpc import _Layout
+
+    n, m, nc, big_n, stages = 3, 2, 1, 6, (1, 2, 4, 6)
+    lay = _Layout(n, m, nc, big_n, first_rows=5, horizon_stages=stages, horizon_rows=4)
+    used = np.concatenate([lay.x_index.ravel(), lay.u_index.ravel(), [lay.slack_index],
+                           lay.horizon_slack_index])
+    assert sorted(used.tolist()) == list(range(lay.size_w))
+    # stage k's slack sits in stage k-1 (after u_{k-1}, before x_k)
+    for i, k in enumerate(stages):
+        assert lay.u_index[k - 1][-1] < lay.horizon_slack_index[i] < lay.x_index[k][0]
+    assert lay.horizon_rows.size == 4 * len(stages)
+    assert lay.size_g == big_n * n + 5 + 4 * len(stages) + big_n * nc
+    # shifting: stage 1's slack takes stage 2's, stage 2's (no stage 3) keeps its own
+    assert lay.shift_w[lay.horizon_slack_index[0]] == lay.horizon_slack_index[1]
+    assert lay.shift_w[lay.horizon_slack_index[1]] == lay.horizon_slack_index[1]
+
+
+@pytest.mark.parametrize(("kwargs", "error", "match"), [
+    (dict(stages=()), ValueError, "stages: expected increasing integers >= 1"),
+    (dict(stages=(3, 2)), ValueError, "stages: expected increasing integers >= 1"),
+    (dict(stages=(0, 1)), ValueError, "stages: expected increasing integers >= 1"),
+    (dict(margin=float("nan")), ValueError, "margin: expected a finite number"),
+    (dict(penalty=-1.0), ValueError, "penalty: expected > 0"),
+    (dict(parameters=None), TypeError, "parameters: expected a callable"),
+])
+def test_horizon_constraint_validation(kwargs, error, match):
+    import casadi as ca
+
+    from planners import HorizonValueConstraint
+
+    x, theta = ca.SX.sym("x", 3), ca.SX.sym("theta", 1)
+    args = dict(rows=ca.Function("v", [x, theta], [x[0] + theta]), margin=0.0, stages=(1, 2),
+                parameters=lambda c, X, P: np.zeros((2, 1)))
+    args.update(kwargs)
+    with pytest.raises(error, match=match):
+        HorizonValueConstraint(**args)
+
+
+def test_horizon_constraint_refusals(crossing5d, planners5d):
+    from dgshield.plugins.value_constrained import HorizonCondition
+
+    _, _, condition = planners5d
+    horizon = HorizonCondition(stages=(2, 25))(crossing5d)
+    with pytest.raises(ValueError, match=r"stages: expected stages in 1 \.\. 20"):
+        MPCPlanner(crossing_problem(crossing5d), MPCConfig(), first_step=condition,
+                   horizon_value=horizon)
+    horizon = HorizonCondition(stages=(2,))(crossing5d)
+    with pytest.raises(ValueError, match="horizon_value: expected a FirstStepConstraint"):
+        MPCPlanner(crossing_problem(crossing5d), MPCConfig(), horizon_value=horizon)
+    planner = MPCPlanner(crossing_problem(crossing5d), MPCConfig(), first_step=condition,
+                         horizon_value=horizon)
+    z = JointState(HSTATE[None], HBELIEF[None])
+    with pytest.raises(ValueError, match="horizon_parameters: expected the horizon_value"):
+        planner.plan(HSTATE[:3], constraint_parameters=condition.parameters(z)[0])
+    with pytest.raises(ValueError, match="horizon_stages: expected scenario crossing-5d"):
+        HorizonCondition()(games.scenario("crossing-18d"))

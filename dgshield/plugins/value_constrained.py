@@ -26,6 +26,12 @@ Q per scenario:
   parameters and compiles like the plain MPC's. (The critic inside the NLP, its 346 134 weights
   as parameters of an interpreted call node, took 0.8 s per solve; its C code did not compile.)
 
+Optionally (``horizon_stages``, crossing-5d only), ``V(x_k, b) >= margin`` along the horizon
+with the belief frozen at the current one and the opponent at the MPC's own prediction
+(``planners.HorizonValueConstraint`` with the rows of
+``learned_values.grid.casadi_value.HorizonGridValue``; the same variant and avoid-branch shift
+as the first-step rows at the current state), each stage an exact L1 soft constraint.
+
 The margin: the shield's own (``margin`` of a value monitor; for a rollout monitor, whose
 certificate is not a one-step value, its ``terminal_margin``), plus ``margin_offset`` so that a
 solution at the solver's tolerance still passes the shield.
@@ -45,7 +51,7 @@ from ..registry import (
     register_for_scenarios,
 )
 
-__all__ = ["ValueCondition", "shield_margin", "register"]
+__all__ = ["ValueCondition", "HorizonCondition", "shield_margin", "register"]
 
 SCENARIOS = ("crossing-5d", "crossing-18d")
 VALUE_SOURCE = "deception-game"  # the value source mpc-vc constrains by and is shielded by
@@ -91,6 +97,73 @@ class ValueCondition:
                          f"value function of {self.value!r}, got {type(vf).__name__}")
 
 
+@dataclass(frozen=True)
+class HorizonCondition:
+    """``HorizonCondition(...)(scenario) -> planners.HorizonValueConstraint``: ``V(x_k, frozen
+    belief) >= margin`` at ``stages`` of the value source ``value`` (crossing-5d grid values
+    only; picklable)."""
+
+    value: str = "deception-game"
+    stages: tuple = tuple(range(2, 21))
+    margin: float | None = None
+    """None: ``shield_margin`` of the source's shield"""
+    margin_offset: float = 1e-3
+    penalty: float = 1e4
+    window: tuple = (8, 4, 6)
+    """nodes of each stage's (p_y, v, p_x) window (``HorizonGridValue``)"""
+
+    def __call__(self, scenario):
+        from learned_values.grid.casadi_value import HorizonGridValue
+        from planners.value_constraint import HorizonValueConstraint
+
+        from .grid_sources import GridValueSource
+
+        if scenario.name != "crossing-5d":
+            raise ValueError(f"horizon_stages: expected scenario crossing-5d (the grid value; "
+                             f"no horizon value of a learned critic yet), got {scenario.name!r}")
+        source = make_value_source(self.value, scenario)
+        margin = (shield_margin(source.shield(scenario)) if self.margin is None
+                  else float(self.margin)) + self.margin_offset
+        vf = source.value_function
+        if not isinstance(vf, GridValueSource):
+            raise ValueError(f"horizon_stages: expected a GridValueSource, got "
+                             f"{type(vf).__name__}")
+        variant = _variant_of(vf)
+        values = vf.values.values
+        rows = HorizonGridValue(values[variant], self.window)
+        stages = tuple(int(k) for k in self.stages)
+
+        def context(z):
+            _, avoid = vf._split(z)
+            flag = np.zeros((z.physical.shape[0], 1))
+            flag[avoid] = 1.0
+            return np.concatenate([np.atleast_2d(z.belief), flag], axis=1)
+
+        def parameters(ctx, X, P):
+            ks = np.asarray(stages)
+            avoid = ctx[-1] > 0.5
+            value = values[f"{variant}-avoid"] if avoid else values[variant]
+            return rows.stage_parameters(value, ctx[:-1], P[ks, 1], P[ks, 2], X[ks],
+                                         -vf.avoid_offset if avoid else 0.0)
+
+        return HorizonValueConstraint(
+            rows=rows.rows, margin=margin, stages=stages, parameters=parameters,
+            context=context, penalty=self.penalty,
+            describe={"v": "crossing-5d grid value at the planned states, belief frozen, "
+                           "opponent predicted (HorizonGridValue)", "variant": variant,
+                      "stages": list(stages), "window": list(self.window)})
+
+
+def _variant_of(source) -> str:
+    order = {"map": None, "contingency": None, "robust": "robust",
+             "deception-game": "deception-game"}
+    variant = order[source.baseline]
+    if variant is None:
+        raise ValueError(f"mpc-vc: expected a single-variant baseline (robust, deception-game), "
+                         f"got {source.baseline!r}")
+    return variant
+
+
 def _grid_constraint(source, margin, penalty, kind):
     from learned_values.grid.casadi_value import OneStepGridQ
 
@@ -98,12 +171,7 @@ def _grid_constraint(source, margin, penalty, kind):
 
     if not isinstance(source, GridValueSource):
         raise ValueError(f"mpc-vc: expected a GridValueSource, got {type(source).__name__}")
-    order = {"map": None, "contingency": None, "robust": "robust",
-             "deception-game": "deception-game"}
-    variant = order[source.baseline]
-    if variant is None:
-        raise ValueError(f"mpc-vc: expected a single-variant baseline (robust, deception-game), "
-                         f"got {source.baseline!r}")
+    variant = _variant_of(source)
     values = source.values.values
     rows = OneStepGridQ(values[variant])
 
@@ -173,7 +241,8 @@ class _NetworkValue:
 
 def _mpc_vc(scenario, *, value: str = VALUE_SOURCE, margin: float | None = None,
             margin_offset: float = 1e-3, penalty: float = 1e4, max_linearisations: int = 4,
-            shield_config=None,
+            horizon_stages: tuple | None = None, horizon_margin_offset: float | None = None,
+            horizon_penalty: float = 1e4, shield_config=None,
             shield_overrides: dict | None = None, **options):
     from planners import PlannerPolicy
     from shield.wrappers import ShieldedPolicy
@@ -182,7 +251,15 @@ def _mpc_vc(scenario, *, value: str = VALUE_SOURCE, margin: float | None = None,
         raise ValueError(f"mpc-vc: expected one of the scenarios {SCENARIOS}, got "
                          f"{scenario.name!r}")
     condition = ValueCondition(value, margin, margin_offset, penalty, max_linearisations)
-    nominal = PlannerPolicy(planner="mpc", first_step=condition, hand_failures=True, **options)
+    horizon = None
+    if horizon_stages is not None:
+        horizon = HorizonCondition(
+            value, tuple(horizon_stages), margin,
+            margin_offset if horizon_margin_offset is None else horizon_margin_offset,
+            horizon_penalty)
+        horizon(scenario)  # a clear error now (not in a worker) for a scenario without one
+    nominal = PlannerPolicy(planner="mpc", first_step=condition, horizon_value=horizon,
+                            hand_failures=True, **options)
     shield = make_shield(value, scenario, shield_config=shield_config,
                          shield_overrides=shield_overrides)
     return ShieldedPolicy(nominal, shield)

@@ -49,7 +49,8 @@ from games.scenarios.crossing5d import CrossingLineMargins
 from .lattice import Grid
 from .value import GridValue
 
-__all__ = ["grid_interpolant", "grid_value_function", "window_of", "OneStepGridQ", "METHODS"]
+__all__ = ["grid_interpolant", "grid_value_function", "window_of", "OneStepGridQ",
+           "HorizonGridValue", "METHODS"]
 
 METHODS = ("linear",)
 
@@ -248,6 +249,121 @@ class OneStepGridQ:
         l_shift = np.full((n, 1), -1e6 if value.objective == "avoid" else 0.0)
         offset = np.broadcast_to(np.asarray(offset, dtype=np.float64), (n,))[:, None]
         return np.concatenate([wy, wv, wx, per_speed.reshape(n, -1), l_shift, offset], axis=1)
+
+
+# nodes of a horizon stage's (p_y, v, p_x) window around the guess: 1.4 m, 6 m/s, and 2.5-10 m
+# of p_x (the bundled lattice's p_x cells are 0.5 m near the crossing line, 2 m elsewhere)
+_HORIZON_WINDOW = (8, 4, 6)
+
+
+class HorizonGridValue:
+    """``V(x, b)`` of a crossing-5d grid value at a planned state ``x = (p_x, p_y, v)`` with the
+    belief frozen and the opponent at a given ``y_h``, as CasADi rows whose minimum is V, for the
+    horizon stages of an MPC (``planners.HorizonValueConstraint``).
+
+    As in ``OneStepGridQ``, the (log-odds, y_h) coordinates of a stage are numbers (the frozen
+    belief, the predicted opponent), so ``stage_parameters`` interpolates the grid there exactly
+    at the nodes of a ``(p_y, v, p_x)`` window (``window`` nodes, default 8 x 4 x 6: 1.4 m,
+    6 m/s and 2.5 m (0.5 m cells near the line) to 10 m of p_x) placed around an initial guess
+    of the stage's state, and the rows interpolate that table multilinearly. Unlike the
+    one-step window, this one cannot hold every state the solver may visit: outside it the
+    hat functions clamp to the window's faces (the value of the nearest face point: an
+    approximation there, which the plan record's values and ``GridValue.value_of`` at the
+    plan's states let a caller measure).
+
+    Rows (each >= margin required; their minimum is V, the ``GridValue.value_of`` rule inside
+    the lattice)::
+
+        road:       p_y - road_lower + offset,  road_upper - p_y + offset
+        collision:  |(p_x, p_y) - (line_x, y_h)| - radius + offset    (+1e3 without opponent)
+        value:      max(l(x) + l_shift, I(p_y, v, p_x)) + offset
+
+    every row + 1e3 on a stage whose table is not finite (the opponent off the grid: no value
+    there). ``l_shift``: 0 (reach-avoid) or -1e6 (avoid-only value ``min(g, I)``).
+
+    Parameter layout per stage (``theta``): the window axes (ny + nv + nx), the table (C order
+    over (p_y, v, p_x)), ``y_h``, ``present``, ``active``, ``l_shift``, ``offset``.
+    """
+
+    def __init__(self, value: GridValue, window: tuple[int, int, int] = _HORIZON_WINDOW):
+        margins = value.scenario.margins
+        if not isinstance(margins, CrossingLineMargins):
+            raise ValueError(f"value: expected a crossing-5d value (CrossingLineMargins), got "
+                             f"{type(margins).__name__}")
+        window = tuple(int(w) for w in window)
+        if len(window) != 3 or min(window) < 2:
+            raise ValueError(f"window: expected three node counts >= 2, got {window}")
+        for name, size in zip(("ego_y", "speed", "ego_x"), window, strict=True):
+            if size > value.grid.axis(name).size:
+                raise ValueError(f"window: expected at most {value.grid.axis(name).size} nodes "
+                                 f"on {name}, got {size}")
+        self.scenario, self.margins, self.window = value.scenario, margins, window
+        ny, nv, nx = window
+        self.table_size = ny * nv * nx
+        self.parameter_dim = ny + nv + nx + self.table_size + 5
+        x, theta = ca.SX.sym("x", 3), ca.SX.sym("theta", self.parameter_dim)
+        self.rows = ca.Function("grid_horizon_rows", [x, theta], [self._rows(x, theta)],
+                                ["x", "theta"], ["rows"])
+
+    def _rows(self, x, theta):
+        mg = self.margins
+        ny, nv, nx = self.window
+        px, py, v = x[0], x[1], x[2]
+        ay, av, ax = theta[0:ny], theta[ny:ny + nv], theta[ny + nv:ny + nv + nx]
+        wy, wv, wx = _hats(ay, py), _hats(av, v), _hats(ax, px)
+        start = ny + nv + nx
+        table = theta[start:start + self.table_size]
+        yh, present, active, l_shift, offset = (theta[start + self.table_size + i]
+                                                for i in range(5))
+        raw = sum(table[(i * nv + j) * nx + k] * wy[i] * wv[j] * wx[k]
+                  for i in range(ny) for j in range(nv) for k in range(nx))
+        idle = (1 - active) * _INACTIVE
+        distance = ca.sqrt((px - mg.line_x) ** 2 + (py - yh) ** 2 + 1e-12)
+        rows = [py - mg.road_lower_y, mg.road_upper_y - py,
+                distance - mg.collision_radius + (1 - present) * _INACTIVE,
+                ca.fmax(px - mg.completion_x + l_shift, raw)]
+        return ca.vertcat(*rows) + offset + idle
+
+    def stage_parameters(self, value: GridValue, belief, opponent_y, present, guess,
+                         offset: float = 0.0) -> np.ndarray:
+        """``theta (S, parameter_dim)`` for S stages of ``value`` (reach-avoid or avoid-only)
+        with the belief ``belief (nb,)`` frozen, the opponent at ``opponent_y (S,)`` (present
+        where ``present (S,)`` is nonzero) and the windows around ``guess (S, 3)`` (each
+        stage's guessed ``(p_x, p_y, v)``); ``offset`` is added to every row (the avoid
+        branch's shift)."""
+        guess = np.atleast_2d(np.asarray(guess, dtype=np.float64))
+        yh = np.asarray(opponent_y, dtype=np.float64).reshape(-1)
+        present = np.asarray(present, dtype=np.float64).reshape(-1)
+        belief = np.asarray(belief, dtype=np.float64).reshape(-1)
+        stages = guess.shape[0]
+        if guess.shape != (stages, 3) or yh.shape != (stages,) or present.shape != (stages,):
+            raise ValueError(f"expected guess (S, 3), opponent_y (S,), present (S,), got "
+                             f"{guess.shape}, {yh.shape}, {present.shape}")
+        if not (np.all(np.isfinite(guess)) and np.all(np.isfinite(yh))):
+            raise ValueError("guess, opponent_y: expected finite values, got NaN or infinity")
+        grid = value.grid
+        windows = []
+        for column, name, size in zip((1, 2, 0), ("ego_y", "speed", "ego_x"), self.window,
+                                      strict=True):
+            axis = grid.axis(name)
+            cell = np.searchsorted(axis, guess[:, column], side="right") - 1
+            first = np.clip(cell - (size - 2) // 2, 0, axis.size - size)
+            windows.append(axis[first[:, None] + np.arange(size)])  # (S, size)
+        wy, wv, wx = windows
+        nodes = np.stack(np.broadcast_arrays(wy[:, :, None, None], wv[:, None, :, None],
+                                             wx[:, None, None, :]), axis=-1)
+        nodes = nodes.reshape(stages, self.table_size, 3)  # (p_y, v, p_x)
+        physical = np.stack([nodes[..., 2], nodes[..., 0], nodes[..., 1],
+                             np.broadcast_to(yh[:, None], nodes.shape[:2])], axis=-1)
+        coordinates = value._coordinates(physical, np.broadcast_to(
+            belief, physical.shape[:2] + belief.shape))
+        tables = grid.interpolate(value.values, coordinates)  # (S, table)
+        active = np.all(np.isfinite(tables), axis=1)
+        tables = np.where(active[:, None], tables, 0.0)
+        l_shift = -1e6 if value.objective == "avoid" else 0.0
+        tail = np.stack([yh, (present != 0).astype(float), active.astype(float),
+                         np.full(stages, l_shift), np.full(stages, float(offset))], axis=1)
+        return np.concatenate([wy, wv, wx, tables, tail], axis=1)
 
 
 def _hats(axis, x):
