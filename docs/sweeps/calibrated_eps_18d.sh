@@ -2,7 +2,10 @@
 # Issue 18 (calibrated epsilon, crossing-18d re-trained) and issue 15 (progress): crossing-18d
 # trained for the thresholds `dgshield calibrate` chose (alpha 0.05 on the noisily rational logs,
 # docs/recovery.md: type 0.4995, goal 0.111) with the safe-progress selection, then evaluated as
-# Table 2 is (seed 0) after its shield was calibrated on seed 1.
+# Table 2 is (seed 0) after its shield was calibrated on seed 1. Since 2026-12-22 this is the
+# bundled crossing-18d Deception Game checkpoint and 0.4995 / 0.111 are the scenario's default
+# thresholds: the copy step writes the bundled file (then run
+# `python docs/sweeps/store_recovery_calibrated_eps.py` for the recovery chosen on seed 1).
 #
 # Run from the repository root with the venv's dgshield on PATH. Steps can be run one at a time
 # (STEP=train|copy|learned|calibrate|mpc); each writes into docs/results/calibrated_eps_18d/.
@@ -10,7 +13,7 @@ set -euo pipefail
 RUN=${RUN:-/work/runs/18d-cal-sp}
 THR=0.4995,0.111
 OUT=docs/results/calibrated_eps_18d
-CKPT=$OUT/model.safetensors
+CKPT=learned_values/data/isaacs/crossing-18d-deception.safetensors
 STEP=${STEP:-all}
 mkdir -p "$OUT"
 

@@ -18,7 +18,7 @@ import sys
 import games
 from dgshield.evaluation import compare
 
-CKPT = "docs/results/calibrated_eps_18d/model.safetensors"
+CKPT = "learned_values/data/isaacs/crossing-18d-deception.safetensors"  # bundled since 2026-12-22
 VARIANTS = {
     "library default (robust shield, terminal 0.2, its own adversary)": {},
     "robust shield, terminal 0.5": {"overrides": {"terminal_margin": 0.5}},

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dgshield.registry import DEFAULT_RECOVERY
 from learned_values.isaacs.checkpoint import read_metadata, write_shield_metadata
 
-CKPT = "docs/results/calibrated_eps_18d/model.safetensors"
+CKPT = "learned_values/data/isaacs/crossing-18d-deception.safetensors"  # bundled since 2026-12-22
 CALIBRATION = {
     "seed": 1, "trials": 500, "nominal": "mpc",
     "opponents": ["belief-adversary-unmodeled", "noisily-rational"],
