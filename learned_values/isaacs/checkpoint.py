@@ -15,6 +15,14 @@ normalisation buffers included) and, in the safetensors header, ``format`` and `
 ``load_artifact(path, scenario)`` rebuilds the networks and refuses a file whose format, scenario,
 observation layout, action boxes or thresholds differ from the scenario it is loaded for, with a
 ValueError that names the field, what was expected and what the file has.
+
+Mode-network checkpoints (``families``: the deception game on a mode belief, intersection-neural)
+carry two more checked fields: ``network_family`` (``"mode"``) and ``learning_dynamics``
+(``families.learning_dynamics``: the updater's and predictor's classes and a SHA-256 of the
+predictor's weights), so a value trained with one predictor is refused on a scenario built with
+another. ``load_mode_artifact(path, scenario)`` rebuilds the mode networks,
+``load_mode_game(path, scenario)`` gives them as the shield's ``mode_game.ModeGame``;
+``load_artifact`` refuses a mode checkpoint (and ``load_mode_artifact`` a flat one) by name.
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from games.scenario import Scenario
 
 from ..safetensors_header import read_json_metadata, unreadable
 from .config import TrainConfig, config_from_dict, config_to_dict
+from .families import build_networks, family_for, learning_dynamics
 from .networks import (
     GaussianActor,
     Normalizer,
@@ -42,8 +51,9 @@ from .networks import (
 )
 from .vec_env import observation_names
 
-__all__ = ["FORMAT", "Artifact", "save_artifact", "load_artifact", "expected_metadata",
-           "read_metadata", "content_hash", "write_shield_metadata"]
+__all__ = ["FORMAT", "Artifact", "ModeArtifact", "save_artifact", "load_artifact",
+           "load_mode_artifact", "load_mode_game", "expected_metadata", "read_metadata",
+           "content_hash", "write_shield_metadata"]
 
 FORMAT = "deception-shield/isaacs-v1"
 
@@ -65,7 +75,7 @@ def _versions() -> dict:
 def expected_metadata(scenario: Scenario, game: str) -> dict:
     """The fields a checkpoint must match to be used on ``scenario`` (see the module docstring)."""
     ego, opp = scenario.dynamics.ego, scenario.dynamics.opponent
-    return {
+    out = {
         "scenario": scenario.name,
         "game": game,
         "observation_names": list(observation_names(scenario, game)),
@@ -74,11 +84,19 @@ def expected_metadata(scenario: Scenario, game: str) -> dict:
         "thresholds": {f.name: float(f.threshold) for f in scenario.hypotheses.families},
         "belief_names": list(scenario.hypotheses.belief_names()),
     }
+    if family_for(scenario, game) == "mode":
+        space = scenario.hypotheses
+        out["network_family"] = "mode"
+        out["state_names"] = list(scenario.dynamics.state_names)
+        out["admissible"] = None if space.admissible is None else type(space.admissible).__name__
+        out["learning_dynamics"] = learning_dynamics(scenario)
+    return out
 
 
-def save_artifact(path, scenario: Scenario, cfg: TrainConfig, ego: GaussianActor,
-                  opponent: GaussianActor, critic: TwinCritic, *, steps: dict,
+def save_artifact(path, scenario: Scenario, cfg: TrainConfig, ego: torch.nn.Module,
+                  opponent: torch.nn.Module, critic: torch.nn.Module, *, steps: dict,
                   extra: dict | None = None) -> Path:
+    """Write the three networks (either family) and the metadata of the module docstring."""
     from safetensors.torch import save_file
 
     path = Path(path)
@@ -168,10 +186,20 @@ def _check(meta: dict, expected: dict, path) -> None:
                              f"{want!r}, got {got!r}")
 
 
-def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artifact:
-    """Load and check a checkpoint for ``scenario`` (and ``game`` when given)."""
+def _parts(path) -> dict:
     from safetensors.torch import load_file
 
+    try:
+        tensors = load_file(str(path))
+    except Exception as err:  # noqa: BLE001 - safetensors raises its own error types
+        raise _unreadable(path, err) from None
+    return {p: {k[len(p) + 1:]: v for k, v in tensors.items() if k.startswith(p + ".")}
+            for p in ("ego", "opponent", "critic")}
+
+
+def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artifact:
+    """Load and check a checkpoint of the flat networks for ``scenario`` (and ``game`` when
+    given); a mode-network checkpoint is refused (``load_mode_artifact``)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"expected a checkpoint at {path}, got no such file")
@@ -182,14 +210,13 @@ def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artif
         # the robust game plays the whole opponent box on the physical state: no belief threshold
         # enters its value, so it serves a scenario built with other thresholds (recorded anyway)
         expected.pop("thresholds")
+    if meta.get("network_family", "flat") != "flat":
+        raise ValueError(f"{path}: checkpoint field 'network_family' does not match: expected "
+                         f"'flat' (load_artifact), got {meta.get('network_family')!r} (load it "
+                         f"with load_mode_artifact / load_mode_game)")
     _check(meta, expected, path)
     cfg = config_from_dict(meta["config"])
-    try:
-        tensors = load_file(str(path))
-    except Exception as err:  # noqa: BLE001 - safetensors raises its own error types
-        raise _unreadable(path, err) from None
-    parts = {p: {k[len(p) + 1:]: v for k, v in tensors.items() if k.startswith(p + ".")}
-             for p in ("ego", "opponent", "critic")}
+    parts = _parts(path)
     obs_dim = len(meta["observation_names"])
     centre = parts["ego"]["norm.centre"].numpy()
     scale = parts["ego"]["norm.scale"].numpy()
@@ -211,3 +238,69 @@ def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artif
         module.eval()
     return Artifact(path, meta, cfg, ego, opponent, critic, numpy_actor(ego),
                     numpy_actor(opponent), numpy_critic(critic))
+
+
+@dataclass(frozen=True)
+class ModeArtifact:
+    """A loaded mode-network checkpoint: metadata, config and the torch modules (``ego`` a
+    ``ModeEgoActor``, ``opponent`` the trainer's ``families.ObservedModeAdversary`` around a
+    ``ModeAdversary``, ``critic`` a ``TwinModeCritic``)."""
+
+    path: Path
+    metadata: dict
+    config: TrainConfig
+    ego: torch.nn.Module
+    opponent: torch.nn.Module
+    critic: torch.nn.Module
+
+    @property
+    def adversary(self):
+        """The bare ``ModeAdversary`` (what ``ModeGame`` takes)."""
+        return self.opponent.net
+
+
+def load_mode_artifact(path, scenario: Scenario) -> ModeArtifact:
+    """Load and check a mode-network checkpoint for ``scenario`` (module docstring): scenario,
+    layout, bounds, thresholds, network family, admissible set and learning dynamics must match,
+    else a ValueError names the field."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"expected a checkpoint at {path}, got no such file")
+    meta = read_metadata(path)
+    if family_for(scenario, "deception") != "mode":
+        raise ValueError(f"scenario: expected one with a mode belief (intersection-neural), got "
+                         f"{scenario.name!r}")
+    if meta.get("network_family", "flat") != "mode":
+        raise ValueError(f"{path}: checkpoint field 'network_family' does not match: expected "
+                         f"'mode', got {meta.get('network_family', 'flat')!r} (load it with "
+                         f"load_artifact)")
+    _check(meta, expected_metadata(scenario, "deception"), path)
+    cfg = config_from_dict(meta["config"])
+    parts = _parts(path)
+    n = scenario.dynamics.state_dim
+    try:
+        centre = parts["ego"]["inputs.norm.centre"].numpy()
+        scale = parts["ego"]["inputs.norm.scale"].numpy()
+    except KeyError:
+        raise ValueError(f"{path}: expected the mode ego's normaliser tensors "
+                         f"(ego.inputs.norm.*), got none") from None
+    if centre.shape != (n,):
+        raise ValueError(f"{path}: expected a normaliser of the {n} physical states, got shape "
+                         f"{tuple(centre.shape)}")
+    _, ego, opponent, critic = build_networks(scenario, cfg, centre, scale)
+    for name, module in (("ego", ego), ("opponent", opponent), ("critic", critic)):
+        try:
+            module.load_state_dict(parts[name])
+        except RuntimeError as err:
+            raise ValueError(f"{path}: the {name} tensors do not fit the network of its config: "
+                             f"{err}") from None
+    return ModeArtifact(path, meta, cfg, ego, opponent, critic)
+
+
+def load_mode_game(path, scenario: Scenario, *, backend: str = "torch"):
+    """A trained checkpoint as the shield's value source, fallback and imagined adversary
+    (``mode_game.ModeGame`` with ``trained=True``)."""
+    from .mode_game import ModeGame
+
+    art = load_mode_artifact(path, scenario)
+    return ModeGame(scenario, art.ego, art.adversary, art.critic, trained=True, backend=backend)

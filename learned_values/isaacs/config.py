@@ -47,8 +47,15 @@ class NetworkConfig:
     actor_hidden: tuple[int, ...] = (256, 256, 256)  # hidden widths of each actor's trunk
     critic_hidden: tuple[int, ...] = (128, 128, 128)  # hidden widths of each twin critic
     log_std_bounds: tuple[float, float] = (-10.0, 1.0)  # clamp of the actors' log sigma
+    # the "mode" family only (families.py; intersection-neural): the width of the encoders'
+    # MLPs and the hidden widths of every head (mode_networks.py's defaults)
+    mode_hidden: int = 128
+    mode_head: tuple[int, ...] = (128,)
 
     def __post_init__(self):
+        if int(self.mode_hidden) < 1 or any(int(w) < 1 for w in self.mode_head):
+            raise ValueError(f"mode_hidden / mode_head: expected positive widths, got "
+                             f"{self.mode_hidden}, {self.mode_head}")
         for name in ("actor_hidden", "critic_hidden"):
             widths = getattr(self, name)
             if not widths or any(int(w) < 1 for w in widths):
@@ -274,6 +281,7 @@ class TrainConfig:
 # --- presets ------------------------------------------------------------------------------------
 
 PRESET_NAMES = ("full", "authors", "smoke")
+MODE_SCENARIOS = ("intersection-neural", "intersection-neural-free")  # the mode-network presets
 
 
 def _phases(pre_ego: int, pre_opp: int, joint: int, *, per_round: int, updates: int,
@@ -316,6 +324,19 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
         phases = _phases(pre, pre, joint, per_round=2000, updates=200,
                          warmup=50_000, min_replay=50_000)
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=200)
+    elif scenario in MODE_SCENARIOS:
+        # intersection-neural (lane discipline) or -free: the mode networks (families.py), the
+        # avoid game of crossing-18d (failure = road or collision; reaching y >= 14 m ends the
+        # episode as safe); episodes of the scenario's 15 s. Sized for <= 3 h on one core at
+        # the env-step rate measured in docs/intersection.md ("Training ISAACS on this
+        # scenario"): 0.1 M + 0.1 M + 0.4 M steps.
+        if game != "deception":
+            raise ValueError(f"game: expected 'deception' on {scenario} (the mode networks; no "
+                             f"robust preset exists for it), got {game!r}")
+        game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150)
+        phases = _phases(100_000, 100_000, 400_000, per_round=2000, updates=200,
+                         warmup=20_000, min_replay=20_000)
+        board = LeaderboardConfig(check_every_rounds=50, eval_states=200, eval_steps=150)
     elif scenario == "crossing-5d":
         # reach-avoid, like the exact grid solution it is checked against
         game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150, mode="reach-avoid",
@@ -324,7 +345,8 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
                          warmup=20_000, min_replay=20_000)
         board = LeaderboardConfig(check_every_rounds=50, eval_states=400, eval_steps=150)
     else:
-        raise ValueError(f"scenario: expected 'crossing-18d' or 'crossing-5d', got {scenario!r}")
+        known = ("crossing-18d", "crossing-5d", *MODE_SCENARIOS)
+        raise ValueError(f"scenario: expected one of {known}, got {scenario!r}")
     if mode is not None and mode != game_cfg.mode:
         game_cfg = dataclasses.replace(game_cfg, mode=mode,
                                        target_floor=0.05 if mode == "reach-avoid" else None)

@@ -24,15 +24,30 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from .families import opponent_deterministic
 from .networks import GaussianActor
 from .vec_env import evaluate_outcomes
 
-__all__ = ["Board", "torch_policy", "snapshot", "opponent_policy", "update_board", "select"]
+__all__ = ["Board", "torch_policy", "torch_opponent_policy", "snapshot", "opponent_policy",
+           "update_board", "select"]
 
 def torch_policy(actor: GaussianActor):
+    """The ego's deterministic policy ``obs -> u_e`` (numpy float64)."""
     @torch.inference_mode()
     def act(obs: np.ndarray) -> np.ndarray:
         return actor.deterministic(torch.from_numpy(obs.astype(np.float32))).numpy().astype(
+            np.float64)
+
+    return act
+
+
+def torch_opponent_policy(actor: torch.nn.Module):
+    """An opponent's deterministic policy ``(obs, u_e) -> u_o`` (either family, ``families``)."""
+    @torch.inference_mode()
+    def act(obs: np.ndarray, u_ego: np.ndarray) -> np.ndarray:
+        f32 = np.float32
+        return opponent_deterministic(actor, torch.from_numpy(obs.astype(f32)),
+                                      torch.from_numpy(u_ego.astype(f32))).numpy().astype(
             np.float64)
 
     return act
@@ -57,7 +72,7 @@ def opponent_policy(learner, state: dict):
     """The deterministic policy of a stored opponent's weights."""
     actor = copy.deepcopy(learner.opponent)
     actor.load_state_dict(state)
-    return torch_policy(actor)
+    return torch_opponent_policy(actor)
 
 
 def ego_key(lb, entry: dict, best_worst_safe: float) -> tuple:

@@ -57,7 +57,8 @@ independently by MLPs, concatenate the state feature to each mode feature, anoth
   ``TwinModeCritic`` holds two independently initialised critics (``(2, B)`` as
   ``networks.TwinCritic``).
 
-This module is the architecture only: no trainer runs it yet (issue 19's value-based part).
+The ISAACS trainer runs these networks as its ``"mode"`` family (``families.py``); a trained
+checkpoint loads into ``mode_game.ModeGame`` (``checkpoint.load_mode_game``).
 """
 
 from __future__ import annotations
@@ -178,6 +179,7 @@ class ModeEgoActor(_ModeNetwork):
         super().__init__(layout, normalizer, opponent_box, threshold, (), hidden)
         identity = Normalizer(np.zeros(hidden, np.float32), np.ones(hidden, np.float32))
         self.head = GaussianActor(hidden, ego_box[0], ego_box[1], head, identity)
+        self.action_dim = self.head.action_dim
 
     def deterministic(self, z: torch.Tensor) -> torch.Tensor:
         return self.head.deterministic(self.encode(z)[1])

@@ -70,7 +70,7 @@ import torch
 from games.scenario import Scenario
 
 from .config import TrainConfig
-from .networks import GaussianActor, Normalizer, TwinCritic
+from .families import build_networks, family_for, opponent_sample
 from .replay import Batch
 from .vec_env import observation_names, observe, sample_starts
 
@@ -78,12 +78,30 @@ __all__ = ["Learner", "normalizer_from_starts", "flush_denormal_enabled", "NEXT_
            "NEXT_EGOS"]
 
 def normalizer_from_starts(scenario: Scenario, cfg: TrainConfig, count: int = 20_000):
-    """Centre and scale of the observations over the training starts (scale >= 0.1)."""
+    """Centre and scale of the observations over the training starts (scale >= 0.1).
+
+    The mode family (``families``) normalises the physical state only: its centre and scale are
+    computed from ``MODE_NORMALIZER_STARTS`` starts' physical states (each start runs the
+    predictor once, so 20 000 would cost about half a minute) and are 0 / 1 for the rest of the
+    observation, which those networks scale themselves."""
     rng = np.random.default_rng([cfg.seed, 3])
+    if family_for(scenario, cfg.game.game) == "mode":
+        z = sample_starts(scenario, cfg.game.distributions, rng, min(count,
+                                                                     MODE_NORMALIZER_STARTS))
+        x = np.asarray(z.physical)
+        d = len(observation_names(scenario, cfg.game))
+        centre, scale = np.zeros(d), np.ones(d)
+        lo, hi = x.min(axis=0), x.max(axis=0)
+        centre[:x.shape[1]] = 0.5 * (lo + hi)
+        scale[:x.shape[1]] = np.maximum(0.5 * (hi - lo), 0.1)
+        return centre, scale
     z = sample_starts(scenario, cfg.game.distributions, rng, count)
     obs = observe(scenario, cfg.game, z)
     lo, hi = obs.min(axis=0), obs.max(axis=0)
     return 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 0.1)
+
+
+MODE_NORMALIZER_STARTS = 4000
 
 
 def flush_denormal_enabled() -> bool:
@@ -126,7 +144,12 @@ def _check_choice(name: str, value, allowed: tuple) -> None:
 
 
 class Learner:
-    """The three networks, the target critic, the temperatures and their optimisers."""
+    """The three networks, the target critic, the temperatures and their optimisers.
+
+    The networks are those of the scenario's family (``families.family_for``: the flat actors
+    and twin critic, or the mode networks on a mode belief); every update below reads the same
+    for both (the opponent is called through ``families.opponent_sample``, which gives the mode
+    adversary the ego's action)."""
 
     def __init__(self, scenario: Scenario, cfg: TrainConfig, centre, scale):
         self.cfg = cfg
@@ -134,14 +157,10 @@ class Learner:
         self.obs_dim = len(observation_names(scenario, cfg.game))
         self.ego_box = (ego.control_lower, ego.control_upper)
         self.opponent_box = (opp.control_lower, opp.control_upper)
-        net, sac = cfg.network, cfg.sac
+        sac = cfg.sac
         gen = torch.Generator().manual_seed(int(cfg.seed) * 1000 + 17)
-        self.ego = GaussianActor(self.obs_dim, *self.ego_box, net.actor_hidden,
-                                 Normalizer(centre, scale), net.log_std_bounds)
-        self.opponent = GaussianActor(self.obs_dim, *self.opponent_box, net.actor_hidden,
-                                      Normalizer(centre, scale), net.log_std_bounds)
-        self.critic = TwinCritic(self.obs_dim, self.ego_box, self.opponent_box, net.critic_hidden,
-                                 Normalizer(centre, scale), generator=gen)
+        self.family, self.ego, self.opponent, self.critic = build_networks(
+            scenario, cfg, centre, scale, gen)
         self.critic_target = copy.deepcopy(self.critic)
         for p in self.critic_target.parameters():
             p.requires_grad_(False)
@@ -184,7 +203,7 @@ class Learner:
                 noise = torch.rand(obs2.shape[0], self._opp_lo.numel())
                 a_o = self._opp_lo + self._opp_span * noise
             else:
-                a_o, _ = self.opponent.sample(obs2)
+                a_o, _ = opponent_sample(self.opponent, obs2, a_e)
             q_next = self.critic_target(obs2, a_e, a_o).min(dim=0).values
             g = batch.margin_next
             if self.cfg.game.mode == "reach-avoid":
@@ -245,7 +264,7 @@ class Learner:
         return float(loss.detach()), float(-log_prob.detach().mean())
 
     def opponent_step(self, batch: Batch) -> tuple[float, float]:
-        a, log_prob = self.opponent.sample(batch.obs)
+        a, log_prob = opponent_sample(self.opponent, batch.obs, batch.u_ego)
         q = self.critic(batch.obs, batch.u_ego, a).max(dim=0).values
         alpha = self.log_alpha_opponent.detach().exp()
         loss = (alpha * log_prob + q).mean()

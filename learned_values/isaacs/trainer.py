@@ -28,7 +28,15 @@ from games.scenario import Scenario
 
 from .checkpoint import save_artifact
 from .config import PhaseConfig, TrainConfig, config_from_dict, config_to_dict
-from .leaderboard import Board, opponent_policy, select, torch_policy, update_board
+from .families import learning_dynamics, opponent_sample
+from .leaderboard import (
+    Board,
+    opponent_policy,
+    select,
+    torch_opponent_policy,
+    torch_policy,
+    update_board,
+)
 from .replay import ReplayBuffer
 from .sac import Learner, flush_denormal_enabled, normalizer_from_starts
 from .vec_env import VecEnv, evaluate_outcomes, sample_starts
@@ -147,12 +155,14 @@ class Trainer:
             u_e = self._random(lrn.ego_box, n) if warm else lrn.ego.sample(obs_t)[0].numpy()
             u_o = self._random(lrn.opponent_box, n)
         elif phase.kind == "pretrain-opponent":
-            u_e = lrn.ego.deterministic(obs_t).numpy()
+            u_e = lrn.ego.deterministic(obs_t)
             u_o = (self._random(lrn.opponent_box, n) if warm
-                   else lrn.opponent.sample(obs_t)[0].numpy())
+                   else opponent_sample(lrn.opponent, obs_t, u_e)[0].numpy())
+            u_e = u_e.numpy()
         else:
-            u_e = lrn.ego.sample(obs_t)[0].numpy()
-            u_o = self.collector.sample(obs_t)[0].numpy()
+            u_e = lrn.ego.sample(obs_t)[0]
+            u_o = opponent_sample(self.collector, obs_t, u_e)[0].numpy()
+            u_e = u_e.numpy()
         return u_e.astype(np.float64), u_o.astype(np.float64)
 
     def _collect(self, phase: PhaseConfig, steps: int) -> None:
@@ -201,7 +211,7 @@ class Trainer:
         lrn, board, lb = self.learner, self.board, self.cfg.leaderboard
         ego_fn = torch_policy(lrn.ego)
         stored = [self._opponent_fn(o["state"]) for o in board.opponents]
-        opponents = [None, *stored, torch_policy(lrn.opponent)]
+        opponents = [None, *stored, torch_opponent_policy(lrn.opponent)]
         safe, reached = evaluate_outcomes(self.scenario, self.cfg.game, ego_fn, opponents,
                                           self.eval_starts, lb.eval_steps,
                                           progress_steps=lb.progress_steps)
@@ -235,6 +245,7 @@ class Trainer:
             # the log's length at this state: a resume drops the rows written after it (a run
             # killed between checkpoints would otherwise log those rounds twice)
             "log_bytes": self._log_bytes(),
+            "learning_dynamics": self._learning_dynamics(),
         }
         tmp = self.out / (RESUME_FILE + ".tmp")
         torch.save(state, tmp)
@@ -250,6 +261,11 @@ class Trainer:
         if saved != config_to_dict(self.cfg):
             raise ValueError(f"{self.out / RESUME_FILE}: expected a run of the same config, got "
                              f"a different one (use a new --out directory)")
+        saved_dynamics = state.get("learning_dynamics")  # None: a flat run, or one before it
+        if saved_dynamics != self._learning_dynamics():
+            raise ValueError(f"{self.out / RESUME_FILE}: expected a run with the learning "
+                             f"dynamics {self._learning_dynamics()}, got {saved_dynamics} (the "
+                             f"scenario's belief updater differs; use a new --out directory)")
         self.learner.load_state_dict(state["learner"])
         self.collector.load_state_dict(state["collector"])
         self.replay.load_state_dict(state["replay"])
@@ -263,6 +279,13 @@ class Trainer:
         # the log is cut back to this state only when training goes on (run), so that reading a
         # run's state (a snapshot of a run still training) leaves its files alone
         self._resume_log_bytes = state.get("log_bytes")  # states saved before it: kept as is
+
+    def _learning_dynamics(self) -> dict | None:
+        """The belief updater's identity on the mode family (``families.learning_dynamics``),
+        None on the flat one (whose resume states never recorded it)."""
+        if self.learner.family != "mode":
+            return None
+        return learning_dynamics(self.scenario)
 
     def _log_bytes(self) -> int:
         log = self.out / LOG_FILE

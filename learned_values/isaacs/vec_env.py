@@ -32,16 +32,32 @@ __all__ = ["observe", "observation_names", "sample_starts", "VecEnv", "StepResul
 
 
 def observe(scenario: Scenario, game: GameConfig | str, z: JointState) -> np.ndarray:
+    """The network observation: ``scenario.observation(z)`` in the deception game, followed by
+    the admissible box ``[lower (m_o) | upper (m_o)]`` where the scenario's hypothesis space has
+    an admissible set (``intersection-neural``'s lane discipline: the mode adversary's input,
+    computed once per state here so that replayed states carry it); the physical state in the
+    robust game."""
     name = game if isinstance(game, str) else game.game
     if name == "deception":
-        return scenario.observation(z)
+        obs = scenario.observation(z)
+        space = scenario.hypotheses
+        if space.admissible is None:
+            return obs
+        lo, hi = space.admissible_box(np.asarray(z.physical, float),
+                                      np.asarray(z.belief, float))
+        return np.concatenate([obs, lo, hi], axis=-1)
     return np.asarray(z.physical)
 
 
 def observation_names(scenario: Scenario, game: GameConfig | str) -> tuple[str, ...]:
     name = game if isinstance(game, str) else game.game
     if name == "deception":
-        return tuple(scenario.observation_names)
+        names = tuple(scenario.observation_names)
+        if scenario.hypotheses.admissible is None:
+            return names
+        controls = scenario.dynamics.opponent.control_names
+        return names + tuple(f"admissible_lower_{c}" for c in controls) + tuple(
+            f"admissible_upper_{c}" for c in controls)
     return tuple(scenario.dynamics.state_names)
 
 
@@ -155,7 +171,8 @@ class VecEnv:
 def evaluate_matchups(scenario: Scenario, game: GameConfig, ego, opponents, starts: JointState,
                       steps: int, *, opponent_game: GameConfig | None = None) -> np.ndarray:
     """Safe rates ``(K,)`` of the deterministic ``ego(obs) -> u_e`` against each of the K
-    ``opponents`` (callables ``obs -> u_o``; ``None`` = the zero action) from the same starts.
+    ``opponents`` (callables ``(obs, u_e) -> u_o``, ``u_e`` the ego's action at that state; ``None``
+    = the zero action) from the same starts.
 
     All K x N rollouts run in one batch (the ego network sees K*N rows per step). A rollout is safe
     when it does not fail within ``steps`` (reaching the target ends it as safe).
@@ -189,7 +206,8 @@ def evaluate_outcomes(scenario: Scenario, game: GameConfig, ego, opponents, star
         opp_obs = obs if opponent_game is None else observe(sc, opponent_game, z)
         for j, opp in enumerate(opponents):
             if opp is not None:
-                u_o[j * n:(j + 1) * n] = opp(opp_obs[j * n:(j + 1) * n])
+                rows = slice(j * n, (j + 1) * n)
+                u_o[rows] = opp(opp_obs[rows], u_e[rows])
         z_next, _ = sc.game.step_unchecked(z, u_e, u_o, project=game.projected)
         freeze(z_next, z, alive)
         ends = step_outcome(sc.margins, z_next.physical, alive)
