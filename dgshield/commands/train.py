@@ -5,6 +5,13 @@ metadata), ``log.jsonl`` (every round's losses, entropies and temperatures, ever
 check's safe rates), ``resume.pt`` (everything needed to continue; rerunning the same command on
 the same directory resumes from it) and ``tensorboard/`` when tensorboard is installed.
 ``--bundle`` copies the result to the package data under the name ``learned_values.load`` uses.
+
+On ``intersection-neural`` (and ``-free``) the run trains the mode networks
+(``learned_values.isaacs.families``) with the bundled neural predictor as the learning dynamics
+(``--predictor PATH``: another checkpoint); the predictor file's path and SHA-256 go into
+``config.json``'s neighbour ``learning_dynamics.json`` and the checkpoint's ``extra``, the
+predictor's weights hash into its checked ``learning_dynamics`` field. Load the result with
+``learned_values.isaacs.checkpoint.load_mode_game(path, scenario)``.
 """
 
 from __future__ import annotations
@@ -22,7 +29,12 @@ HELP = "train a value function and policies with the ISAACS trainer"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--scenario", required=True, help="crossing-18d or crossing-5d")
+    parser.add_argument("--scenario", required=True,
+                        help="crossing-18d, crossing-5d, intersection-neural or "
+                             "intersection-neural-free")
+    parser.add_argument("--predictor", default=None, metavar="PATH",
+                        help="intersection-neural(-free): predictor checkpoint of the learning "
+                             "dynamics (default: the bundled one)")
     parser.add_argument("--game", default="deception", choices=("deception", "robust"),
                         help="deception: belief-space game, opponent projected onto the inferred "
                              "bound; robust: physical state only, full opponent box")
@@ -66,9 +78,38 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard scalars")
 
 
+MODE_SCENARIOS = ("intersection-neural", "intersection-neural-free")
+
+
+def predictor_path(args) -> Path | None:
+    """The predictor checkpoint of an intersection run (``--predictor`` or the bundled one),
+    None on the other scenarios (where ``--predictor`` is refused)."""
+    given = getattr(args, "predictor", None)
+    if args.scenario not in MODE_SCENARIOS:
+        if given is not None:
+            raise ValueError(f"--predictor: expected it only with {MODE_SCENARIOS}, got "
+                             f"--scenario {args.scenario}")
+        return None
+    from learned_values.predictor.updater import bundled_path
+
+    path = Path(given) if given is not None else bundled_path()
+    if not path.exists():
+        raise FileNotFoundError(f"--predictor: expected a predictor checkpoint at {path}, got no "
+                                f"such file")
+    return path
+
+
 def training_scenario(args):
-    """The scenario the run trains on: ``--scenario`` with ``--thresholds`` when given."""
-    return apply_thresholds(make_scenario(args.scenario), getattr(args, "thresholds", None))
+    """The scenario the run trains on: ``--scenario`` (with the predictor as its updater on
+    intersection-neural) with ``--thresholds`` when given."""
+    predictor = predictor_path(args)
+    if predictor is None:
+        scenario = make_scenario(args.scenario)
+    else:
+        from learned_values.predictor import load_updater
+
+        scenario = make_scenario(args.scenario, updater=load_updater(predictor))
+    return apply_thresholds(scenario, getattr(args, "thresholds", None))
 
 
 def configuration(args):
@@ -98,8 +139,17 @@ def train(args):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+    extra = None
+    predictor = predictor_path(args)
+    if predictor is not None:
+        from learned_values.isaacs.checkpoint import content_hash
+        from learned_values.isaacs.families import learning_dynamics
+
+        extra = {"predictor": {"path": str(predictor), "sha256": content_hash(predictor)},
+                 "learning_dynamics": learning_dynamics(scenario)}
+        (out / "learning_dynamics.json").write_text(json.dumps(extra, indent=2) + "\n")
     trainer = Trainer(scenario, cfg, out, progress=not args.no_progress,
-                      tensorboard=not args.no_tensorboard)
+                      tensorboard=not args.no_tensorboard, extra=extra)
     result = trainer.run(stop_after_rounds=args.stop_after_rounds)
     if result is None:
         return trainer, None, None
@@ -144,6 +194,11 @@ def run(args) -> int:
               f"rerun the same command to resume")
         return 0
     print(json.dumps(summary, indent=2))
+    if args.bundle and args.scenario in MODE_SCENARIOS:
+        raise ValueError(f"--bundle: expected a scenario with a registered value source, got "
+                         f"{args.scenario} (no value source loads mode networks by name yet; "
+                         f"the checkpoint is {result.artifact}: load it with "
+                         f"learned_values.isaacs.checkpoint.load_mode_game)")
     if args.bundle:
         target = bundled_path(args.scenario, args.game)
         target.parent.mkdir(parents=True, exist_ok=True)

@@ -65,7 +65,9 @@ class Trainer:
     """Runs (and resumes) a whole training; see the module docstring."""
 
     def __init__(self, scenario: Scenario, cfg: TrainConfig, out_dir, *, progress: bool = True,
-                 tensorboard: bool = True):
+                 tensorboard: bool = True, extra: dict | None = None):
+        """``extra``: recorded in the checkpoint's metadata ``extra`` (e.g. the predictor file
+        of the learning dynamics); JSON-ready."""
         if scenario.name != cfg.game.scenario:
             raise ValueError(f"scenario: expected {cfg.game.scenario!r} (the config's), got "
                              f"{scenario.name!r}")
@@ -74,6 +76,7 @@ class Trainer:
             raise ValueError(f"scenario: expected belief thresholds {cfg.game.thresholds} (the "
                              f"config's; build it with Scenario.with_thresholds), got {own}")
         self.scenario, self.cfg = scenario, cfg
+        self.extra = dict(extra or {})
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = progress
@@ -304,7 +307,8 @@ class Trainer:
         end of the run makes) as a checked checkpoint at ``path``, to look at a long run while it
         trains or after it stopped; metadata ``extra`` says it is a snapshot and where."""
         steps = self._steps()
-        extra = {"snapshot": True, "phase": self.phase, "phase_steps": self.phase_steps,
+        extra = {**self.extra, "snapshot": True, "phase": self.phase,
+                 "phase_steps": self.phase_steps,
                  "wall_time_s": self.wall_time_s}
         return save_artifact(path, self.scenario, self.cfg, self.learner.ego,
                              self.learner.opponent, self.learner.critic, steps=steps, extra=extra)
@@ -363,7 +367,7 @@ class Trainer:
             steps = self._steps()
             path = save_artifact(self.out / ARTIFACT_FILE, self.scenario, self.cfg, lrn.ego,
                                  lrn.opponent, lrn.critic, steps=steps,
-                                 extra={"selection": selection,
+                                 extra={**self.extra, "selection": selection,
                                         "wall_time_s": self.wall_time_s})
             return TrainResult(path, self.env_steps, lrn.critic_steps, lrn.ego_steps,
                                lrn.opponent_steps, self.wall_time_s, selection)
