@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ import games
 from games.joint import JointState
 from games.scenarios import intersection as ix
 from learned_values.isaacs import NetworkConfig, preset
-from learned_values.isaacs.config import LeaderboardConfig, _phases
+from learned_values.isaacs.config import LeaderboardConfig, PhaseConfig, _phases
 from learned_values.isaacs.families import (
     ObservedModeAdversary,
     family_for,
@@ -41,8 +42,11 @@ def neural():
 def tiny_config(seed: int = 0):
     """A few hundred environment steps over the three phases, networks of width 32."""
     cfg = preset("intersection-neural", budget="smoke", seed=seed)
+    static = PhaseConfig(kind="pretrain-static", env_steps=128, warmup_steps=64,
+                         steps_per_round=64, updates_per_round=3, min_replay=128)
     return dataclasses.replace(
-        cfg, phases=_phases(128, 128, 256, per_round=64, updates=3, warmup=64, min_replay=128),
+        cfg, phases=(static, *_phases(128, 128, 256, per_round=64, updates=3, warmup=64,
+                                      min_replay=128)),
         num_envs=16, replay_capacity=2048,
         network=NetworkConfig(mode_hidden=32, mode_head=(32,)),
         leaderboard=LeaderboardConfig(check_every_rounds=2, eval_states=8, eval_steps=12,
@@ -175,7 +179,7 @@ def test_a_tiny_run_trains_resumes_loads_into_mode_game_and_shields(neural, tmp_
     assert result is not None and result.env_steps >= cfg.total_env_steps
     assert result.critic_steps > 0 and result.ego_steps > 0 and result.opponent_steps > 0
     rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
-    assert {r["phase"] for r in rows if r["kind"] == "round"} == {0, 1, 2}
+    assert {r["phase"] for r in rows if r["kind"] == "round"} == {0, 1, 2, 3}
     assert all(np.isfinite(r["critic_loss"]) for r in rows if r["kind"] == "round")
 
     meta = read_metadata(result.artifact)
@@ -250,5 +254,59 @@ def test_the_preset_refuses_a_robust_game_on_the_intersection():
     with pytest.raises(ValueError, match="game: expected 'deception'"):
         preset("intersection-neural", "robust")
     cfg = preset("intersection-neural")
-    assert [p.kind for p in cfg.phases] == ["pretrain-ego", "pretrain-opponent", "joint"]
+    assert [p.kind for p in cfg.phases] == ["pretrain-static", "pretrain-ego",
+                                            "pretrain-opponent", "joint"]
+    assert [p.kind for p in preset("intersection-neural", budget="smoke").phases][0] == (
+        "pretrain-static")
+    assert "pretrain-static" not in [p.kind for p in preset("crossing-18d").phases]
     assert cfg.game.timeout_steps == 150 and cfg.game.mode == "avoid"
+
+
+def test_static_pretraining_is_the_game_without_the_opponent(neural, tmp_path):
+    """The ego-only margins ignore a collision but not the road; a static step moves the static
+    parts of the critic only, towards the backup of Q_s; the flat family refuses the phase."""
+    from learned_values.isaacs.families import ego_only_margins
+    from learned_values.isaacs.replay import Batch
+    from learned_values.isaacs.sac import Learner
+    from learned_values.isaacs.trainer import Trainer
+
+    margins = ego_only_margins(neural)
+    x = neural.sample_initial(0, range(2)).physical.copy()
+    x[1, 4:8] = x[1, 0:4]  # the opponent on top of the ego: a collision
+    terms = neural.margins.failure_terms(x)
+    assert neural.margins.failure(x)[1] < 0 and margins.failure(x)[1] > 0
+    np.testing.assert_allclose(margins.failure(x), terms["road"])
+    np.testing.assert_array_equal(margins.target(x), neural.margins.target(x))
+    class OneTerm:  # margins that cannot say which part is the opponent's
+        def failure_terms(self, state):
+            return {"road": state[..., 0]}
+
+    stub = SimpleNamespace(margins=OneTerm(), sample_initial=neural.sample_initial, name="stub")
+    with pytest.raises(ValueError, match="'collision' failure term"):
+        ego_only_margins(stub)
+
+    cfg = tiny_config()
+    d = len(observation_names(neural, cfg.game))
+    lrn = Learner(neural, cfg, np.zeros(d), np.ones(d))
+    z = lane_states(neural, n=4, steps=6)
+    obs = torch.from_numpy(observe(neural, cfg.game, z).astype(np.float32))
+    b = obs.shape[0]
+    batch = Batch(obs, torch.zeros(b, 2), torch.zeros(b, 2), torch.full((b,), 0.5), obs,
+                  torch.zeros(b), torch.zeros(b))
+    before = {k: v.clone() for k, v in lrn.critic.state_dict().items()}
+    y = lrn.static_target(batch)
+    assert torch.all(y <= 0.5 + 1e-6)  # min(g', .) with g' = 0.5
+    lrn.static_critic_step(batch)
+    after = lrn.critic.state_dict()
+    moved = {k for k in before if not torch.equal(before[k], after[k])}
+    assert moved and all(".static_net." in k for k in moved)
+    ego_before = {k: v.clone() for k, v in lrn.ego.state_dict().items()}
+    lrn.static_ego_step(batch)
+    assert any(not torch.equal(ego_before[k], v) for k, v in lrn.ego.state_dict().items())
+
+    flat = preset("crossing-18d", budget="smoke")
+    static = PhaseConfig(kind="pretrain-static", env_steps=64, steps_per_round=64)
+    bad = dataclasses.replace(flat, phases=(static, *flat.phases))
+    with pytest.raises(ValueError, match="pretrain-static"):
+        Trainer(games.scenario("crossing-18d"), bad, tmp_path / "flat", progress=False,
+                tensorboard=False)

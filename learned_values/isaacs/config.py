@@ -29,7 +29,7 @@ Game = Literal["deception", "robust"]
 GAMES = get_args(Game)
 Mode = Literal["avoid", "reach-avoid"]
 MODES = get_args(Mode)
-PHASE_KINDS = ("pretrain-ego", "pretrain-opponent", "joint")
+PHASE_KINDS = ("pretrain-static", "pretrain-ego", "pretrain-opponent", "joint")
 EgoRule = Literal["safe", "safe-progress"]
 EGO_RULES = get_args(EgoRule)
 
@@ -109,7 +109,11 @@ class SACConfig:
 class PhaseConfig:
     """One phase of the ISAACS schedule.
 
-    kind: ``"pretrain-ego"`` (ego learns against a uniformly random opponent drawn from the
+    kind: ``"pretrain-static"`` (the mode family only, the paper's appendix: the ego actor and
+    the critic's *static* part ``Q_s`` learn the game without the opponent: the failure margin
+    is the road term alone, so a collision neither fails nor ends an episode; the replay is
+    emptied at the phase's end), ``"pretrain-ego"`` (ego learns against a uniformly random
+    opponent drawn from the
     opponent's physical box, then projected by the environment as usual), ``"pretrain-opponent"``
     (the opponent learns a best response to the frozen ego) or ``"joint"`` (both learn; data is
     collected against the strongest stored opponent of the leaderboard).
@@ -136,7 +140,7 @@ class PhaseConfig:
 
     @property
     def ego_learns(self) -> bool:
-        return self.kind in ("pretrain-ego", "joint")
+        return self.kind in ("pretrain-static", "pretrain-ego", "joint")
 
     @property
     def opponent_learns(self) -> bool:
@@ -334,9 +338,14 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
             raise ValueError(f"game: expected 'deception' on {scenario} (the mode networks; no "
                              f"robust preset exists for it), got {game!r}")
         game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150)
-        phases = _phases(100_000, 100_000, 400_000, per_round=2000, updates=200,
-                         warmup=20_000, min_replay=20_000)
-        board = LeaderboardConfig(check_every_rounds=50, eval_states=200, eval_steps=150)
+        static = PhaseConfig(kind="pretrain-static", env_steps=50_000, warmup_steps=10_000,
+                             steps_per_round=2000, updates_per_round=200, min_replay=10_000)
+        phases = (static, *_phases(100_000, 100_000, 400_000, per_round=2000, updates=200,
+                                   warmup=20_000, min_replay=20_000))
+        # 5 + 5 kept (not 10 + 10): a check rolls out 200 starts x (2 + stored opponents) x 150
+        # steps through the predictor, the final selection every stored ego against them
+        board = LeaderboardConfig(check_every_rounds=50, eval_states=200, eval_steps=150,
+                                  keep_opponents=5, keep_egos=5)
     elif scenario == "crossing-5d":
         # reach-avoid, like the exact grid solution it is checked against
         game_cfg = GameConfig(scenario=scenario, game=game, timeout_steps=150, mode="reach-avoid",
@@ -357,12 +366,19 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
     cfg = TrainConfig(game=game_cfg, phases=phases, leaderboard=board, num_envs=64,
                       replay_capacity=300_000, seed=seed,
                       sac=SACConfig(gamma=0.99, critic_lr=3e-4, actor_lr=1e-4))
+    # the mode family's static pretraining phase (first), kept (scaled for smoke) by the budgets
+    static = [p for p in cfg.phases if p.kind == "pretrain-static"]
+    adversarial = [p for p in cfg.phases if p.kind != "pretrain-static"]
     if budget == "authors":
-        cfg = dataclasses.replace(cfg, phases=_phases(
+        cfg = dataclasses.replace(cfg, phases=(*static, *_phases(
             1_000_000, 1_000_000, 5_000_000, per_round=2000, updates=200,
-            warmup=cfg.phases[0].warmup_steps, min_replay=cfg.phases[0].min_replay))
+            warmup=adversarial[0].warmup_steps, min_replay=adversarial[0].min_replay)))
     if budget == "smoke":
         small = _phases(1000, 1000, 2000, per_round=200, updates=10, warmup=200, min_replay=256)
+        if static:
+            small = (PhaseConfig(kind="pretrain-static", env_steps=1000, warmup_steps=200,
+                                 steps_per_round=200, updates_per_round=10, min_replay=256),
+                     *small)
         cfg = dataclasses.replace(
             cfg, phases=small, num_envs=8, replay_capacity=10_000,
             leaderboard=LeaderboardConfig(check_every_rounds=5, eval_states=16, eval_steps=20,

@@ -21,6 +21,10 @@ and ``family_for(scenario, game)`` picks the family from the scenario's belief l
   ``vec_env.observe``) and ``TwinModeCritic``. The networks normalise the physical state only
   (the first ``n`` entries of the trainer's normaliser).
 
+``ego_only_margins(scenario)`` is the game without the opponent of the static pretraining
+phase (``PhaseConfig`` kind ``"pretrain-static"``): the scenario's failure terms without the
+``"collision"`` term (on intersection-neural: the road margin), the same target.
+
 ``learning_dynamics(scenario)`` is the identity of the scenario's belief updater (the classes
 and a SHA-256 of the predictor's weights), which a mode checkpoint records and loading checks.
 """
@@ -41,7 +45,7 @@ from .networks import GaussianActor, Normalizer, TwinCritic
 
 __all__ = ["FAMILIES", "family_for", "build_networks", "opponent_sample",
            "opponent_deterministic", "ObservedModeAdversary", "learning_dynamics",
-           "mode_layout_of"]
+           "mode_layout_of", "EgoOnlyMargins", "ego_only_margins"]
 
 Family = Literal["flat", "mode"]
 FAMILIES = get_args(Family)
@@ -179,3 +183,36 @@ def learning_dynamics(scenario: Scenario) -> dict:
 
     return {"updater": name(updater), "predictor": name(predictor),
             "sha256": digest.hexdigest()}
+
+
+class EgoOnlyMargins:
+    """The scenario's margins without the opponent: ``failure`` is the minimum of the failure
+    terms other than ``"collision"``, ``target`` the scenario's (``ego_only_margins``)."""
+
+    def __init__(self, margins):
+        self.margins = margins
+
+    def failure(self, state: np.ndarray) -> np.ndarray:
+        terms = self.margins.failure_terms(state)
+        rest = [v for k, v in terms.items() if k != "collision"]
+        out = rest[0]
+        for v in rest[1:]:
+            out = np.minimum(out, v)
+        return out
+
+    def target(self, state: np.ndarray) -> np.ndarray:
+        return self.margins.target(state)
+
+
+def ego_only_margins(scenario: Scenario) -> EgoOnlyMargins:
+    """The margins of the static pretraining phase; a scenario whose margins do not name a
+    ``"collision"`` term besides others (``failure_terms``) is refused."""
+    margins = scenario.margins
+    terms = getattr(margins, "failure_terms", None)
+    probe = np.asarray(scenario.sample_initial(0, range(1)).physical)
+    names = set(terms(probe)) if callable(terms) else set()
+    if "collision" not in names or len(names) < 2:
+        raise ValueError(f"scenario: expected margins with a 'collision' failure term and an "
+                         f"ego-only one (failure_terms) for the static pretraining phase, got "
+                         f"{sorted(names) or 'none'} on {scenario.name!r}")
+    return EgoOnlyMargins(margins)

@@ -45,6 +45,11 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
+    def clear(self) -> None:
+        """Forget every transition (the arrays are kept)."""
+        self.size = 0
+        self.position = 0
+
     def add(self, obs, u_ego, u_opponent, margin_next, obs_next, terminal,
             target_next=0.0) -> None:
         """Add a batch of ``k`` transitions (arrays with a leading axis of length k)."""

@@ -192,7 +192,6 @@ class Learner:
         (a sample) or "deterministic" (the actor's mean)."""
         _check_choice("next_opponent", next_opponent, NEXT_OPPONENTS)
         _check_choice("next_ego", next_ego, NEXT_EGOS)
-        gamma = self.cfg.sac.gamma
         with torch.no_grad():
             obs2 = batch.obs_next
             if next_ego == "deterministic":
@@ -205,6 +204,12 @@ class Learner:
             else:
                 a_o, _ = opponent_sample(self.opponent, obs2, a_e)
             q_next = self.critic_target(obs2, a_e, a_o).min(dim=0).values
+            return self._backup(batch, q_next)
+
+    def _backup(self, batch: Batch, q_next: torch.Tensor) -> torch.Tensor:
+        """The game's target ``y`` from the next value ``q_next (B,)`` (module docstring)."""
+        gamma = self.cfg.sac.gamma
+        with torch.no_grad():
             g = batch.margin_next
             if self.cfg.game.mode == "reach-avoid":
                 low, high = self.cfg.game.target_range
@@ -231,6 +236,47 @@ class Learner:
         if self.critic_steps % self.cfg.sac.target_period == 0:
             self.soft_update()
         return float(loss.detach())
+
+    # --- the static pretraining phase (mode family; config.PhaseConfig "pretrain-static") ------
+    def _static(self, critic, obs, u_e) -> torch.Tensor:
+        """``(2, B)``: the twins' static parts ``Q_s(x_ego, u_e)`` (no opponent)."""
+        return torch.stack([twin.static(obs, u_e) for twin in critic.twins])
+
+    def static_target(self, batch: Batch) -> torch.Tensor:
+        """The target of ``Q_s``: the game's backup with ``Qbar_s(z', a_e')``, ``a_e' ~ pi_e``;
+        the batch's margins are the ego-only ones (``families.ego_only_margins``)."""
+        with torch.no_grad():
+            a_e, _ = self.ego.sample(batch.obs_next)
+            q_next = self._static(self.critic_target, batch.obs_next, a_e).min(dim=0).values
+        return self._backup(batch, q_next)
+
+    def static_critic_step(self, batch: Batch) -> float:
+        """One step of the static parts only (the interaction parts get no gradient)."""
+        if self.family != "mode":
+            raise ValueError(f"static pretraining: expected the mode family, got {self.family!r}")
+        y = self.static_target(batch)
+        q = self._static(self.critic, batch.obs, batch.u_ego)
+        loss = ((q - y) ** 2).mean(dim=1).sum()
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.sac.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.cfg.sac.grad_clip)
+        self.critic_opt.step()
+        self.critic_steps += 1
+        if self.critic_steps % self.cfg.sac.target_period == 0:
+            self.soft_update()
+        return float(loss.detach())
+
+    def static_ego_step(self, batch: Batch) -> tuple[float, float]:
+        """The ego actor against ``min_i Q_s,i`` (no opponent)."""
+        a, log_prob = self.ego.sample(batch.obs)
+        q = self._static(self.critic, batch.obs, a).min(dim=0).values
+        alpha = self.log_alpha_ego.detach().exp()
+        loss = (alpha * log_prob - q).mean()
+        _step_on(loss, self.ego, self.ego_opt)
+        self._alpha_step(self.log_alpha_ego, self.alpha_ego_opt, log_prob, self.ego.action_dim)
+        self.ego_steps += 1
+        return float(loss.detach()), float(-log_prob.detach().mean())
 
     @torch.no_grad()
     def soft_update(self) -> None:

@@ -3,7 +3,10 @@ r"""ISAACS training: the phases, the leaderboard checks, resumable runs and thei
 The learner (the SAC updates and the Bellman backup of the game) is ``sac.Learner``; the
 leaderboard (which opponents are kept, which ego is shipped) is ``leaderboard``.
 
-Phases (``PhaseConfig.kind``): ``pretrain-ego`` (ego vs a uniformly random opponent),
+Phases (``PhaseConfig.kind``): ``pretrain-static`` (mode family only: the ego actor and the
+critic's static part on the game without the opponent, ``families.ego_only_margins``; its
+environments run with those margins and the replay is emptied at its end),
+``pretrain-ego`` (ego vs a uniformly random opponent),
 ``pretrain-opponent`` (best response to the frozen ego; its warm-up samples the *opponent's* box),
 ``joint`` (both learn, the ego only every ``ego_round_period`` rounds; data are collected against
 the strongest stored opponent of the leaderboard).
@@ -28,7 +31,7 @@ from games.scenario import Scenario
 
 from .checkpoint import save_artifact
 from .config import PhaseConfig, TrainConfig, config_from_dict, config_to_dict
-from .families import learning_dynamics, opponent_sample
+from .families import ego_only_margins, learning_dynamics, opponent_sample
 from .leaderboard import (
     Board,
     opponent_policy,
@@ -85,7 +88,19 @@ class Trainer:
         centre, scale = normalizer_from_starts(scenario, cfg)
         self.learner = Learner(scenario, cfg, centre, scale)
         self.collector = copy.deepcopy(self.learner.opponent)  # data-collection opponent
-        self.env = VecEnv(scenario, cfg.game, cfg.num_envs, cfg.seed)
+        kinds = [p.kind for p in cfg.phases]
+        self._ego_only = None
+        if "pretrain-static" in kinds:
+            if self.learner.family != "mode":
+                raise ValueError(f"phases: expected no 'pretrain-static' phase on the "
+                                 f"{self.learner.family!r} network family (it trains the mode "
+                                 f"critic's static part), got {kinds}")
+            if kinds.index("pretrain-static") != 0 or kinds.count("pretrain-static") != 1:
+                raise ValueError(f"phases: expected one 'pretrain-static' phase, first, got "
+                                 f"{kinds}")
+            self._ego_only = ego_only_margins(scenario)
+        self.env = VecEnv(scenario, cfg.game, cfg.num_envs, cfg.seed,
+                          margins=self._ego_only)
         self.replay = ReplayBuffer(cfg.replay_capacity, self.learner.obs_dim,
                                    scenario.dynamics.ego.control_dim,
                                    scenario.dynamics.opponent.control_dim)
@@ -106,6 +121,24 @@ class Trainer:
         self.obs = self.env.obs
         if (self.out / RESUME_FILE).exists():
             self._resume()
+        self._set_margins()
+
+    def _set_margins(self) -> None:
+        """The environments' margins for the current phase (ego-only in ``pretrain-static``)."""
+        static = (self.phase < len(self.cfg.phases)
+                  and self.cfg.phases[self.phase].kind == "pretrain-static")
+        self.env.margins = self._ego_only if static else self.scenario.margins
+
+    def _end_static_phase(self) -> None:
+        """After ``pretrain-static``: the full game's margins, fresh starts, an empty replay
+        (its transitions carry the ego-only margins and terminals)."""
+        self.env.margins = self.scenario.margins
+        fresh = sample_starts(self.scenario, self.cfg.game.distributions, self.env.rng,
+                              self.cfg.num_envs)
+        self.env.z = fresh
+        self.env.steps[:] = 0
+        self.obs = self.env.obs
+        self.replay.clear()
 
     # --- wall time ----------------------------------------------------------------------------
     def _elapsed(self) -> float:
@@ -154,7 +187,7 @@ class Trainer:
         obs_t = torch.from_numpy(self.obs.astype(np.float32))
         warm = self.phase_steps < phase.warmup_steps
         lrn = self.learner
-        if phase.kind == "pretrain-ego":
+        if phase.kind in ("pretrain-static", "pretrain-ego"):
             u_e = self._random(lrn.ego_box, n) if warm else lrn.ego.sample(obs_t)[0].numpy()
             u_o = self._random(lrn.opponent_box, n)
         elif phase.kind == "pretrain-opponent":
@@ -187,15 +220,19 @@ class Trainer:
         stats = {"critic_loss": 0.0, "ego_loss": math.nan, "ego_entropy": math.nan,
                  "opponent_loss": math.nan, "opponent_entropy": math.nan}
         ego_sum, opp_sum, n_e, n_o = np.zeros(2), np.zeros(2), 0, 0
+        static = phase.kind == "pretrain-static"
         for k in range(phase.updates_per_round):
             batch = self.replay.sample(self.rng, sac.batch_size)
-            stats["critic_loss"] += lrn.critic_step(batch, next_opp, next_ego)
+            if static:
+                stats["critic_loss"] += lrn.static_critic_step(batch)
+            else:
+                stats["critic_loss"] += lrn.critic_step(batch, next_opp, next_ego)
             if k % phase.actor_period == 0:
                 if phase.opponent_learns:
                     opp_sum += lrn.opponent_step(batch)
                     n_o += 1
                 if ego_now:
-                    ego_sum += lrn.ego_step(batch)
+                    ego_sum += lrn.static_ego_step(batch) if static else lrn.ego_step(batch)
                     n_e += 1
         stats["critic_loss"] /= phase.updates_per_round
         if n_e:
@@ -353,6 +390,8 @@ class Trainer:
                         self._save_resume()
                         return None
                 self._log("phase_end", **self._check(phase))
+                if phase.kind == "pretrain-static":
+                    self._end_static_phase()
                 self.phase += 1
                 self.phase_steps = 0
                 self.phase_rounds = 0

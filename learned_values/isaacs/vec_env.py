@@ -113,10 +113,15 @@ class StepResult:
 
 
 class VecEnv:
-    def __init__(self, scenario: Scenario, game: GameConfig, num_envs: int, seed: int):
+    """``margins``: the failure / target margins that end episodes and fill the transitions
+    (default the scenario's; the static pretraining phase passes ``families.ego_only_margins``)."""
+
+    def __init__(self, scenario: Scenario, game: GameConfig, num_envs: int, seed: int,
+                 margins=None):
         if int(num_envs) < 1:
             raise ValueError(f"num_envs: expected >= 1, got {num_envs}")
         self.scenario, self.game, self.num_envs = scenario, game, int(num_envs)
+        self.margins = scenario.margins if margins is None else margins
         self.rng = np.random.default_rng([int(seed), 7])
         self.z = sample_starts(scenario, game.distributions, self.rng, self.num_envs)
         self.steps = np.zeros(self.num_envs, np.int64)
@@ -134,7 +139,7 @@ class VecEnv:
         sc = self.scenario
         z_next, _ = sc.game.step_unchecked(self.z, u_ego, u_opponent,
                                            project=self.game.projected)
-        ends = step_outcome(sc.margins, z_next.physical)
+        ends = step_outcome(self.margins, z_next.physical)
         g, failed, target, completed = (ends.failure_margin, ends.failed, ends.target_margin,
                                         ends.completed)
         terminal = ends.ended
