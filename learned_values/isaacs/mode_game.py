@@ -15,10 +15,12 @@ On a game with an admissible set (``intersection-neural``'s lane discipline) the
 given ``A(x)`` (``mode_networks.admissible_bounds``) on every call, so its actions lie in the
 scenario's inferred bound; the adapter refuses an adversary built for the other kind of game.
 
-No trainer runs these networks yet (issue 19): ``untrained_mode_game`` builds them with random
-weights **as a latency stand-in only**. Its values are meaningless (``trained`` is False and
-``describe()`` says so); a shield built on it measures what a decision costs, never whether it
-is safe.
+A trained checkpoint of the ISAACS trainer (``dgshield train --scenario intersection-neural``)
+loads with ``checkpoint.load_mode_game(path, scenario)`` (``trained=True``; the checkpoint's
+learning dynamics are checked against the scenario's updater). ``untrained_mode_game`` builds
+the networks with random weights **as a latency stand-in only**. Its values are meaningless
+(``trained`` is False and ``describe()`` says so); a shield built on it measures what a
+decision costs, never whether it is safe.
 
 ``backend="numpy"`` runs the same networks through ``mode_networks_numpy`` (a float32 numpy twin
 of the forward passes, tested equal to torch) instead of torch.
