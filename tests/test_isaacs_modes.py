@@ -182,6 +182,15 @@ def test_a_tiny_run_trains_resumes_loads_into_mode_game_and_shields(neural, tmp_
     assert {r["phase"] for r in rows if r["kind"] == "round"} == {0, 1, 2, 3}
     assert all(np.isfinite(r["critic_loss"]) for r in rows if r["kind"] == "round")
 
+    # the same seed without the stop: the same networks, bit for bit
+    straight = Trainer(neural, cfg, tmp_path / "straight", progress=False,
+                       tensorboard=False).run()
+    for name in ("ego", "opponent", "critic"):
+        got = getattr(resumed.learner, name).state_dict()
+        want = load_mode_artifact(straight.artifact, neural)
+        for key, value in getattr(want, name).state_dict().items():
+            assert torch.equal(got[key], value), (name, key)
+
     meta = read_metadata(result.artifact)
     assert meta["network_family"] == "mode" and meta["scenario"] == "intersection-neural"
     assert meta["learning_dynamics"] == learning_dynamics(neural)

@@ -56,9 +56,9 @@ SCENARIOS = ("intersection-neural", "intersection-neural-free")
 OPPONENTS = ("greedy-adversary", "greedy-adversary-unprojected", "generator-drivers")
 HOW_TO_GET_VALUES = (
     "ISAACS values of intersection-neural do not exist yet (issue 19, the value-based part): "
-    "train them with the permutation-invariant networks of the paper's appendix "
-    "(learned_values.isaacs) on games.scenario('intersection-neural', "
-    "updater=learned_values.predictor.load_updater()), bundle the checkpoints and register the "
+    "train them with dgshield train --scenario intersection-neural (the permutation-invariant "
+    "networks of the paper's appendix, learned_values.isaacs), load the checkpoint with "
+    "learned_values.isaacs.checkpoint.load_mode_game and register the "
     "'deception-game' ego and value source for intersection-neural in a plug-in "
     "(dgshield.registry.register_for_scenarios); table3 then runs them")
 
