@@ -305,7 +305,10 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
     """The configuration of a bundled checkpoint (``budget="full"``) or of a smoke test.
 
     crossing-18d / full: the authors' phases scaled to this CPU (see docs/isaacs.md for the
-    measured throughput that sets the step counts); crossing-5d / full: a shorter schedule.
+    measured throughput that sets the step counts); crossing-5d / full: a shorter schedule;
+    intersection-neural(-free) / full (deception only, the mode networks): a static pretraining
+    phase, then 0.1 M + 0.1 M + 0.4 M steps (docs/intersection.md part 5: about 1.9 h on one
+    shared core at the measured rate).
     ``budget="authors"``: the authors' step counts (1 M + 1 M + 5 M environment steps, facts
     section 3.3) with everything else as ``"full"``.
     ``mode`` overrides the scenario's objective (crossing-18d: "avoid", the authors' game;
