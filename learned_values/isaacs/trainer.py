@@ -3,7 +3,10 @@ r"""ISAACS training: the phases, the leaderboard checks, resumable runs and thei
 The learner (the SAC updates and the Bellman backup of the game) is ``sac.Learner``; the
 leaderboard (which opponents are kept, which ego is shipped) is ``leaderboard``.
 
-Phases (``PhaseConfig.kind``): ``pretrain-ego`` (ego vs a uniformly random opponent),
+Phases (``PhaseConfig.kind``): ``pretrain-static`` (mode family only: the ego actor and the
+critic's static part on the game without the opponent, ``families.ego_only_margins``; its
+environments run with those margins and the replay is emptied at its end),
+``pretrain-ego`` (ego vs a uniformly random opponent),
 ``pretrain-opponent`` (best response to the frozen ego; its warm-up samples the *opponent's* box),
 ``joint`` (both learn, the ego only every ``ego_round_period`` rounds; data are collected against
 the strongest stored opponent of the leaderboard).
@@ -28,7 +31,15 @@ from games.scenario import Scenario
 
 from .checkpoint import save_artifact
 from .config import PhaseConfig, TrainConfig, config_from_dict, config_to_dict
-from .leaderboard import Board, opponent_policy, select, torch_policy, update_board
+from .families import ego_only_margins, learning_dynamics, opponent_sample
+from .leaderboard import (
+    Board,
+    opponent_policy,
+    select,
+    torch_opponent_policy,
+    torch_policy,
+    update_board,
+)
 from .replay import ReplayBuffer
 from .sac import Learner, flush_denormal_enabled, normalizer_from_starts
 from .vec_env import VecEnv, evaluate_outcomes, sample_starts
@@ -57,7 +68,9 @@ class Trainer:
     """Runs (and resumes) a whole training; see the module docstring."""
 
     def __init__(self, scenario: Scenario, cfg: TrainConfig, out_dir, *, progress: bool = True,
-                 tensorboard: bool = True):
+                 tensorboard: bool = True, extra: dict | None = None):
+        """``extra``: recorded in the checkpoint's metadata ``extra`` (e.g. the predictor file
+        of the learning dynamics); JSON-ready."""
         if scenario.name != cfg.game.scenario:
             raise ValueError(f"scenario: expected {cfg.game.scenario!r} (the config's), got "
                              f"{scenario.name!r}")
@@ -66,6 +79,7 @@ class Trainer:
             raise ValueError(f"scenario: expected belief thresholds {cfg.game.thresholds} (the "
                              f"config's; build it with Scenario.with_thresholds), got {own}")
         self.scenario, self.cfg = scenario, cfg
+        self.extra = dict(extra or {})
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = progress
@@ -74,7 +88,19 @@ class Trainer:
         centre, scale = normalizer_from_starts(scenario, cfg)
         self.learner = Learner(scenario, cfg, centre, scale)
         self.collector = copy.deepcopy(self.learner.opponent)  # data-collection opponent
-        self.env = VecEnv(scenario, cfg.game, cfg.num_envs, cfg.seed)
+        kinds = [p.kind for p in cfg.phases]
+        self._ego_only = None
+        if "pretrain-static" in kinds:
+            if self.learner.family != "mode":
+                raise ValueError(f"phases: expected no 'pretrain-static' phase on the "
+                                 f"{self.learner.family!r} network family (it trains the mode "
+                                 f"critic's static part), got {kinds}")
+            if kinds.index("pretrain-static") != 0 or kinds.count("pretrain-static") != 1:
+                raise ValueError(f"phases: expected one 'pretrain-static' phase, first, got "
+                                 f"{kinds}")
+            self._ego_only = ego_only_margins(scenario)
+        self.env = VecEnv(scenario, cfg.game, cfg.num_envs, cfg.seed,
+                          margins=self._ego_only)
         self.replay = ReplayBuffer(cfg.replay_capacity, self.learner.obs_dim,
                                    scenario.dynamics.ego.control_dim,
                                    scenario.dynamics.opponent.control_dim)
@@ -95,6 +121,24 @@ class Trainer:
         self.obs = self.env.obs
         if (self.out / RESUME_FILE).exists():
             self._resume()
+        self._set_margins()
+
+    def _set_margins(self) -> None:
+        """The environments' margins for the current phase (ego-only in ``pretrain-static``)."""
+        static = (self.phase < len(self.cfg.phases)
+                  and self.cfg.phases[self.phase].kind == "pretrain-static")
+        self.env.margins = self._ego_only if static else self.scenario.margins
+
+    def _end_static_phase(self) -> None:
+        """After ``pretrain-static``: the full game's margins, fresh starts, an empty replay
+        (its transitions carry the ego-only margins and terminals)."""
+        self.env.margins = self.scenario.margins
+        fresh = sample_starts(self.scenario, self.cfg.game.distributions, self.env.rng,
+                              self.cfg.num_envs)
+        self.env.z = fresh
+        self.env.steps[:] = 0
+        self.obs = self.env.obs
+        self.replay.clear()
 
     # --- wall time ----------------------------------------------------------------------------
     def _elapsed(self) -> float:
@@ -143,16 +187,18 @@ class Trainer:
         obs_t = torch.from_numpy(self.obs.astype(np.float32))
         warm = self.phase_steps < phase.warmup_steps
         lrn = self.learner
-        if phase.kind == "pretrain-ego":
+        if phase.kind in ("pretrain-static", "pretrain-ego"):
             u_e = self._random(lrn.ego_box, n) if warm else lrn.ego.sample(obs_t)[0].numpy()
             u_o = self._random(lrn.opponent_box, n)
         elif phase.kind == "pretrain-opponent":
-            u_e = lrn.ego.deterministic(obs_t).numpy()
+            u_e = lrn.ego.deterministic(obs_t)
             u_o = (self._random(lrn.opponent_box, n) if warm
-                   else lrn.opponent.sample(obs_t)[0].numpy())
+                   else opponent_sample(lrn.opponent, obs_t, u_e)[0].numpy())
+            u_e = u_e.numpy()
         else:
-            u_e = lrn.ego.sample(obs_t)[0].numpy()
-            u_o = self.collector.sample(obs_t)[0].numpy()
+            u_e = lrn.ego.sample(obs_t)[0]
+            u_o = opponent_sample(self.collector, obs_t, u_e)[0].numpy()
+            u_e = u_e.numpy()
         return u_e.astype(np.float64), u_o.astype(np.float64)
 
     def _collect(self, phase: PhaseConfig, steps: int) -> None:
@@ -174,15 +220,19 @@ class Trainer:
         stats = {"critic_loss": 0.0, "ego_loss": math.nan, "ego_entropy": math.nan,
                  "opponent_loss": math.nan, "opponent_entropy": math.nan}
         ego_sum, opp_sum, n_e, n_o = np.zeros(2), np.zeros(2), 0, 0
+        static = phase.kind == "pretrain-static"
         for k in range(phase.updates_per_round):
             batch = self.replay.sample(self.rng, sac.batch_size)
-            stats["critic_loss"] += lrn.critic_step(batch, next_opp, next_ego)
+            if static:
+                stats["critic_loss"] += lrn.static_critic_step(batch)
+            else:
+                stats["critic_loss"] += lrn.critic_step(batch, next_opp, next_ego)
             if k % phase.actor_period == 0:
                 if phase.opponent_learns:
                     opp_sum += lrn.opponent_step(batch)
                     n_o += 1
                 if ego_now:
-                    ego_sum += lrn.ego_step(batch)
+                    ego_sum += lrn.static_ego_step(batch) if static else lrn.ego_step(batch)
                     n_e += 1
         stats["critic_loss"] /= phase.updates_per_round
         if n_e:
@@ -201,7 +251,7 @@ class Trainer:
         lrn, board, lb = self.learner, self.board, self.cfg.leaderboard
         ego_fn = torch_policy(lrn.ego)
         stored = [self._opponent_fn(o["state"]) for o in board.opponents]
-        opponents = [None, *stored, torch_policy(lrn.opponent)]
+        opponents = [None, *stored, torch_opponent_policy(lrn.opponent)]
         safe, reached = evaluate_outcomes(self.scenario, self.cfg.game, ego_fn, opponents,
                                           self.eval_starts, lb.eval_steps,
                                           progress_steps=lb.progress_steps)
@@ -235,6 +285,7 @@ class Trainer:
             # the log's length at this state: a resume drops the rows written after it (a run
             # killed between checkpoints would otherwise log those rounds twice)
             "log_bytes": self._log_bytes(),
+            "learning_dynamics": self._learning_dynamics(),
         }
         tmp = self.out / (RESUME_FILE + ".tmp")
         torch.save(state, tmp)
@@ -250,6 +301,11 @@ class Trainer:
         if saved != config_to_dict(self.cfg):
             raise ValueError(f"{self.out / RESUME_FILE}: expected a run of the same config, got "
                              f"a different one (use a new --out directory)")
+        saved_dynamics = state.get("learning_dynamics")  # None: a flat run, or one before it
+        if saved_dynamics != self._learning_dynamics():
+            raise ValueError(f"{self.out / RESUME_FILE}: expected a run with the learning "
+                             f"dynamics {self._learning_dynamics()}, got {saved_dynamics} (the "
+                             f"scenario's belief updater differs; use a new --out directory)")
         self.learner.load_state_dict(state["learner"])
         self.collector.load_state_dict(state["collector"])
         self.replay.load_state_dict(state["replay"])
@@ -263,6 +319,13 @@ class Trainer:
         # the log is cut back to this state only when training goes on (run), so that reading a
         # run's state (a snapshot of a run still training) leaves its files alone
         self._resume_log_bytes = state.get("log_bytes")  # states saved before it: kept as is
+
+    def _learning_dynamics(self) -> dict | None:
+        """The belief updater's identity on the mode family (``families.learning_dynamics``),
+        None on the flat one (whose resume states never recorded it)."""
+        if self.learner.family != "mode":
+            return None
+        return learning_dynamics(self.scenario)
 
     def _log_bytes(self) -> int:
         log = self.out / LOG_FILE
@@ -281,7 +344,8 @@ class Trainer:
         end of the run makes) as a checked checkpoint at ``path``, to look at a long run while it
         trains or after it stopped; metadata ``extra`` says it is a snapshot and where."""
         steps = self._steps()
-        extra = {"snapshot": True, "phase": self.phase, "phase_steps": self.phase_steps,
+        extra = {**self.extra, "snapshot": True, "phase": self.phase,
+                 "phase_steps": self.phase_steps,
                  "wall_time_s": self.wall_time_s}
         return save_artifact(path, self.scenario, self.cfg, self.learner.ego,
                              self.learner.opponent, self.learner.critic, steps=steps, extra=extra)
@@ -326,6 +390,8 @@ class Trainer:
                         self._save_resume()
                         return None
                 self._log("phase_end", **self._check(phase))
+                if phase.kind == "pretrain-static":
+                    self._end_static_phase()
                 self.phase += 1
                 self.phase_steps = 0
                 self.phase_rounds = 0
@@ -340,7 +406,7 @@ class Trainer:
             steps = self._steps()
             path = save_artifact(self.out / ARTIFACT_FILE, self.scenario, self.cfg, lrn.ego,
                                  lrn.opponent, lrn.critic, steps=steps,
-                                 extra={"selection": selection,
+                                 extra={**self.extra, "selection": selection,
                                         "wall_time_s": self.wall_time_s})
             return TrainResult(path, self.env_steps, lrn.critic_steps, lrn.ego_steps,
                                lrn.opponent_steps, self.wall_time_s, selection)
