@@ -200,6 +200,16 @@ def _parts(path) -> dict:
             for p in ("ego", "opponent", "critic")}
 
 
+def _load_parts(path, parts: dict, **modules) -> None:
+    """Load each module's tensors from ``parts[name]``; a mismatch is the library's error."""
+    for name, module in modules.items():
+        try:
+            module.load_state_dict(parts[name])
+        except RuntimeError as err:
+            raise ValueError(f"{path}: the {name} tensors do not fit the network of its config: "
+                             f"{err}") from None
+
+
 def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artifact:
     """Load and check a checkpoint of the flat networks for ``scenario`` (and ``game`` when
     given); a mode-network checkpoint is refused (``load_mode_artifact``)."""
@@ -232,12 +242,8 @@ def load_artifact(path, scenario: Scenario, *, game: str | None = None) -> Artif
     critic = TwinCritic(obs_dim, (ego_m.control_lower, ego_m.control_upper),
                         (opp_m.control_lower, opp_m.control_upper), net.critic_hidden,
                         Normalizer(centre, scale))
-    for name, module in (("ego", ego), ("opponent", opponent), ("critic", critic)):
-        try:
-            module.load_state_dict(parts[name])
-        except RuntimeError as err:
-            raise ValueError(f"{path}: the {name} tensors do not fit the network of its config: "
-                             f"{err}") from None
+    _load_parts(path, parts, ego=ego, opponent=opponent, critic=critic)
+    for module in (ego, opponent, critic):
         module.eval()
     return Artifact(path, meta, cfg, ego, opponent, critic, numpy_actor(ego),
                     numpy_actor(opponent), numpy_critic(critic))
@@ -291,12 +297,7 @@ def load_mode_artifact(path, scenario: Scenario) -> ModeArtifact:
         raise ValueError(f"{path}: expected a normaliser of the {n} physical states, got shape "
                          f"{tuple(centre.shape)}")
     _, ego, opponent, critic = build_networks(scenario, cfg, centre, scale)
-    for name, module in (("ego", ego), ("opponent", opponent), ("critic", critic)):
-        try:
-            module.load_state_dict(parts[name])
-        except RuntimeError as err:
-            raise ValueError(f"{path}: the {name} tensors do not fit the network of its config: "
-                             f"{err}") from None
+    _load_parts(path, parts, ego=ego, opponent=opponent, critic=critic)
     return ModeArtifact(path, meta, cfg, ego, opponent, critic)
 
 

@@ -222,11 +222,9 @@ class Learner:
             bootstrap = (1.0 - gamma) * g + gamma * torch.minimum(g, q_next)
             return torch.where(batch.terminal > 0.5, g, bootstrap)
 
-    def critic_step(self, batch: Batch, next_opponent: NextOpponent = "policy",
-                    next_ego: NextEgo = "policy") -> float:
-        y = self.bellman_target(batch, next_opponent, next_ego)
-        q = self.critic(batch.obs, batch.u_ego, batch.u_opponent)
-        loss = ((q - y) ** 2).mean(dim=1).sum()
+    def _critic_update(self, loss: torch.Tensor) -> float:
+        """One optimiser step of the critic on ``loss`` (clipped), the target's soft update on
+        its period; returns the loss."""
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.sac.grad_clip is not None:
@@ -236,6 +234,13 @@ class Learner:
         if self.critic_steps % self.cfg.sac.target_period == 0:
             self.soft_update()
         return float(loss.detach())
+
+    def critic_step(self, batch: Batch, next_opponent: NextOpponent = "policy",
+                    next_ego: NextEgo = "policy") -> float:
+        y = self.bellman_target(batch, next_opponent, next_ego)
+        q = self.critic(batch.obs, batch.u_ego, batch.u_opponent)
+        loss = ((q - y) ** 2).mean(dim=1).sum()
+        return self._critic_update(loss)
 
     # --- the static pretraining phase (mode family; config.PhaseConfig "pretrain-static") ------
     def _static(self, critic, obs, u_e) -> torch.Tensor:
@@ -257,15 +262,7 @@ class Learner:
         y = self.static_target(batch)
         q = self._static(self.critic, batch.obs, batch.u_ego)
         loss = ((q - y) ** 2).mean(dim=1).sum()
-        self.critic_opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if self.cfg.sac.grad_clip is not None:
-            torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.cfg.sac.grad_clip)
-        self.critic_opt.step()
-        self.critic_steps += 1
-        if self.critic_steps % self.cfg.sac.target_period == 0:
-            self.soft_update()
-        return float(loss.detach())
+        return self._critic_update(loss)
 
     def static_ego_step(self, batch: Batch) -> tuple[float, float]:
         """The ego actor against ``min_i Q_s,i`` (no opponent)."""
