@@ -268,12 +268,7 @@ class Learner:
         """The ego actor against ``min_i Q_s,i`` (no opponent)."""
         a, log_prob = self.ego.sample(batch.obs)
         q = self._static(self.critic, batch.obs, a).min(dim=0).values
-        alpha = self.log_alpha_ego.detach().exp()
-        loss = (alpha * log_prob - q).mean()
-        _step_on(loss, self.ego, self.ego_opt)
-        self._alpha_step(self.log_alpha_ego, self.alpha_ego_opt, log_prob, self.ego.action_dim)
-        self.ego_steps += 1
-        return float(loss.detach()), float(-log_prob.detach().mean())
+        return self._ego_update(q, log_prob)
 
     @torch.no_grad()
     def soft_update(self) -> None:
@@ -296,15 +291,20 @@ class Learner:
         with torch.no_grad():
             log_alpha.clamp_(max=self._log_alpha_max)
 
-    def ego_step(self, batch: Batch) -> tuple[float, float]:
-        a, log_prob = self.ego.sample(batch.obs)
-        q = self.critic(batch.obs, a, batch.u_opponent).min(dim=0).values
+    def _ego_update(self, q: torch.Tensor, log_prob: torch.Tensor) -> tuple[float, float]:
+        """One actor step of the ego on ``alpha log pi - q`` and its temperature step; returns
+        the loss and the entropy estimate."""
         alpha = self.log_alpha_ego.detach().exp()
         loss = (alpha * log_prob - q).mean()
         _step_on(loss, self.ego, self.ego_opt)
         self._alpha_step(self.log_alpha_ego, self.alpha_ego_opt, log_prob, self.ego.action_dim)
         self.ego_steps += 1
         return float(loss.detach()), float(-log_prob.detach().mean())
+
+    def ego_step(self, batch: Batch) -> tuple[float, float]:
+        a, log_prob = self.ego.sample(batch.obs)
+        q = self.critic(batch.obs, a, batch.u_opponent).min(dim=0).values
+        return self._ego_update(q, log_prob)
 
     def opponent_step(self, batch: Batch) -> tuple[float, float]:
         a, log_prob = opponent_sample(self.opponent, batch.obs, batch.u_ego)
