@@ -8,7 +8,8 @@ Plug-ins. A plug-in is a module with a function ``register()`` that calls ``regi
 ``register_opponent``, ``register_value_source`` or ``register_for_scenarios``. The tables are
 filled on first use, in this order: the built-in plug-ins (``BUILTIN_PLUGINS``: the lane keeper
 and scripted humans, the exact crossing-5d grid values, the learned crossing-18d networks, the
-planners, the value-constrained MPC, intersection-neural's untrained egos and opponents), then
+planners, the value-constrained MPC, intersection-neural's untrained egos and opponents, its
+learned mode networks), then
 every entry point of the group ``dgshield.plugins`` (a module with ``register()``
 or a callable), then whatever ``load_plugin(name)`` (the CLI's ``--plugin NAME``) loads. Order
 matters only where names are shared: ``register_for_scenarios`` wraps an earlier factory of the
@@ -37,7 +38,8 @@ __all__ = [
 
 BUILTIN_PLUGINS = ("dgshield.plugins.builtin", "dgshield.plugins.grid",
                    "dgshield.plugins.learned", "dgshield.plugins.planners",
-                   "dgshield.plugins.value_constrained", "dgshield.plugins.intersection")
+                   "dgshield.plugins.value_constrained", "dgshield.plugins.intersection",
+                   "dgshield.plugins.learned_intersection")
 ENTRY_POINT_GROUP = "dgshield.plugins"
 
 

@@ -280,10 +280,14 @@ def test_robust_ilqr_config_is_small():
 
 
 @pytest.mark.slow
-def test_table3_command(tmp_path, capsys):
+def test_table3_command(tmp_path, capsys, monkeypatch):
     import json
 
     from dgshield.cli import main
+    from learned_values.isaacs import policies
+
+    monkeypatch.delenv(policies.CHECKPOINTS_ENV, raising=False)
+    monkeypatch.setattr(policies, "DATA", tmp_path)  # no trained mode networks
 
     out = tmp_path / "t3.json"
     assert main(["table3", "--trials", "2", "--egos", "lane-keep,deception-game",

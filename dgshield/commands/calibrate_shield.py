@@ -16,7 +16,10 @@ Candidates, least to most conservative in each family (``--candidates`` picks a 
   source's own adversary or also the bound strategies (``source+bound``, ``shield.adversaries``),
   with a terminal value check of 0.2, 0.5 or 1.0;
 * exact grid sources (crossing-5d, Table 1 starts): the value monitor, switch, margin 0, 0.05,
-  0.1 or 0.2.
+  0.1 or 0.2;
+* the learned mode networks (intersection-neural, its bundled predictor as the learning
+  dynamics): the value monitor, switch, margin 0, 0.1, 0.25, 0.5 or 1.0 (the rollout monitor
+  runs the predictor in every imagined step: 83 ms a decision).
 
 ``--write`` stores the chosen configuration and the whole calibration record (command, seed,
 trials, rule, every candidate's rates and intervals, library version and commit) in the value
@@ -31,8 +34,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
-from games import scenario as make_scenario
 
 NAME = "calibrate-shield"
 HELP = "choose a value source's shield configuration on calibration seeds and store it"
@@ -51,7 +52,9 @@ Candidates, least to most conservative in each family (--candidates picks a subs
   source's own adversary or also the bound strategies (source+bound), with a terminal value
   check of 0.2, 0.5 or 1.0;
 - exact grid sources (crossing-5d, Table 1 starts): the value monitor, switch, margin 0, 0.05,
-  0.1 or 0.2.
+  0.1 or 0.2;
+- the learned mode networks (intersection-neural): the value monitor, switch, margin 0, 0.1,
+  0.25, 0.5 or 1.0.
 
 --write stores the chosen configuration and the whole calibration record (command, seed,
 trials, rule, every candidate's rates and intervals, library version and commit) with the value
@@ -67,19 +70,24 @@ def candidates(scenario_name: str) -> list:
     if scenario_name == "crossing-5d":
         return [ShieldConfig(mode="switch", monitor="value", margin=m)
                 for m in (0.0, 0.05, 0.1, 0.2)]
+    if scenario_name.startswith("intersection-neural"):
+        return [ShieldConfig(mode="switch", monitor="value", margin=m)
+                for m in (0.0, 0.1, 0.25, 0.5, 1.0)]
     return [ShieldConfig(mode="switch", monitor="rollout", horizon=20, terminal_margin=t,
                          adversaries=a)
             for a in ("source", "source+bound") for t in (0.2, 0.5, 1.0)]
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--scenario", required=True, help="crossing-18d or crossing-5d")
+    parser.add_argument("--scenario", required=True,
+                        help="crossing-18d, crossing-5d or intersection-neural")
     parser.add_argument("--value", default="deception-game",
                         help="value source name (default deception-game)")
     parser.add_argument("--nominal", default="mpc", help="the nominal ego (default mpc)")
-    parser.add_argument("--opponents", default="belief-adversary,deceptive",
+    parser.add_argument("--opponents", default=None,
                         help="comma-separated calibration opponents (default belief-adversary,"
-                             "deceptive)")
+                             "deceptive; on intersection-neural belief-adversary,"
+                             "greedy-adversary)")
     parser.add_argument("--seed", type=int, default=1,
                         help="calibration seed (default 1; the evaluation seed 0 is refused)")
     parser.add_argument("--trials", type=int, default=1000, help="trials per cell (default 1000)")
@@ -147,9 +155,12 @@ def run(args) -> int:
                          f"{EVALUATION_SEEDS}, got {args.seed}")
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha: expected 0 < alpha < 1, got {args.alpha}")
-    from .compare import apply_thresholds
 
-    scenario = apply_thresholds(make_scenario(args.scenario), args.thresholds)
+    from .train import training_scenario
+
+    # the intersection with its neural predictor as the learning dynamics (the checkpoints'
+    # learning dynamics are checked against it)
+    scenario = training_scenario(args)
     pool = candidates(scenario.name)
     indices = list(range(len(pool)))
     if args.candidates is not None:
@@ -158,7 +169,10 @@ def run(args) -> int:
             raise ValueError(f"--candidates: expected indices in 0..{len(pool) - 1}, got "
                              f"{args.candidates!r}")
         pool, indices = [pool[i] for i in picked], picked
-    opponents = [t.strip() for t in args.opponents.split(",") if t.strip()]
+    text = args.opponents if args.opponents is not None else (
+        "belief-adversary,greedy-adversary" if scenario.name.startswith("intersection-neural")
+        else "belief-adversary,deceptive")
+    opponents = [t.strip() for t in text.split(",") if t.strip()]
     if not opponents:
         raise ValueError(f"--opponents: expected at least one name, got {args.opponents!r}")
     ids, initial, dist = _trials(scenario, args)

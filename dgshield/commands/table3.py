@@ -6,12 +6,16 @@ on the predictor's most likely mode: the paper's iLQR baseline), ``lane-keep`` (
 nominal, blind to the opponent), ``ilqr-robust`` (the iLQR avoiding the swept set of the whole
 opponent box), ``brake`` (full braking to a standstill in its lane); ``deception-game`` and
 ``mpc+deception-game`` (the learned Deception Game ego and the MPC shielded by its value) need
-ISAACS values of this scenario, which the library does not have yet: the command says so for
-each (with how to get them) instead of leaving them out silently, and runs them once a plug-in
-registers them for intersection-neural. Opponents: ``greedy-adversary`` (inside the inferred
+the ISAACS mode networks of this scenario (``dgshield.plugins.learned_intersection``: the
+bundled ``learned_values/data/isaacs/intersection-neural-deception.safetensors`` or the
+``DGSHIELD_CHECKPOINTS`` override ``intersection-neural/deception=PATH``); without them the
+command says so for each (with how to get them) instead of leaving them out silently. The
+opponent ``belief-adversary`` is the same checkpoint's trained predictor-steering adversary.
+Other opponents (``dgshield.plugins.intersection``): ``greedy-adversary`` (inside the inferred
 bound, projected), ``greedy-adversary-unprojected`` (the whole physical box) and
-``generator-drivers`` (the data generator's drivers replayed, non-adversarial); all in
-``dgshield.plugins.intersection``.
+``generator-drivers`` (the data generator's drivers replayed, non-adversarial). Besides the
+default egos, ``ilqr``, ``lane-keep`` or ``ilqr-robust`` shielded by the learned value
+(``NOMINAL+deception-game``).
 
 ``--scenario``: ``intersection-neural`` (the default: lane discipline in the inferred bound) or
 ``intersection-neural-free`` (the mode boxes alone, the game before that decision). Every cell
@@ -42,8 +46,10 @@ learning dynamics) on seeded trials.
 Egos: ilqr (re-planning every step on the predictor's most likely mode), lane-keep (the
 lane-keeping nominal), ilqr-robust (the iLQR avoiding the swept set of the whole opponent box),
 brake (full braking to a standstill in the lane);
-deception-game and mpc+deception-game need ISAACS values of intersection-neural, which do not
-exist yet: the command reports them as not available, with how to get them. Opponents:
+deception-game and mpc+deception-game need the ISAACS mode networks of intersection-neural
+(the bundled checkpoint, or DGSHIELD_CHECKPOINTS=intersection-neural/deception=PATH); without
+them the command reports them as not available, with how to get them. Opponents:
+belief-adversary (the same checkpoint's trained predictor-steering adversary),
 greedy-adversary (inside the inferred bound, projected), greedy-adversary-unprojected (the whole
 physical box), generator-drivers (the data generator's drivers replayed, non-adversarial).
 
@@ -52,20 +58,20 @@ rate (incompletion rate), Wilson 95 % intervals, completion time and mean square
 rows are those of dgshield compare, with the predictor checkpoint in their artifacts."""
 
 EGOS = ("ilqr", "lane-keep", "ilqr-robust", "brake", "deception-game", "mpc+deception-game")
+# the other nominals shielded by the learned value (not in the default set)
+SHIELDED = tuple(f"{n}+deception-game" for n in ("ilqr", "lane-keep", "ilqr-robust"))
 SCENARIOS = ("intersection-neural", "intersection-neural-free")
-OPPONENTS = ("greedy-adversary", "greedy-adversary-unprojected", "generator-drivers")
+OPPONENTS = ("belief-adversary", "greedy-adversary", "greedy-adversary-unprojected",
+             "generator-drivers")
 HOW_TO_GET_VALUES = (
-    "ISAACS values of intersection-neural do not exist yet (issue 19, the value-based part): "
-    "train them with dgshield train --scenario intersection-neural (the permutation-invariant "
-    "networks of the paper's appendix, learned_values.isaacs), load the checkpoint with "
-    "learned_values.isaacs.checkpoint.load_mode_game and register the "
-    "'deception-game' ego and value source for intersection-neural in a plug-in "
-    "(dgshield.registry.register_for_scenarios); table3 then runs them")
+    "the learned mode networks (dgshield.plugins.learned_intersection) come from dgshield train "
+    "--scenario intersection-neural; table3 runs them once the checkpoint is bundled or named "
+    "in DGSHIELD_CHECKPOINTS")
 
 
 def add_arguments(parser) -> None:
     add_cell_arguments(parser, "comma-separated subset of " + ", ".join(EGOS)
-                       + " (default: all)", OPPONENTS)
+                       + " (default: all), or " + ", ".join(SHIELDED), OPPONENTS)
     parser.add_argument("--scenario", default=SCENARIOS[0], choices=SCENARIOS,
                         help="intersection-neural (lane discipline in the inferred bound, the "
                              "default) or intersection-neural-free (the mode boxes alone)")
@@ -76,17 +82,18 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def unavailable(egos, scenario) -> dict[str, str]:
-    """``{ego: why it cannot run}`` for the egos of ``egos`` that cannot be built on
-    ``scenario`` (their trained values are missing)."""
-    from ..registry import make_ego, make_shielded_ego
+def unavailable(egos, scenario, kind: str = "ego") -> dict[str, str]:
+    """``{name: why it cannot run}`` for the egos (``kind="ego"``) or opponents
+    (``kind="opponent"``) of ``egos`` that cannot be built on ``scenario`` (their trained values
+    are missing)."""
+    from ..registry import make_ego, make_opponent
 
     out = {}
-    for ego in egos:
+    for name in egos:
         try:
-            (make_shielded_ego if "+" in ego else make_ego)(ego, scenario)
+            make_ego(name, scenario) if kind == "ego" else make_opponent(name, scenario)
         except (ValueError, FileNotFoundError) as exc:
-            out[ego] = str(exc)
+            out[name] = str(exc)
     return out
 
 
@@ -117,15 +124,18 @@ def run(args) -> int:
     scenario = make_scenario(args.scenario, updater=load_updater(predictor))
     files = {"intersection-neural/predictor": {"path": str(predictor),
                                                "sha256": content_hash(predictor)}}
-    egos = _subset(args.egos, EGOS, "egos")
+    egos = _subset(args.egos, EGOS, "egos", SHIELDED)
     opponents = _subset(args.opponents, OPPONENTS, "opponents")
     missing = unavailable(egos, scenario)
-    for ego, why in missing.items():
-        print(f"not available: {ego} on intersection-neural ({why}). {HOW_TO_GET_VALUES}.",
+    missing_opponents = unavailable(opponents, scenario, "opponent")
+    for name, why in {**missing, **missing_opponents}.items():
+        print(f"not available: {name} on intersection-neural ({why}). {HOW_TO_GET_VALUES}.",
               file=sys.stderr)
     runnable = [e for e in egos if e not in missing]
-    if not runnable:
-        print("no ego of --egos can run on intersection-neural", file=sys.stderr)
+    opponents = [o for o in opponents if o not in missing_opponents]
+    if not runnable or not opponents:
+        print("no ego of --egos or no opponent of --opponents can run on intersection-neural",
+              file=sys.stderr)
         return 2
     try:
         rows, _ = compare(scenario, runnable, opponents, trials=args.trials, seed=args.seed,
@@ -141,8 +151,9 @@ def run(args) -> int:
     rows = [replace(r, artifacts={**r.artifacts, **files}) for r in rows]
     print(f"predictor: {predictor} (sha256 {files['intersection-neural/predictor']['sha256']})")
     print(format_table3(rows, runnable, opponents))
-    if missing:
-        print(f"\nnot run (no trained values): {', '.join(missing)}; see above")
+    if missing or missing_opponents:
+        print(f"\nnot run (no trained values): {', '.join([*missing, *missing_opponents])}; "
+              f"see above")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         with open(args.json, "w") as fh:

@@ -1,0 +1,156 @@
+"""The learned mode networks by name on intersection-neural (dgshield.plugins.learned_intersection):
+the ego, the adversary and the value source read the checkpoint under the name
+``intersection-neural/deception``, refuse a scenario with other learning dynamics and say how to
+get a checkpoint when there is none; the crossing names are unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import games
+from dgshield import registry
+from games.simulate import simulate
+from learned_values.isaacs import policies
+
+
+@pytest.fixture(scope="module")
+def neural():
+    from learned_values.predictor import load_updater
+    from learned_values.predictor.updater import bundled_path
+
+    if not bundled_path().exists():
+        pytest.skip("no bundled predictor")
+    return games.scenario("intersection-neural", updater=load_updater())
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(neural, tmp_path_factory):
+    from learned_values.isaacs.trainer import Trainer
+    from tests.test_isaacs_modes import tiny_config
+
+    out = tmp_path_factory.mktemp("isect-tiny")
+    result = Trainer(neural, tiny_config(), out, progress=False, tensorboard=False).run()
+    return result.artifact
+
+
+@pytest.fixture
+def named(tiny_checkpoint, monkeypatch):
+    monkeypatch.setenv(policies.CHECKPOINTS_ENV,
+                       f"intersection-neural/deception={tiny_checkpoint}")
+    return tiny_checkpoint
+
+
+def test_without_a_checkpoint_every_name_says_how_to_get_one(neural, monkeypatch, tmp_path):
+    monkeypatch.delenv(policies.CHECKPOINTS_ENV, raising=False)
+    monkeypatch.setattr(policies, "DATA", tmp_path)  # no bundled file
+    for make, name in ((registry.make_ego, "deception-game"),
+                       (registry.make_opponent, "belief-adversary"),
+                       (registry.make_value_source, "deception-game"),
+                       (registry.make_ego, "lane-keep+deception-game")):
+        with pytest.raises(ValueError, match="dgshield train --scenario intersection-neural"):
+            make(name, neural)
+
+
+def test_the_names_play_the_checkpoints_networks(neural, named):
+    from learned_values.isaacs.checkpoint import content_hash, load_mode_game
+
+    game = load_mode_game(named, neural)
+    z = neural.sample_initial(3, range(6))
+    ego = registry.make_ego("deception-game", neural)
+    np.testing.assert_allclose(ego.act(z, 0), game.control(z), rtol=1e-4, atol=1e-5)
+    u_e = game.control(z)
+    opp = registry.make_opponent("belief-adversary", neural)
+    u_o = opp.act(z, u_e, 0)
+    np.testing.assert_allclose(u_o, game.action(z, u_e), rtol=1e-4, atol=1e-5)
+    space = neural.hypotheses
+    for i in range(z.physical.shape[0]):  # the predictor-steering adversary stays in the bound
+        bound = space.inferred_bound(z.physical[i], z.belief[i])
+        assert bound.contains(u_o[i], tol=1e-5)
+
+    source = registry.make_value_source("deception-game", neural)
+    np.testing.assert_allclose(source.value_function.value(z), game.value(z), rtol=1e-4,
+                               atol=1e-4)
+    described = source.shield(neural).describe()
+    assert described["config"]["monitor"] == "value" and described["config"]["margin"] == 0.0
+    assert "uncalibrated" in str(described["calibration"])
+    sha = content_hash(named)
+    assert described["artifacts"]["intersection-neural/deception"]["sha256"] == sha
+    files = registry.artifacts("ego", "lane-keep+deception-game", neural)
+    assert files["intersection-neural/deception"]["sha256"] == sha
+
+
+def test_a_shielded_nominal_runs_in_the_simulator(neural, named):
+    ego = registry.make_ego("lane-keep+deception-game", neural)
+    opp = registry.make_opponent("belief-adversary", neural)
+    result = simulate(neural, ego, opp, seed=5, trials=range(3))
+    lo, hi = neural.dynamics.ego.control_lower, neural.dynamics.ego.control_upper
+    for i in range(3):
+        u = result.ego_controls[i, :result.active_steps[i]]
+        assert u.shape[0] > 0 and np.all(np.isfinite(u))
+        assert np.all((u >= lo - 1e-9) & (u <= hi + 1e-9))
+    # the learned adversary acts inside the inferred bound on every step (none is projected)
+    assert np.all(result.violation_steps == 0)
+
+
+def test_another_learning_dynamics_is_refused(named):
+    kinematic = games.scenario("intersection-neural")  # the constant-turn-rate updater
+    with pytest.raises(ValueError, match="learning_dynamics"):
+        registry.make_value_source("deception-game", kinematic)
+
+
+def test_the_crossing_names_are_unchanged(named):
+    crossing = games.scenario("crossing-18d")
+    source = registry.make_value_source("deception-game", crossing)
+    assert source.origin["value_source"] == "crossing-18d/deception"
+    assert "intersection-neural" in registry.describe()["value"]["deception-game"]
+
+
+def test_table3_runs_the_learned_names(named, tmp_path, capsys):
+    import json
+
+    from dgshield.cli import main
+
+    out = tmp_path / "t3.json"
+    assert main(["table3", "--trials", "2", "--egos", "deception-game,lane-keep+deception-game",
+                 "--opponents", "belief-adversary", "--no-progress", "--json", str(out)]) == 0
+    assert "not available" not in capsys.readouterr().err
+    rows = json.loads(out.read_text())
+    assert [(r["ego"], r["opponent"]) for r in rows] == [
+        ("deception-game", "belief-adversary"), ("lane-keep+deception-game", "belief-adversary")]
+    for row in rows:
+        assert "intersection-neural/deception" in row["artifacts"]
+        assert row["trials"] == 2
+
+
+def test_calibrate_shield_stores_a_value_monitor_in_the_mode_checkpoint(neural, tiny_checkpoint,
+                                                                       tmp_path, monkeypatch):
+    """``dgshield calibrate-shield --scenario intersection-neural --write``: the predictor
+    scenario, the value-monitor candidates, the record stored in (a copy of) the checkpoint and
+    read back by the value source; the checkpoint's tensors are unchanged."""
+    import json
+    import shutil
+
+    from dgshield.cli import main
+    from learned_values.isaacs.checkpoint import load_mode_artifact, read_metadata
+
+    copy = tmp_path / "model.safetensors"
+    shutil.copy(tiny_checkpoint, copy)
+    monkeypatch.setenv(policies.CHECKPOINTS_ENV, f"intersection-neural/deception={copy}")
+    record = tmp_path / "cal.json"
+    code = main(["calibrate-shield", "--scenario", "intersection-neural", "--nominal",
+                 "lane-keep", "--trials", "2", "--candidates", "0,4", "--opponents",
+                 "greedy-adversary", "--alpha", "0.99", "--no-progress", "--json", str(record),
+                 "--write"])
+    calibration = json.loads(record.read_text())
+    assert code == (0 if calibration["met"] else 1)  # the tiny networks need not pass
+    assert [c["config"]["margin"] for c in calibration["candidates"]] == [0.0, 1.0]
+    assert all(c["config"]["monitor"] == "value" for c in calibration["candidates"])
+    stored = read_metadata(copy)["shield"]
+    chosen = calibration["candidates"][[0, 4].index(calibration["chosen"])]["config"]
+    assert stored["config"] == chosen
+    source = registry.make_value_source("deception-game", neural)
+    assert source.shield_config.to_dict() == chosen
+    before, after = load_mode_artifact(tiny_checkpoint, neural), load_mode_artifact(copy, neural)
+    for key, value in before.critic.state_dict().items():
+        assert (after.critic.state_dict()[key] == value).all()
