@@ -37,6 +37,10 @@ codes are marked with one style, "intervened". ``select_trials(result, spec)`` t
 ``--plot-trials`` text (trial numbers ``0,3,7`` or ``failed``, ``completed``, ``timeout``,
 ``intervened``) into the trials to draw; ``write_pair_figures(..., fmt=)`` writes png, pdf or svg.
 
+On intersection-neural and intersection-neural-free, ``write_pair_figures`` writes
+``dgshield.plots_intersection``'s pair instead (the predictor's modes on the road, the mode
+weights over time), under the same names.
+
 Figures are built as ``matplotlib.figure.Figure`` objects rendered by the Agg canvas: no pyplot,
 no global figure registry, the user's backend choice is never touched, nothing is left open.
 """
@@ -62,7 +66,8 @@ from games.simulate import Outcome, SimulationResult
 from shield.reasons import Reason
 
 __all__ = ["write_pair_figures", "snapshot_figure", "belief_figure", "snapshot_steps",
-           "select_trials", "interventions", "FIGURE_FORMATS", "TRIAL_SELECTIONS"]
+           "select_trials", "interventions", "check_output", "save_figures", "FIGURE_FORMATS",
+           "TRIAL_SELECTIONS"]
 
 SNAPSHOT_COLOURS = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#a6761d")
 HYPOTHESIS_COLOURS = ("#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#17becf", "#7f7f7f")
@@ -78,6 +83,7 @@ GOAL_RADIUS_M = 1.3
 PANEL_WIDTH_IN = 9.0
 
 FIGURE_FORMATS = ("png", "pdf", "svg")
+_MODE_SCENARIOS = ("intersection-neural", "intersection-neural-free")   # plots_intersection
 TRIAL_SELECTIONS = ("failed", "completed", "timeout", "intervened")
 INTERVENED = "intervened"    # the label of interventions without a recorded reason
 REASON_STYLES = {            # reason name -> (colour, marker)
@@ -629,20 +635,39 @@ def write_pair_figures(scenario: Scenario, result: SimulationResult, *, director
 
     ``result`` must be recorded with trajectories (``simulate(..., record=True)``; ValueError
     otherwise). ``true_type``, if known (the opponent's hidden type), is shown in the title.
+    On intersection-neural(-free) the pair is ``dgshield.plots_intersection``'s (the predictor's
+    modes and their weights; ``true_type`` unused).
     """
+    if getattr(scenario, "name", None) in _MODE_SCENARIOS:   # the predictor's modes instead
+        from .plots_intersection import write_mode_figures
+
+        return write_mode_figures(scenario, result, directory=directory, stem=stem, title=title,
+                                  trial=trial, snapshots=snapshots, dpi=dpi, fmt=fmt)
+    check_output(stem, dpi, fmt)
+    snap = snapshot_figure(scenario, result, trial=trial, title=title, snapshots=snapshots,
+                           true_type=true_type)
+    belief = belief_figure(scenario, result, trial=trial, title=title, snapshots=snapshots)
+    return save_figures((snap, belief), directory, stem, ("snapshot", "belief"), dpi, fmt)
+
+
+def check_output(stem: str, dpi: int, fmt: str) -> None:
+    """ValueError unless ``stem`` is a file name, ``dpi`` an integer >= 10 and ``fmt`` one of
+    ``FIGURE_FORMATS``."""
     if not stem or "/" in stem or "\\" in stem:
         raise ValueError(f"stem: expected a non-empty file name without separators, got {stem!r}")
     if not isinstance(dpi, int | np.integer) or dpi < 10:
         raise ValueError(f"dpi: expected an integer >= 10, got {dpi!r}")
     if fmt not in FIGURE_FORMATS:
         raise ValueError(f"fmt: expected one of {', '.join(FIGURE_FORMATS)}, got {fmt!r}")
-    snap = snapshot_figure(scenario, result, trial=trial, title=title, snapshots=snapshots,
-                           true_type=true_type)
-    belief = belief_figure(scenario, result, trial=trial, title=title, snapshots=snapshots)
+
+
+def save_figures(figures, directory, stem: str, suffixes, dpi: int, fmt: str) -> list[Path]:
+    """Save ``figures`` as ``directory/<stem>_<suffix>.<fmt>`` (directory created if needed),
+    clear them, return the paths."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [out / f"{stem}_snapshot.{fmt}", out / f"{stem}_belief.{fmt}"]
-    for fig, path in zip((snap, belief), paths, strict=True):
+    paths = [out / f"{stem}_{suffix}.{fmt}" for suffix in suffixes]
+    for fig, path in zip(figures, paths, strict=True):
         fig.savefig(path, dpi=dpi, facecolor="white", format=fmt)
         fig.clear()
     return paths

@@ -291,7 +291,11 @@ def test_table3_command(tmp_path, capsys, monkeypatch):
 
     out = tmp_path / "t3.json"
     assert main(["table3", "--trials", "2", "--egos", "lane-keep,deception-game",
-                 "--opponents", "generator-drivers", "--no-progress", "--json", str(out)]) == 0
+                 "--opponents", "generator-drivers", "--no-progress", "--json", str(out),
+                 "--plot", str(tmp_path / "figs"), "--plot-trials", "1"]) == 0
+    stem = "intersection-neural_lane-keep_vs_generator-drivers_trial1"
+    assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == [
+        f"{stem}_belief.png", f"{stem}_snapshot.png"]     # dgshield.plots_intersection's pair
     captured = capsys.readouterr()
     assert "not available: deception-game" in captured.err
     assert "not run (no trained values): deception-game" in captured.out

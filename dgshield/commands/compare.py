@@ -42,16 +42,7 @@ def add_arguments(parser) -> None:
                         help="time limit in seconds (default: the scenario's, 10 s)")
     parser.add_argument("--json", metavar="PATH",
                         help="write the rows as a JSON list (default: not written)")
-    parser.add_argument("--plot", metavar="DIR",
-                        help="write a snapshot and a belief figure of the chosen trials of each "
-                             "pair to DIR, and the recorded trajectories for dgshield replay "
-                             "(default: no figures)")
-    parser.add_argument("--plot-trials", default=None, metavar="SPEC",
-                        help="with --plot: the trials to draw, comma-separated trial numbers "
-                             "(0,3,7) and/or failed, completed, timeout, intervened (default: "
-                             "trial 0)")
-    parser.add_argument("--plot-format", choices=FIGURE_FORMATS, default="png",
-                        help="with --plot: the figures' file type (default png)")
+    add_plot_arguments(parser, " and the recorded trajectories for dgshield replay")
     parser.add_argument("--save-trajectories", metavar="PATH.npz", default=None,
                         help="write the recorded trajectories of every pair to this file, for "
                              "dgshield replay (default: with --plot, "
@@ -69,6 +60,43 @@ def add_arguments(parser) -> None:
     add_backend_arguments(parser)
     add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def add_plot_arguments(parser, also: str = "") -> None:
+    """``--plot DIR``, ``--plot-trials SPEC`` and ``--plot-format``; ``also``: what else
+    ``--plot`` writes, for its help."""
+    parser.add_argument("--plot", metavar="DIR",
+                        help="write a snapshot and a belief figure of the chosen trials of each "
+                             f"pair to DIR{also} (default: no figures)")
+    parser.add_argument("--plot-trials", default=None, metavar="SPEC",
+                        help="with --plot: the trials to draw, comma-separated trial numbers "
+                             "(0,3,7) and/or failed, completed, timeout, intervened (default: "
+                             "trial 0)")
+    parser.add_argument("--plot-format", choices=FIGURE_FORMATS, default="png",
+                        help="with --plot: the figures' file type (default png)")
+
+
+def write_figures(scenario, results, plot_dir, plot_trials=None, plot_format="png") -> list:
+    """The figure pair (``dgshield.plots.write_pair_figures``) of each trial that
+    ``plot_trials`` names (``plots.select_trials``) of each ``{(ego, opponent): result}``, as
+    ``<scenario>_<ego>_vs_<opponent>[_trial<k>]_{snapshot,belief}.<fmt>`` in ``plot_dir``;
+    returns the paths. A result without trajectories (resumed from a run log) is skipped with a
+    note on stderr."""
+    from ..plots import select_trials, write_pair_figures
+
+    written = []
+    for (ego, opp), result in results.items():
+        if result.physical is None:  # resumed from a run log: no trajectories
+            print(f"no figures of {ego} vs {opp}: resumed from the run log, which keeps no "
+                  f"trajectories", file=sys.stderr)
+            continue
+        stem = f"{scenario.name}_{ego}_vs_{opp}"
+        for trial in select_trials(result, plot_trials):
+            written += write_pair_figures(
+                scenario, result, directory=plot_dir, trial=trial, fmt=plot_format,
+                stem=stem if plot_trials is None else f"{stem}_trial{trial}",
+                title=f"{ego} vs {opp}")
+    return written
 
 
 def add_shield_override_arguments(parser) -> None:
@@ -198,21 +226,8 @@ def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
         with open(json_path, "w") as fh:
             json.dump([r.as_dict() for r in rows], fh, indent=2)
-    written = []
-    if plot_dir is not None:
-        from ..plots import select_trials, write_pair_figures
-
-        for (ego, opp), result in results.items():
-            if result.physical is None:  # resumed from a run log: no trajectories
-                print(f"no figures of {ego} vs {opp}: resumed from the run log, which keeps no "
-                      f"trajectories", file=sys.stderr)
-                continue
-            stem = f"{scenario.name}_{ego}_vs_{opp}"
-            for trial in select_trials(result, plot_trials):
-                written += write_pair_figures(
-                    scenario, result, directory=plot_dir, trial=trial, fmt=plot_format,
-                    stem=stem if plot_trials is None else f"{stem}_trial{trial}",
-                    title=f"{ego} vs {opp}")
+    written = [] if plot_dir is None else write_figures(scenario, results, plot_dir, plot_trials,
+                                                         plot_format)
     recorded = {k: r for k, r in results.items() if r.physical is not None}
     if trajectories_path is not None and recorded:
         from ..trajectories import save_trajectories

@@ -22,7 +22,10 @@ default egos, ``ilqr``, ``lane-keep`` or ``ilqr-robust`` shielded by the learned
 runs the same ``--trials`` starts of the scenario's default distribution (seeded),
 15 s time limit. The printed table: failure rate (incompletion rate), Wilson 95 % intervals,
 completion time mean +- std, mean squared jerk; the JSON rows are those of ``dgshield compare``
-with the predictor checkpoint's path and sha256 in each row's ``artifacts``.
+with the predictor checkpoint's path and sha256 in each row's ``artifacts``. ``--plot DIR``
+(``--plot-trials``, ``--plot-format`` as in ``dgshield compare``): per chosen trial of each cell
+a snapshot figure with the predictor's plausible modes and a mode-weight figure
+(``dgshield.plots_intersection``).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from pathlib import Path
 
 from ..evaluation import compare
 from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
-from .compare import backend_options
+from .compare import add_plot_arguments, backend_options, write_figures
 from .table2 import _subset, add_cell_arguments, format_table2
 
 NAME = "table3"
@@ -55,7 +58,9 @@ physical box), generator-drivers (the data generator's drivers replayed, non-adv
 
 Every cell runs the same --trials seeded starts, 15 s time limit. The table shows the failure
 rate (incompletion rate), Wilson 95 % intervals, completion time and mean squared jerk; the JSON
-rows are those of dgshield compare, with the predictor checkpoint in their artifacts."""
+rows are those of dgshield compare, with the predictor checkpoint in their artifacts. --plot
+DIR writes, per chosen trial (--plot-trials) of each cell, a snapshot figure with the
+predictor's plausible modes and a figure of the mode weights over time."""
 
 EGOS = ("ilqr", "lane-keep", "ilqr-robust", "brake", "deception-game", "mpc+deception-game")
 # the other nominals shielded by the learned value (not in the default set)
@@ -78,6 +83,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--predictor", default=None, metavar="PATH",
                         help="predictor checkpoint of the learning dynamics (default: the bundled "
                              "one, learned_values/data/predictor/)")
+    add_plot_arguments(parser, " (the predictor's modes on the road and the mode weights over "
+                               "time, dgshield.plots_intersection)")
     add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -138,7 +145,8 @@ def run(args) -> int:
               file=sys.stderr)
         return 2
     try:
-        rows, _ = compare(scenario, runnable, opponents, trials=args.trials, seed=args.seed,
+        rows, results = compare(scenario, runnable, opponents, trials=args.trials,
+                          seed=args.seed, keep_results=args.plot is not None,
                           progress=not args.no_progress, workers=args.workers,
                           log=open_log(args, NAME, {"predictor_sha256":
                                                     files["intersection-neural/predictor"]
@@ -158,4 +166,7 @@ def run(args) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         with open(args.json, "w") as fh:
             json.dump([r.as_dict() for r in rows], fh, indent=2)
+    if args.plot is not None:
+        written = write_figures(scenario, results, args.plot, args.plot_trials, args.plot_format)
+        print(f"figures written to {args.plot}/ ({len(written)} files)")
     return 0
