@@ -259,6 +259,21 @@ def test_the_train_command_on_intersection_neural(tmp_path, capsys):
               "--budget", "smoke"])
 
 
+def test_bundle_is_refused_before_training_where_no_value_source_loads_it(tmp_path, capsys):
+    """intersection-neural-free has no value source by name: --bundle fails at once, before a
+    round is trained (nothing written in --out)."""
+    from dgshield.cli import main
+    from learned_values.predictor.updater import bundled_path
+
+    if not bundled_path().exists():
+        pytest.skip("no bundled predictor")
+    out = tmp_path / "free"
+    assert main(["train", "--scenario", "intersection-neural-free", "--budget", "smoke",
+                 "--out", str(out), "--no-progress", "--no-tensorboard", "--bundle"]) == 2
+    assert "--bundle: expected a scenario with a registered" in capsys.readouterr().err
+    assert not (out / "config.json").exists()
+
+
 def test_the_preset_refuses_a_robust_game_on_the_intersection():
     with pytest.raises(ValueError, match="game: expected 'deception'"):
         preset("intersection-neural", "robust")

@@ -188,17 +188,13 @@ def run(args) -> int:
         print(f"snapshot of {out} at {trainer.env_steps} env steps (phase {trainer.phase}): "
               f"{path}")
         return 0
+    _check_bundle(args)
     trainer, result, summary = train(args)
     if result is None:
         print(f"stopped after {args.stop_after_rounds} rounds at {trainer.env_steps} env steps; "
               f"rerun the same command to resume")
         return 0
     print(json.dumps(summary, indent=2))
-    if args.bundle and args.scenario in MODE_SCENARIOS:
-        raise ValueError(f"--bundle: expected a scenario with a registered value source, got "
-                         f"{args.scenario} (no value source loads mode networks by name yet; "
-                         f"the checkpoint is {result.artifact}: load it with "
-                         f"learned_values.isaacs.checkpoint.load_mode_game)")
     if args.bundle:
         target = bundled_path(args.scenario, args.game)
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -207,6 +203,21 @@ def run(args) -> int:
     if args.check_grid:
         return _check_grid(scenario, result.artifact, out)
     return 0
+
+
+# mode scenarios whose checkpoint a registered value source loads by name
+# (dgshield.plugins.learned_intersection); intersection-neural-free has none
+BUNDLED_MODE_SCENARIOS = ("intersection-neural",)
+
+
+def _check_bundle(args) -> None:
+    """``--bundle`` refused before training where no value source would load the result."""
+    if (args.bundle and args.scenario in MODE_SCENARIOS
+            and args.scenario not in BUNDLED_MODE_SCENARIOS):
+        raise ValueError(f"--bundle: expected a scenario with a registered value source "
+                         f"({', '.join(BUNDLED_MODE_SCENARIOS)} among the mode scenarios), got "
+                         f"{args.scenario} (load its checkpoint with "
+                         f"learned_values.isaacs.checkpoint.load_mode_game)")
 
 
 def _check_grid(scenario, artifact, out: Path) -> int:
