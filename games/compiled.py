@@ -30,18 +30,8 @@ import numpy as np
 from .belief import BayesianUpdater
 from .dynamics import Bicycle5D, CrossingHuman1D, Human2D, PointMass3D, bicycle_rk4
 from .hypotheses import PLAUSIBILITY_TOL
+from .jit import HAVE_NUMBA, njit
 from .scenarios.crossing18d import widening_left_edge
-
-try:
-    from numba import njit
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - only where numba is missing
-    HAVE_NUMBA = False
-
-    def njit(*args, **kwargs):
-        if args and callable(args[0]):
-            return args[0]
-        return lambda f: f
 
 __all__ = ["JointProgram", "joint_program", "step", "failure", "target", "HAVE_NUMBA"]
 

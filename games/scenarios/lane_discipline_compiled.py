@@ -27,16 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-try:
-    from numba import njit
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - only where numba is missing
-    HAVE_NUMBA = False
-
-    def njit(*args, **kwargs):
-        if args and callable(args[0]):
-            return args[0]
-        return lambda f: f
+from ..jit import HAVE_NUMBA, njit
 
 __all__ = ["CorridorProgram", "corridor_program", "steering_intervals", "HAVE_NUMBA"]
 
