@@ -2,6 +2,10 @@
 update + inferred bound + a shield decision with the value monitor (issue 19's target: predictor
 + shield decision <= 5 ms at batch 1).
 
+The same loop, as a checked benchmark row with the bundled value where it exists:
+``dgshield bench intersection`` (``dgshield/bench/intersection.py``). This script keeps the
+torch / numpy comparison and the per-quantity breakdown.
+
 Run from the repository root (one core, one thread), e.g.::
 
     OMP_NUM_THREADS=1 nice -n 10 taskset -c 1 python docs/intersection_shield_bench.py \
@@ -48,25 +52,8 @@ from pathlib import Path
 import numpy as np
 
 import games
+from dgshield.bench.intersection import transitions
 from games.joint import JointState
-
-
-def transitions(sc, trials: int = 32, steps: int = 40, seed: int = 0):
-    """``(x_prev, b_prev, u_o, x_next)`` stacked over every trial and step (module docstring)."""
-    z = sc.sample_initial(seed, range(trials))
-    rng = np.random.default_rng(seed)
-    accel = rng.uniform(-2.0, 3.0, trials)
-    out = []
-    alive = np.ones(trials, dtype=bool)  # a trial's states until its first failure
-    for _ in range(steps):
-        u_e = np.stack([accel, np.zeros(trials)], axis=-1)
-        u_o = rng.uniform([-5.0, -0.5], [5.0, 0.5], (trials, 2))
-        u_o = sc.hypotheses.inferred_bound(z.physical, z.belief).project(u_o)
-        nxt, _ = sc.game.step(z, u_e, u_o, project=False)
-        alive &= sc.margins.failure(nxt.physical) >= 0
-        out.append((z.physical[alive], z.belief[alive], u_o[alive], nxt.physical[alive]))
-        z = nxt
-    return tuple(np.concatenate(parts) for parts in zip(*out, strict=True))
 
 
 def summary(times_s) -> dict:
