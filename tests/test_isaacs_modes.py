@@ -29,16 +29,6 @@ from learned_values.isaacs.families import (
 from learned_values.isaacs.vec_env import observation_names, observe
 
 
-@pytest.fixture(scope="module")
-def neural():
-    from learned_values.predictor import load_updater
-    from learned_values.predictor.updater import bundled_path
-
-    if not bundled_path().exists():
-        pytest.skip("no bundled predictor (dgshield train-predictor --bundle)")
-    return games.scenario("intersection-neural", updater=load_updater())
-
-
 def tiny_config(seed: int = 0):
     """A few hundred environment steps over the three phases, networks of width 32."""
     cfg = preset("intersection-neural", budget="smoke", seed=seed)

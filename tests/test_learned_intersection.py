@@ -14,33 +14,6 @@ from games.simulate import simulate
 from learned_values.isaacs import policies
 
 
-@pytest.fixture(scope="module")
-def neural():
-    from learned_values.predictor import load_updater
-    from learned_values.predictor.updater import bundled_path
-
-    if not bundled_path().exists():
-        pytest.skip("no bundled predictor")
-    return games.scenario("intersection-neural", updater=load_updater())
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(neural, tmp_path_factory):
-    from learned_values.isaacs.trainer import Trainer
-    from tests.test_isaacs_modes import tiny_config
-
-    out = tmp_path_factory.mktemp("isect-tiny")
-    result = Trainer(neural, tiny_config(), out, progress=False, tensorboard=False).run()
-    return result.artifact
-
-
-@pytest.fixture
-def named(tiny_checkpoint, monkeypatch):
-    monkeypatch.setenv(policies.CHECKPOINTS_ENV,
-                       f"intersection-neural/deception={tiny_checkpoint}")
-    return tiny_checkpoint
-
-
 def test_without_a_checkpoint_every_name_says_how_to_get_one(neural, monkeypatch, tmp_path):
     monkeypatch.delenv(policies.CHECKPOINTS_ENV, raising=False)
     monkeypatch.setattr(policies, "DATA", tmp_path)  # no bundled file
@@ -52,10 +25,10 @@ def test_without_a_checkpoint_every_name_says_how_to_get_one(neural, monkeypatch
             make(name, neural)
 
 
-def test_the_names_play_the_checkpoints_networks(neural, named):
+def test_the_names_play_the_checkpoints_networks(neural, named_mode_checkpoint):
     from learned_values.isaacs.checkpoint import content_hash, load_mode_game
 
-    game = load_mode_game(named, neural)
+    game = load_mode_game(named_mode_checkpoint, neural)
     z = neural.sample_initial(3, range(6))
     ego = registry.make_ego("deception-game", neural)
     np.testing.assert_allclose(ego.act(z, 0), game.control(z), rtol=1e-4, atol=1e-5)
@@ -74,13 +47,13 @@ def test_the_names_play_the_checkpoints_networks(neural, named):
     described = source.shield(neural).describe()
     assert described["config"]["monitor"] == "value" and described["config"]["margin"] == 0.0
     assert "uncalibrated" in str(described["calibration"])
-    sha = content_hash(named)
+    sha = content_hash(named_mode_checkpoint)
     assert described["artifacts"]["intersection-neural/deception"]["sha256"] == sha
     files = registry.artifacts("ego", "lane-keep+deception-game", neural)
     assert files["intersection-neural/deception"]["sha256"] == sha
 
 
-def test_a_shielded_nominal_runs_in_the_simulator(neural, named):
+def test_a_shielded_nominal_runs_in_the_simulator(neural, named_mode_checkpoint):
     ego = registry.make_ego("lane-keep+deception-game", neural)
     opp = registry.make_opponent("belief-adversary", neural)
     result = simulate(neural, ego, opp, seed=5, trials=range(3))
@@ -93,20 +66,20 @@ def test_a_shielded_nominal_runs_in_the_simulator(neural, named):
     assert np.all(result.violation_steps == 0)
 
 
-def test_another_learning_dynamics_is_refused(named):
+def test_another_learning_dynamics_is_refused(named_mode_checkpoint):
     kinematic = games.scenario("intersection-neural")  # the constant-turn-rate updater
     with pytest.raises(ValueError, match="learning_dynamics"):
         registry.make_value_source("deception-game", kinematic)
 
 
-def test_the_crossing_names_are_unchanged(named):
+def test_the_crossing_names_are_unchanged(named_mode_checkpoint):
     crossing = games.scenario("crossing-18d")
     source = registry.make_value_source("deception-game", crossing)
     assert source.origin["value_source"] == "crossing-18d/deception"
     assert "intersection-neural" in registry.describe()["value"]["deception-game"]
 
 
-def test_table3_runs_the_learned_names(named, tmp_path, capsys):
+def test_table3_runs_the_learned_names(named_mode_checkpoint, tmp_path, capsys):
     import json
 
     from dgshield.cli import main
@@ -123,8 +96,8 @@ def test_table3_runs_the_learned_names(named, tmp_path, capsys):
         assert row["trials"] == 2
 
 
-def test_calibrate_shield_stores_a_value_monitor_in_the_mode_checkpoint(neural, tiny_checkpoint,
-                                                                       tmp_path, monkeypatch):
+def test_calibrate_shield_stores_a_value_monitor_in_the_mode_checkpoint(
+        neural, tiny_mode_checkpoint, tmp_path, monkeypatch):
     """``dgshield calibrate-shield --scenario intersection-neural --write``: the predictor
     scenario, the value-monitor candidates, the record stored in (a copy of) the checkpoint and
     read back by the value source; the checkpoint's tensors are unchanged."""
@@ -135,7 +108,7 @@ def test_calibrate_shield_stores_a_value_monitor_in_the_mode_checkpoint(neural, 
     from learned_values.isaacs.checkpoint import load_mode_artifact, read_metadata
 
     copy = tmp_path / "model.safetensors"
-    shutil.copy(tiny_checkpoint, copy)
+    shutil.copy(tiny_mode_checkpoint, copy)
     monkeypatch.setenv(policies.CHECKPOINTS_ENV, f"intersection-neural/deception={copy}")
     record = tmp_path / "cal.json"
     code = main(["calibrate-shield", "--scenario", "intersection-neural", "--nominal",
@@ -151,6 +124,7 @@ def test_calibrate_shield_stores_a_value_monitor_in_the_mode_checkpoint(neural, 
     assert stored["config"] == chosen
     source = registry.make_value_source("deception-game", neural)
     assert source.shield_config.to_dict() == chosen
-    before, after = load_mode_artifact(tiny_checkpoint, neural), load_mode_artifact(copy, neural)
+    before = load_mode_artifact(tiny_mode_checkpoint, neural)
+    after = load_mode_artifact(copy, neural)
     for key, value in before.critic.state_dict().items():
         assert (after.critic.state_dict()[key] == value).all()
