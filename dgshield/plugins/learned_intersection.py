@@ -17,7 +17,9 @@ Names (intersection-neural only; the same names keep their crossing factories el
   predictor-steering adversary of the paper's third case;
 * value source ``deception-game``: the twin critic's minimum, the ego actor as fallback, the
   adversary as the imagined opponent; ``NOMINAL+deception-game`` shields any nominal with it
-  (e.g. ``mpc+deception-game``, ``ilqr+deception-game``).
+  (e.g. ``mpc+deception-game``, ``ilqr+deception-game``), and ``mpc-vc``
+  (``dgshield.plugins.value_constrained``) constrains its MPC's first control by its critic
+  and carries its shield.
 
 The value source's shield is the one stored in the checkpoint's metadata (``dgshield
 calibrate-shield --scenario intersection-neural --write``), else ``uncalibrated_config()``: the

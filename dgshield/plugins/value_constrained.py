@@ -1,6 +1,6 @@
 """``mpc-vc``: the value-constrained MPC, shielded by its value source's own shield.
 
-The ego ``mpc-vc`` on crossing-5d and crossing-18d is::
+The ego ``mpc-vc`` on crossing-5d, crossing-18d and intersection-neural is::
 
     ShieldedPolicy(PlannerPolicy("mpc", first_step=ValueCondition(...), hand_failures=True),
                    make_shield("deception-game", scenario))
@@ -25,6 +25,17 @@ Q per scenario:
   ``LearnedGame.q_value_and_gradient``), the NLP's row is ``c + g . (u_0 - ubar)`` with 5
   parameters and compiles like the plain MPC's. (The critic inside the NLP, its 346 134 weights
   as parameters of an interpreted call node, took 0.8 s per solve; its C code did not compile.)
+* intersection-neural: the learned mode critic of ``dgshield.plugins.learned_intersection``
+  (checkpoint ``intersection-neural/deception``; ``ModeGame``: the twin minimum at the
+  adversary's answer to ``u_0``), by the same sequential linearisation, ``Q`` and ``dQ/du`` from
+  ``ModeGame.q_value_and_gradient`` (torch autograd, the total derivative through the
+  adversary's answer; ``shield.fast_networks`` has no kernels for the mode networks), the row
+  in the ego's problem of ``planners.intersection`` (the MPC's first-step rows are
+  problem-agnostic). The scenario must carry the checkpoint's learning dynamics
+  (``games.scenario("intersection-neural", updater=load_updater())``); without a checkpoint
+  ``mpc-vc`` raises the value source's ValueError (how to train one, ``DGSHIELD_CHECKPOINTS``).
+  The planner's options are the plain ``mpc``'s (prediction ``map-constant-velocity`` unless
+  ``prediction=`` says otherwise), as for ``mpc+deception-game``.
 
 Optionally (``horizon_stages``, crossing-5d only), ``V(x_k, b) >= margin`` along the horizon
 with the belief frozen at the current one and the opponent at the MPC's own prediction
@@ -32,9 +43,10 @@ with the belief frozen at the current one and the opponent at the MPC's own pred
 ``learned_values.grid.casadi_value.HorizonGridValue``; the same variant and avoid-branch shift
 as the first-step rows at the current state), each stage an exact L1 soft constraint.
 
-The margin: the shield's own (``margin`` of a value monitor; for a rollout monitor, whose
-certificate is not a one-step value, its ``terminal_margin``), plus ``margin_offset`` so that a
-solution at the solver's tolerance still passes the shield.
+The margin: the shield's own (``margin`` of a value monitor, 0 for intersection-neural's
+uncalibrated checkpoint; for a rollout monitor, whose certificate is not a one-step value, its
+``terminal_margin``), plus ``margin_offset`` so that a solution at the solver's tolerance still
+passes the shield.
 """
 
 from __future__ import annotations
@@ -53,7 +65,7 @@ from ..registry import (
 
 __all__ = ["ValueCondition", "HorizonCondition", "shield_margin", "register"]
 
-SCENARIOS = ("crossing-5d", "crossing-18d")
+SCENARIOS = ("crossing-5d", "crossing-18d", "intersection-neural")
 VALUE_SOURCE = "deception-game"  # the value source mpc-vc constrains by and is shielded by
 
 
@@ -88,13 +100,14 @@ class ValueCondition:
         vf = source.value_function
         if scenario.name == "crossing-5d":
             return _grid_constraint(vf, margin, self.penalty, FirstStepConstraint)
-        if hasattr(vf, "network_description"):
+        if hasattr(vf, "network_description") or hasattr(vf, "q_value_and_gradient"):
             from planners.value_constraint import LinearisedValueConstraint
 
             return _network_constraint(scenario, vf, margin, self.penalty,
                                        self.max_linearisations, LinearisedValueConstraint)
-        raise ValueError(f"mpc-vc: expected the crossing-5d grid value or a network game as the "
-                         f"value function of {self.value!r}, got {type(vf).__name__}")
+        raise ValueError(f"mpc-vc: expected the crossing-5d grid value or a network game (with "
+                         f"network_description or q_value_and_gradient) as the value function "
+                         f"of {self.value!r}, got {type(vf).__name__}")
 
 
 @dataclass(frozen=True)
@@ -192,15 +205,16 @@ def _grid_constraint(source, margin, penalty, kind):
 def _network_constraint(scenario, game, margin, penalty, max_linearisations, kind):
     """The learned critic's condition by sequential linearisation
     (``planners.LinearisedValueConstraint``): ``Q`` and ``dQ/du`` of the twin minimum at the
-    opponent actor's action come from ``_NetworkValue`` (the shield's compiled batch-1 kernels,
-    or ``LearnedGame.q_value_and_gradient``), outside the NLP, whose row has 5 parameters."""
+    opponent actor's (adversary's) action come from ``_NetworkValue`` (the shield's compiled
+    batch-1 kernels, or the game's ``q_value_and_gradient``: ``LearnedGame``'s, ``ModeGame``'s),
+    outside the NLP, whose row has ``1 + 2 m`` parameters (5 for the bicycles' 2 controls)."""
     n, nb = scenario.dynamics.state_dim, scenario.hypotheses.belief_dim
     value = _NetworkValue(game, n, nb)
     return kind(value_and_gradient=value, control_dim=scenario.dynamics.ego.control_dim,
                 context_dim=n + nb, margin=margin, parameters=_context, penalty=penalty,
                 max_linearisations=max_linearisations,
-                describe={"q": "learned twin critic, linearised per solve (Q and dQ/du of "
-                               "LearnedGame's networks outside the NLP)",
+                describe={"q": f"learned twin critic, linearised per solve (Q and dQ/du of "
+                               f"{type(game).__name__}'s networks outside the NLP)",
                           "evaluator": value.evaluator,
                           "max_linearisations": max_linearisations})
 
@@ -213,7 +227,9 @@ def _context(z) -> np.ndarray:
 class _NetworkValue:
     """``(context (n + nb,), u (m,)) -> (Q, dQ/du)`` of a network game at one joint state: the
     compiled kernels of ``shield.fast_networks`` (``q_and_gradient``, agreeing with the numpy
-    networks to float32 rounding) where they run, else ``LearnedGame.q_value_and_gradient``."""
+    networks to float32 rounding) where they run, else the game's ``q_value_and_gradient``
+    (``LearnedGame``'s numpy back-propagation; ``ModeGame``'s torch autograd: ``program_of``
+    is None for a game without ``network_description``). ``evaluator`` records which."""
 
     def __init__(self, game, n: int, nb: int):
         from shield import fast_networks
@@ -223,7 +239,8 @@ class _NetworkValue:
         self._arrays = None if program is None else program.arrays
         self._kernel = fast_networks.q_and_gradient
         self._grad = np.empty(np.size(game.scenario.dynamics.ego.control_lower))
-        self.evaluator = "shield.fast_networks" if program is not None else "numpy"
+        self.evaluator = ("shield.fast_networks" if program is not None
+                          else f"{type(game).__name__}.q_value_and_gradient")
 
     def __call__(self, context, u):
         context = np.asarray(context, dtype=np.float64)
@@ -266,12 +283,13 @@ def _mpc_vc(scenario, *, value: str = VALUE_SOURCE, margin: float | None = None,
 
 
 def register() -> None:
-    """Register ``mpc-vc`` for the crossing scenarios (plug-in entry)."""
+    """Register ``mpc-vc`` for the crossing scenarios and intersection-neural (plug-in)."""
     register_for_scenarios("ego", "mpc-vc", SCENARIOS, _mpc_vc,
                            "value-constrained MPC: the first control keeps the Deception Game "
                            "one-step value >= the shield's margin (exact L1 soft constraint), "
                            "shielded by make_shield('deception-game') as the last line of "
-                           "defence (crossing-5d grid, crossing-18d learned critic)",
+                           "defence (crossing-5d grid, crossing-18d learned critic, "
+                           "intersection-neural learned mode critic)",
                            artifacts=lambda scenario: artifacts("value source", "deception-game",
                                                                 scenario))
     register_ego_shield("mpc-vc", VALUE_SOURCE)

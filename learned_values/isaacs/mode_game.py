@@ -11,6 +11,15 @@ float64 at the boundary (``z`` a batched ``games.JointState``, controls ``(N, 2)
     q_value(z, u_e)     = min_i Q_i(z, u_e, pi_o(z, u_e)) the twin critic's minimum
     value(z)            = q_value(z, control(z))
 
+``q_value_and_gradient(z, u_e)`` gives ``q_value`` and its gradient with respect to ``u_e``
+(for ``mpc-vc``'s sequential linearisation, ``dgshield.plugins.value_constrained``): the total
+derivative of ``u_e -> min_i Q_i(z, u_e, pi_o(z, u_e))``, *through* the adversary's answer
+(its squashed mean moves with ``u_e``; its mixture component, an argmax, and its set are
+piecewise constant in ``u_e`` and contribute nothing), of the smaller twin, by torch autograd.
+It is the derivative of exactly the function ``q_value`` evaluates, so a linearisation is
+checked against the same Q (on crossing-18d, ``LearnedGame.q_value_and_gradient``, the opponent
+actor does not see ``u_e`` and the total derivative is the critic's own).
+
 On a game with an admissible set (``intersection-neural``'s lane discipline) the adversary is
 given ``A(x)`` (``mode_networks.admissible_bounds``) on every call, so its actions lie in the
 scenario's inferred bound; the adapter refuses an adversary built for the other kind of game.
@@ -132,11 +141,10 @@ class ModeGame:
         import torch
 
         f32 = torch.float32
-        adm = None if admissible is None else tuple(
-            torch.from_numpy(np.array(v, dtype=np.float32)) for v in admissible)
         with torch.no_grad():
             return self.adversary.deterministic(torch.as_tensor(joint, dtype=f32),
-                                                torch.as_tensor(u_e, dtype=f32), adm).numpy()
+                                                torch.as_tensor(u_e, dtype=f32),
+                                                _tensors(admissible)).numpy()
 
     def _critic(self, joint, u_e, u_o):
         if self._numpy is not None:
@@ -171,6 +179,41 @@ class ModeGame:
     def value(self, z: JointState) -> np.ndarray:
         """``(N,)``: ``q_value(z, control(z))``."""
         return self.q_value(z, self.control(z))
+
+    def q_value_and_gradient(self, z: JointState, ego_control: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray]:
+        """``(q (N,), dq/du_e (N, m_e))``: ``q_value`` and its total derivative in ``u_e``,
+        through the adversary's answer (module docstring), by torch autograd on the float32
+        networks (whatever the backend; ``q`` is the backend's own ``q_value``, equal to the
+        differentiated torch value within float32 rounding). Each row's gradient is its own
+        trial's (the networks mix no trials)."""
+        import torch
+
+        joint = self._joint(z)
+        u_e = self._controls(ego_control, joint.shape[0], "ego_control")
+        admissible = self._admissible(z)
+        f32 = torch.float32
+        zt = torch.as_tensor(joint, dtype=f32)
+        u = torch.tensor(u_e, dtype=f32, requires_grad=True)
+        with torch.enable_grad():
+            u_o = self.adversary.deterministic(zt, u, _tensors(admissible))
+            q = self.critic(zt, u, u_o).min(dim=0).values
+            (grad,) = torch.autograd.grad(q.sum(), u)
+        if self._numpy is not None:
+            value = self._critic(joint, u_e, self._adversary(joint, u_e, admissible))
+        else:
+            value = q.detach().numpy()
+        return (np.asarray(value, dtype=np.float64),
+                np.asarray(grad.numpy(), dtype=np.float64))
+
+
+def _tensors(admissible):
+    """``(lower, upper)`` as float32 tensors (the adversary's ``admissible`` input), or None."""
+    import torch
+
+    if admissible is None:
+        return None
+    return tuple(torch.from_numpy(np.array(v, dtype=np.float32)) for v in admissible)
 
 
 def untrained_mode_game(scenario: Scenario, *, seed: int = 0, hidden: int = 128,
