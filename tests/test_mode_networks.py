@@ -468,6 +468,45 @@ def test_the_numpy_twin_equals_torch(lane, case):
     assert len(np.unique(np.round(want_q, 4))) > len(z) // 2  # not a constant network
 
 
+@pytest.mark.parametrize("case", ["lane states", "no plausible mode", "empty admissible set",
+                                  "free game"])
+def test_the_numpy_gradient_equals_autograd(lane, case):
+    """``NumpyModeNetworks.q_value_and_gradient`` against torch autograd through the adversary
+    (``mode_game._autograd_q_and_gradient``) on the cases above and on the free game (no
+    admissible input), on networks whose adversary answers u_e strongly (its u_e input weights
+    x30, the critic's u_o ones x100; the relaxed bounds included), where the path through the
+    adversary is over 3 % of the gradient: q to the bit of the twin's critic at the twin's
+    answer, the gradient within 1e-3 of each control's largest entry."""
+    from learned_values.isaacs.mode_game import _autograd_q_and_gradient, untrained_mode_game
+    from learned_values.isaacs.mode_networks_numpy import NumpyModeNetworks
+    from tests.test_mpc_vc_intersection import _strongly_answering
+
+    sc = lane["sc"]
+    if case == "free game":
+        sc = games.scenario("intersection-neural-free", updater=sc.updater)
+        physical, belief, adm = lane["physical"], lane["belief"], None
+    else:
+        space, physical, belief = _twin_cases(lane)[case]
+        adm = space.admissible_box(physical, belief)
+    game = _strongly_answering(untrained_mode_game(sc, seed=3, hidden=32, head=(32,)), sc,
+                               adversary=30.0, critic=100.0)
+    twin = NumpyModeNetworks(game.actor, game.adversary, game.critic)
+    z = np.concatenate([physical, belief], axis=-1)
+    u_e = np.random.default_rng(6).uniform([-5.0, -0.5], [5.0, 0.5], (len(z), 2))
+    q, grad = twin.q_value_and_gradient(z, u_e, adm)
+    want_q, want = _autograd_q_and_gradient(game.adversary, game.critic, z, u_e, adm)
+    assert np.array_equal(q, twin.critic(z, u_e, twin.adversary(z, u_e, adm)))
+    np.testing.assert_allclose(q, want_q, rtol=1e-5, atol=1e-5)
+    scale = np.max(np.abs(want), axis=0)
+    assert np.all(scale > 0) and np.all(np.abs(grad - want) <= 1e-3 * scale)
+    u = t(u_e).requires_grad_()  # the critic's partial derivative, the adversary's answer held
+    adm_t = None if adm is None else tuple(t(np.array(v)) for v in adm)
+    with torch.no_grad():
+        u_o = game.adversary.deterministic(t(z), u, adm_t)
+    held = torch.autograd.grad(game.critic(t(z), u, u_o).min(dim=0).values.sum(), u)[0]
+    assert np.all(np.max(np.abs(want - held.numpy()), axis=0) > 0.03 * scale)
+
+
 def test_the_numpy_game_equals_the_torch_game(lane):
     """``ModeGame(backend="numpy")`` against the torch game, on the free game (no admissible
     input) and on the lane game, through the shield's protocols."""

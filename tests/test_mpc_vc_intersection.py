@@ -1,8 +1,9 @@
 """``mpc-vc`` on intersection-neural (dgshield.plugins.value_constrained, docs/value_constraint.md
 "On intersection-neural"): ``ModeGame.q_value_and_gradient`` against central differences of
-``ModeGame.q_value`` (untrained networks), the linearised first-step row built from the learned
-mode critic, closed-loop and single solves of ``mpc-vc`` on the tiny trained checkpoint of
-``tests/conftest.py`` and the error without a checkpoint. Of the values of the tiny networks
+``ModeGame.q_value`` (untrained networks) and, with the numpy backend, against torch autograd,
+the linearised first-step row built from the learned mode critic, closed-loop and single solves
+of ``mpc-vc`` on the tiny trained checkpoint of ``tests/conftest.py`` and the error without a
+checkpoint. Of the values of the tiny networks
 nothing is asserted: they only exercise the code (docs: results on the trained value pending)."""
 
 from __future__ import annotations
@@ -74,16 +75,46 @@ def test_the_q_gradient_is_the_total_derivative_of_q_value(neural, backend):
     error, _, kept = _checked_gradient(game, z, u, half)
     assert kept >= 12 and np.all(error < 0.03)
 
-    n = neural.dynamics.state_dim
-    with torch.no_grad():  # the context's u_e columns of the adversary, u_o ones of the critic
-        game.adversary.encoder.state[0].weight[:, n:n + 2] *= 100.0
-        for twin in game.critic.twins:
-            twin.encoder.state[0].weight[:, n + 2:n + 4] *= 300.0
-    game = type(game)(neural, game.actor, game.adversary, game.critic, trained=False,
-                      backend=backend)  # the numpy twin copies the scaled weights
-    error, held_error, kept = _checked_gradient(game, z, u, half)
+    error, held_error, kept = _checked_gradient(_strongly_answering(game, neural), z, u, half)
     assert kept >= 12 and np.all(error < 0.03)
     assert np.max(held_error) > 0.1 and np.max(held_error) > 10 * np.max(error)
+
+
+def _strongly_answering(game, scenario, adversary=100.0, critic=300.0):
+    """A new game on ``game``'s networks, scaled in place so that the adversary answers the ego's
+    control strongly: the context's u_e columns of the adversary times ``adversary``, the
+    critic's u_o ones times ``critic`` (a numpy backend's twin copies the scaled weights)."""
+    n = scenario.dynamics.state_dim
+    with torch.no_grad():
+        game.adversary.encoder.state[0].weight[:, n:n + 2] *= adversary
+        for twin in game.critic.twins:
+            twin.encoder.state[0].weight[:, n + 2:n + 4] *= critic
+    return type(game)(scenario, game.actor, game.adversary, game.critic, trained=False,
+                      backend=game.backend)
+
+
+@pytest.mark.parametrize("strong", [False, True], ids=["untrained", "strongly answering"])
+def test_the_numpy_gradient_equals_autograd(neural, strong):
+    """The numpy backend's hand-derived gradient against torch autograd on the same networks
+    (default size) at 400 random starts and controls, within 1e-3 of each control's largest
+    entry; its q is ``q_value`` to the bit, and the torch value's within float32 rounding. On
+    the strongly answering game the adversary's path is a large part of the gradient."""
+    from learned_values.isaacs.mode_game import untrained_mode_game
+
+    lo, hi = neural.dynamics.ego.control_lower, neural.dynamics.ego.control_upper
+    z = neural.sample_initial(11, range(400))
+    u = np.random.default_rng(3).uniform(lo, hi, (400, 2))
+    game = untrained_mode_game(neural, seed=2, backend="numpy")
+    if strong:
+        game = _strongly_answering(game, neural)
+    q, grad = game.q_value_and_gradient(z, u)
+    want_q, want = game.autograd_q_value_and_gradient(z, u)
+    assert np.array_equal(q, game.q_value(z, u))
+    np.testing.assert_allclose(q, want_q, rtol=1e-5, atol=1e-5)
+    scale = np.max(np.abs(want), axis=0)
+    assert np.all(scale > 0) and np.all(np.abs(grad - want) <= 1e-3 * scale)
+    through_adversary = np.max(np.abs(want - _held_adversary_gradient(game, z, u)), axis=0)
+    assert np.all(through_adversary > 0.1 * scale) == strong
 
 
 def test_without_a_checkpoint_mpc_vc_says_what_mpc_plus_deception_game_says(

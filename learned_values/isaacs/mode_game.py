@@ -15,7 +15,10 @@ float64 at the boundary (``z`` a batched ``games.JointState``, controls ``(N, 2)
 (for ``mpc-vc``'s sequential linearisation, ``dgshield.plugins.value_constrained``): the total
 derivative of ``u_e -> min_i Q_i(z, u_e, pi_o(z, u_e))``, *through* the adversary's answer
 (its squashed mean moves with ``u_e``; its mixture component, an argmax, and its set are
-piecewise constant in ``u_e`` and contribute nothing), of the smaller twin, by torch autograd.
+piecewise constant in ``u_e`` and contribute nothing), of the smaller twin: by a hand-derived
+forward-mode derivative of the numpy twin with ``backend="numpy"``
+(``NumpyModeNetworks.q_value_and_gradient``), by torch autograd with ``backend="torch"``
+(``autograd_q_value_and_gradient``, on either backend; the two agree to float32 rounding).
 It is the derivative of exactly the function ``q_value`` evaluates, so a linearisation is
 checked against the same Q (on crossing-18d, ``LearnedGame.q_value_and_gradient``, the opponent
 actor does not see ``u_e`` and the total derivative is the critic's own).
@@ -182,29 +185,41 @@ class ModeGame:
 
     def q_value_and_gradient(self, z: JointState, ego_control: np.ndarray
                              ) -> tuple[np.ndarray, np.ndarray]:
-        """``(q (N,), dq/du_e (N, m_e))``: ``q_value`` and its total derivative in ``u_e``,
-        through the adversary's answer (module docstring), by torch autograd on the float32
-        networks (whatever the backend; ``q`` is the backend's own ``q_value``, equal to the
-        differentiated torch value within float32 rounding). Each row's gradient is its own
-        trial's (the networks mix no trials)."""
-        import torch
-
+        """``(q (N,), dq/du_e (N, m_e))``: ``q_value`` (the same bits) and its total derivative
+        in ``u_e``, through the adversary's answer (module docstring): with the numpy backend
+        by ``NumpyModeNetworks.q_value_and_gradient`` (forward mode, hand-derived), with torch
+        by ``autograd_q_value_and_gradient``. Each row's gradient is its own trial's (the
+        networks mix no trials)."""
+        if self._numpy is None:
+            return self.autograd_q_value_and_gradient(z, ego_control)
         joint = self._joint(z)
         u_e = self._controls(ego_control, joint.shape[0], "ego_control")
-        admissible = self._admissible(z)
-        f32 = torch.float32
-        zt = torch.as_tensor(joint, dtype=f32)
-        u = torch.tensor(u_e, dtype=f32, requires_grad=True)
-        with torch.enable_grad():
-            u_o = self.adversary.deterministic(zt, u, _tensors(admissible))
-            q = self.critic(zt, u, u_o).min(dim=0).values
-            (grad,) = torch.autograd.grad(q.sum(), u)
-        if self._numpy is not None:
-            value = self._critic(joint, u_e, self._adversary(joint, u_e, admissible))
-        else:
-            value = q.detach().numpy()
-        return (np.asarray(value, dtype=np.float64),
-                np.asarray(grad.numpy(), dtype=np.float64))
+        return self._numpy.q_value_and_gradient(joint, u_e, self._admissible(z))
+
+    def autograd_q_value_and_gradient(self, z: JointState, ego_control: np.ndarray
+                                      ) -> tuple[np.ndarray, np.ndarray]:
+        """``q_value_and_gradient`` by torch autograd on the float32 torch networks, whatever
+        the backend (``q`` the torch networks' value; the numpy backend's reference)."""
+        joint = self._joint(z)
+        u_e = self._controls(ego_control, joint.shape[0], "ego_control")
+        return _autograd_q_and_gradient(self.adversary, self.critic, joint, u_e,
+                                        self._admissible(z))
+
+
+def _autograd_q_and_gradient(adversary, critic, joint, u_e, admissible):
+    """``(q (B,), dq/du_e (B, m_e))`` of the torch networks at float64 ``joint``, ``u_e`` and
+    ``admissible`` (``(lower, upper)`` or None), by autograd, float64 out."""
+    import torch
+
+    f32 = torch.float32
+    zt = torch.as_tensor(joint, dtype=f32)
+    u = torch.tensor(u_e, dtype=f32, requires_grad=True)
+    with torch.enable_grad():
+        u_o = adversary.deterministic(zt, u, _tensors(admissible))
+        q = critic(zt, u, u_o).min(dim=0).values
+        (grad,) = torch.autograd.grad(q.sum(), u)
+    return (np.asarray(q.detach().numpy(), dtype=np.float64),
+            np.asarray(grad.numpy(), dtype=np.float64))
 
 
 def _tensors(admissible):
