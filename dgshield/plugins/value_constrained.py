@@ -26,15 +26,15 @@ Q per scenario:
   parameters and compiles like the plain MPC's. (The critic inside the NLP, its 346 134 weights
   as parameters of an interpreted call node, took 0.8 s per solve; its C code did not compile.)
 * intersection-neural: the learned mode critic of ``dgshield.plugins.learned_intersection``
-  (checkpoint ``intersection-neural/deception``; ``ModeGame``: the twin minimum at the
-  adversary's answer to ``u_0``), by the same sequential linearisation, ``Q`` and ``dQ/du`` from
-  ``ModeGame.q_value_and_gradient`` (torch autograd, the total derivative through the
-  adversary's answer; ``shield.fast_networks`` has no kernels for the mode networks), the row
-  in the ego's problem of ``planners.intersection`` (the MPC's first-step rows are
-  problem-agnostic). The scenario must carry the checkpoint's learning dynamics
+  (checkpoint ``intersection-neural/deception``; ``ModeGame``: the twin minimum at the adversary's
+  answer to ``u_0``), by the same sequential linearisation, ``Q`` and ``dQ/du`` from
+  ``ModeGame.q_value_and_gradient`` (the total derivative through the adversary's answer,
+  hand-derived in numpy on the value source's numpy backend; ``shield.fast_networks`` has no kernels
+  for the mode networks), the row in the ego's problem of ``planners.intersection`` (the MPC's
+  first-step rows are problem-agnostic). The scenario must carry the checkpoint's learning dynamics
   (``games.scenario("intersection-neural", updater=load_updater())``); without a checkpoint
-  ``mpc-vc`` raises the value source's ValueError (how to train one, ``DGSHIELD_CHECKPOINTS``).
-  The planner's options are the plain ``mpc``'s (prediction ``map-constant-velocity`` unless
+  ``mpc-vc`` raises the value source's ValueError (how to train one, ``DGSHIELD_CHECKPOINTS``). The
+  planner's options are the plain ``mpc``'s (prediction ``map-constant-velocity`` unless
   ``prediction=`` says otherwise), as for ``mpc+deception-game``.
 
 Optionally (``horizon_stages``, crossing-5d only), ``V(x_k, b) >= margin`` along the horizon
@@ -228,8 +228,9 @@ class _NetworkValue:
     """``(context (n + nb,), u (m,)) -> (Q, dQ/du)`` of a network game at one joint state: the
     compiled kernels of ``shield.fast_networks`` (``q_and_gradient``, agreeing with the numpy
     networks to float32 rounding) where they run, else the game's ``q_value_and_gradient``
-    (``LearnedGame``'s numpy back-propagation; ``ModeGame``'s torch autograd: ``program_of``
-    is None for a game without ``network_description``). ``evaluator`` records which."""
+    (``LearnedGame``'s numpy back-propagation; ``ModeGame``'s numpy forward-mode derivative,
+    or torch autograd on its torch backend: ``program_of`` is None for a game without
+    ``network_description``). ``evaluator`` records which."""
 
     def __init__(self, game, n: int, nb: int):
         from shield import fast_networks
