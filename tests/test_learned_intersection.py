@@ -85,12 +85,12 @@ def test_table3_runs_the_learned_names(named_mode_checkpoint, tmp_path, capsys):
     from dgshield.cli import main
 
     out = tmp_path / "t3.json"
-    assert main(["table3", "--trials", "2", "--egos", "deception-game,lane-keep+deception-game",
+    egos = ["deception-game", "lane-keep+deception-game", "mpc-vc"]
+    assert main(["table3", "--trials", "2", "--egos", ",".join(egos),
                  "--opponents", "belief-adversary", "--no-progress", "--json", str(out)]) == 0
     assert "not available" not in capsys.readouterr().err
     rows = json.loads(out.read_text())
-    assert [(r["ego"], r["opponent"]) for r in rows] == [
-        ("deception-game", "belief-adversary"), ("lane-keep+deception-game", "belief-adversary")]
+    assert [(r["ego"], r["opponent"]) for r in rows] == [(e, "belief-adversary") for e in egos]
     for row in rows:
         assert "intersection-neural/deception" in row["artifacts"]
         assert row["trials"] == 2

@@ -49,7 +49,8 @@ learning dynamics) on seeded trials.
 Egos: ilqr (re-planning every step on the predictor's most likely mode), lane-keep (the
 lane-keeping nominal), ilqr-robust (the iLQR avoiding the swept set of the whole opponent box),
 brake (full braking to a standstill in the lane);
-deception-game and mpc+deception-game need the ISAACS mode networks of intersection-neural
+deception-game, mpc+deception-game and mpc-vc (the MPC constrained by the learned critic, opt-in)
+need the ISAACS mode networks of intersection-neural
 (the bundled checkpoint, or DGSHIELD_CHECKPOINTS=intersection-neural/deception=PATH); without
 them the command reports them as not available, with how to get them. Opponents:
 belief-adversary (the same checkpoint's trained predictor-steering adversary),
@@ -63,8 +64,9 @@ DIR writes, per chosen trial (--plot-trials) of each cell, a snapshot figure wit
 predictor's plausible modes and a figure of the mode weights over time."""
 
 EGOS = ("ilqr", "lane-keep", "ilqr-robust", "brake", "deception-game", "mpc+deception-game")
-# the other nominals shielded by the learned value (not in the default set)
-SHIELDED = tuple(f"{n}+deception-game" for n in ("ilqr", "lane-keep", "ilqr-robust"))
+# the other nominals shielded by the learned value, and the MPC constrained by it (issue 20),
+# not in the default set
+SHIELDED = tuple(f"{n}+deception-game" for n in ("ilqr", "lane-keep", "ilqr-robust")) + ("mpc-vc",)
 SCENARIOS = ("intersection-neural", "intersection-neural-free")
 OPPONENTS = ("belief-adversary", "greedy-adversary", "greedy-adversary-unprojected",
              "generator-drivers")
