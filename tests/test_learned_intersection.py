@@ -96,6 +96,28 @@ def test_table3_runs_the_learned_names(named_mode_checkpoint, tmp_path, capsys):
         assert row["trials"] == 2
 
 
+def test_compare_runs_the_learned_names_on_the_predictor_scenario(named_mode_checkpoint, tmp_path):
+    """``dgshield compare --scenario intersection-neural`` builds the scenario with the bundled
+    predictor (as table3 does), so the checkpoint's learning dynamics match and the learned
+    names run; ``--predictor`` is refused on a crossing."""
+    import json
+
+    from dgshield.cli import main
+
+    out = tmp_path / "c.json"
+    assert main(["compare", "--scenario", "intersection-neural", "--ego", "deception-game",
+                 "--opponent", "belief-adversary", "--trials", "2", "--no-progress",
+                 "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())
+    assert (row["ego"], row["opponent"], row["trials"]) == ("deception-game", "belief-adversary", 2)
+    assert "intersection-neural/deception" in row["artifacts"]
+    with pytest.raises(ValueError, match="--predictor: expected it only with"):
+        from argparse import Namespace
+
+        from dgshield.commands.scenario_options import scenario_from_args
+        scenario_from_args(Namespace(scenario="crossing-18d", predictor="x.safetensors"))
+
+
 def test_calibrate_shield_stores_a_value_monitor_in_the_mode_checkpoint(
         neural, tiny_mode_checkpoint, tmp_path, monkeypatch):
     """``dgshield calibrate-shield --scenario intersection-neural --write``: the predictor

@@ -156,11 +156,11 @@ def run(args) -> int:
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha: expected 0 < alpha < 1, got {args.alpha}")
 
-    from .train import training_scenario
+    from .scenario_options import scenario_from_args
 
     # the intersection with its neural predictor as the learning dynamics (the checkpoints'
     # learning dynamics are checked against it)
-    scenario = training_scenario(args)
+    scenario = scenario_from_args(args)
     pool = candidates(scenario.name)
     indices = list(range(len(pool)))
     if args.candidates is not None:

@@ -6,12 +6,11 @@ import json
 import sys
 from pathlib import Path
 
-from games import scenario as make_scenario
-
 from ..evaluation import compare, format_table
 from ..plots import FIGURE_FORMATS
 from ..registry import describe
 from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
+from .scenario_options import add_predictor_argument, scenario_from_args
 
 NAME = "compare"
 HELP = "compare ego policies against opponents on the same seeded trials"
@@ -27,6 +26,7 @@ def _names(text: str) -> list[str]:
 def add_arguments(parser) -> None:
     kinds = describe()
     parser.add_argument("--scenario", required=True, help="scenario name (see dgshield scenarios)")
+    add_predictor_argument(parser)
     parser.add_argument("--ego", default="lane-keep",
                         help="comma-separated ego policies: " + ", ".join(kinds["ego"])
                         + "; or NOMINAL+VALUE, the nominal shielded by a value source ("
@@ -239,7 +239,7 @@ def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None
 
 
 def run(args) -> int:
-    scenario = apply_thresholds(make_scenario(args.scenario), args.thresholds)
+    scenario = scenario_from_args(args)  # the intersections with the bundled predictor
     if args.time_limit is not None:
         scenario = scenario.with_time_limit(args.time_limit)
     egos = _names(args.ego)

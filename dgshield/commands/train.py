@@ -20,9 +20,9 @@ import json
 import shutil
 from pathlib import Path
 
-from games import scenario as make_scenario
-
-from .compare import add_thresholds_argument, apply_thresholds, parse_thresholds
+from .compare import add_thresholds_argument, parse_thresholds
+from .scenario_options import MODE_SCENARIOS, add_predictor_argument, predictor_path
+from .scenario_options import scenario_from_args as training_scenario
 
 NAME = "train"
 HELP = "train a value function and policies with the ISAACS trainer"
@@ -32,9 +32,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--scenario", required=True,
                         help="crossing-18d, crossing-5d, intersection-neural or "
                              "intersection-neural-free")
-    parser.add_argument("--predictor", default=None, metavar="PATH",
-                        help="intersection-neural(-free): predictor checkpoint of the learning "
-                             "dynamics (default: the bundled one)")
+    add_predictor_argument(parser)
     parser.add_argument("--game", default="deception", choices=("deception", "robust"),
                         help="deception: belief-space game, opponent projected onto the inferred "
                              "bound; robust: physical state only, full opponent box")
@@ -76,40 +74,6 @@ def add_arguments(parser) -> None:
                              "(default: train)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard scalars")
-
-
-MODE_SCENARIOS = ("intersection-neural", "intersection-neural-free")
-
-
-def predictor_path(args) -> Path | None:
-    """The predictor checkpoint of an intersection run (``--predictor`` or the bundled one),
-    None on the other scenarios (where ``--predictor`` is refused)."""
-    given = getattr(args, "predictor", None)
-    if args.scenario not in MODE_SCENARIOS:
-        if given is not None:
-            raise ValueError(f"--predictor: expected it only with {MODE_SCENARIOS}, got "
-                             f"--scenario {args.scenario}")
-        return None
-    from learned_values.predictor.updater import bundled_path
-
-    path = Path(given) if given is not None else bundled_path()
-    if not path.exists():
-        raise FileNotFoundError(f"--predictor: expected a predictor checkpoint at {path}, got no "
-                                f"such file")
-    return path
-
-
-def training_scenario(args):
-    """The scenario the run trains on: ``--scenario`` (with the predictor as its updater on
-    intersection-neural) with ``--thresholds`` when given."""
-    predictor = predictor_path(args)
-    if predictor is None:
-        scenario = make_scenario(args.scenario)
-    else:
-        from learned_values.predictor import load_updater
-
-        scenario = make_scenario(args.scenario, updater=load_updater(predictor))
-    return apply_thresholds(scenario, getattr(args, "thresholds", None))
 
 
 def configuration(args):
