@@ -85,8 +85,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--predictor", default=None, metavar="PATH",
                         help="predictor checkpoint of the learning dynamics (default: the bundled "
                              "one, learned_values/data/predictor/)")
-    add_plot_arguments(parser, " (the predictor's modes on the road and the mode weights over "
-                               "time, dgshield.plots_intersection)")
+    add_plot_arguments(parser, " (the predictor's modes on the road and their weights over time)")
     add_log_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
