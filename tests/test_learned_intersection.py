@@ -111,10 +111,11 @@ def test_compare_runs_the_learned_names_on_the_predictor_scenario(named_mode_che
     (row,) = json.loads(out.read_text())
     assert (row["ego"], row["opponent"], row["trials"]) == ("deception-game", "belief-adversary", 2)
     assert "intersection-neural/deception" in row["artifacts"]
-    with pytest.raises(ValueError, match="--predictor: expected it only with"):
-        from argparse import Namespace
+    from argparse import Namespace
 
-        from dgshield.commands.scenario_options import scenario_from_args
+    from dgshield.commands.scenario_options import scenario_from_args
+
+    with pytest.raises(ValueError, match="--predictor: expected it only with"):
         scenario_from_args(Namespace(scenario="crossing-18d", predictor="x.safetensors"))
 
 
