@@ -52,6 +52,11 @@ def add_arguments(parser) -> None:
                              "rate, a time-out counting as safe; safe-progress: egos within the "
                              "failure tolerance first, by how often they reach the target in "
                              "time)")
+    parser.add_argument("--failure-variant", default=None, metavar="NAME",
+                        help="train the value for a stricter failure set that the scenario's "
+                             "margins name (intersection-neural: own-lane, the ego's footprint "
+                             "east of the centre line); conservative on the scenario's failure, "
+                             "recorded in the config (default: the scenario's failure)")
     add_thresholds_argument(parser)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--optimizer", default="fused", choices=("fused", "foreach"),
@@ -84,7 +89,8 @@ def configuration(args):
 
     cfg = preset(args.scenario, args.game, args.budget, seed=args.seed, mode=args.mode,
                  floor_anchor_only=args.floor_anchor_only, selection=args.selection,
-                 thresholds=parse_thresholds(getattr(args, "thresholds", None)))
+                 thresholds=parse_thresholds(getattr(args, "thresholds", None)),
+                 failure_variant=getattr(args, "failure_variant", None))
     return dataclasses.replace(cfg, torch_threads=args.threads,
                                sac=dataclasses.replace(cfg.sac, optimizer=args.optimizer))
 

@@ -105,7 +105,7 @@ __all__ = [
     "make", "IntersectionMargins", "Route", "ROUTES", "EGO_ROUTE", "vehicle", "mode_space",
     "mode_layout", "LANE", "HALF_WIDTH", "KERB_RADIUS", "DISC_OFFSETS", "DISC_RADIUS",
     "STOP_LINE_S", "TARGET_Y", "NAME", "DEFAULT_NUM_MODES", "MODE_HALF_WIDTH", "MODE_THRESHOLD",
-    "HISTORY_STEPS", "FREE_NAME", "lane_discipline", "free",
+    "HISTORY_STEPS", "FREE_NAME", "lane_discipline", "free", "MARGIN_VARIANTS",
 ]
 
 NAME = "intersection-neural"
@@ -240,22 +240,48 @@ def road_distance(position: np.ndarray) -> np.ndarray:
     return out
 
 
+MARGIN_VARIANTS = ("own-lane",)
+
+
 @dataclass(frozen=True)
 class IntersectionMargins:
-    """Failure (road, collision) and target margins of intersection-neural (module docstring)."""
+    """Failure (road, collision) and target margins of intersection-neural (module docstring).
+
+    ``own_lane``: a stricter failure set for training a value (``variant("own-lane")``, the
+    trainer's ``GameConfig.failure_variant``): a third term ``"lane"``, the smallest x of the
+    ego's discs minus their radius, so the ego's footprint must stay east of the centre line x = 0
+    (its own lane; it drives straight north). Its failure is the minimum of the scenario's and
+    that term, never above the scenario's: a value trained for it is conservative on the
+    scenario. Why: the scenario's road term alone is largest on the centre line (2.5 m against
+    0.7 m in the lane centre), so an avoid value rewards driving there, where an oncoming car in
+    its lane is inside the collision radius (docs/intersection.md, part 8)."""
 
     target_y: float = TARGET_Y
+    own_lane: bool = False
+
+    def variant(self, name: str) -> IntersectionMargins:
+        """The margins of a named stricter failure set (``MARGIN_VARIANTS``)."""
+        if name != "own-lane":
+            raise ValueError(f"failure variant: expected one of {MARGIN_VARIANTS} on {NAME}, "
+                             f"got {name!r}")
+        from dataclasses import replace
+
+        return replace(self, own_lane=True)
 
     def failure_terms(self, state: np.ndarray) -> dict[str, np.ndarray]:
         ego, opp = _discs(state[..., 0:4]), _discs(state[..., 4:8])
         road = road_distance(ego).min(axis=-1) - DISC_RADIUS
         gaps = np.linalg.norm(ego[..., :, None, :] - opp[..., None, :, :], axis=-1)
         collision = gaps.min(axis=(-2, -1)) - 2.0 * DISC_RADIUS
-        return {"road": road, "collision": collision}
+        terms = {"road": road, "collision": collision}
+        if self.own_lane:
+            terms["lane"] = ego[..., 0].min(axis=-1) - DISC_RADIUS
+        return terms
 
     def failure(self, state: np.ndarray) -> np.ndarray:
         terms = self.failure_terms(state)
-        return np.minimum(terms["road"], terms["collision"])
+        out = np.minimum(terms["road"], terms["collision"])
+        return out if "lane" not in terms else np.minimum(out, terms["lane"])
 
     def target(self, state: np.ndarray) -> np.ndarray:
         return state[..., 1] - self.target_y

@@ -166,6 +166,10 @@ class GameConfig:
     # future collision stays below a safe stop that never reaches the target (docs/isaacs.md)
     thresholds: tuple[float, ...] = ()  # the hypothesis families' belief thresholds epsilon, in
     # the scenario's family order (e.g. dgshield calibrate's); () = the scenario's own
+    failure_variant: str | None = None  # a stricter failure set the value is trained for, named
+    # by the scenario's margins (``margins.variant(name)``, e.g. intersection-neural's
+    # "own-lane"); its failure never exceeds the scenario's, so the value is conservative on it.
+    # None: the scenario's failure
 
     def __post_init__(self):
         if self.game not in GAMES:
@@ -301,7 +305,8 @@ def _phases(pre_ego: int, pre_opp: int, joint: int, *, per_round: int, updates: 
 def preset(scenario: str, game: str = "deception", budget: str = "full", *,
            seed: int = 0, mode: str | None = None,
            floor_anchor_only: bool = False, selection: str | None = None,
-           thresholds: tuple[float, ...] = ()) -> TrainConfig:
+           thresholds: tuple[float, ...] = (),
+           failure_variant: str | None = None) -> TrainConfig:
     """The configuration of a bundled checkpoint (``budget="full"``) or of a smoke test.
 
     crossing-18d / full: the authors' phases scaled to this CPU (see docs/isaacs.md for the
@@ -315,7 +320,8 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
     crossing-5d: "reach-avoid"); a reach-avoid game gets the target floor 0.05 (see the trainer's
     module docstring); ``floor_anchor_only`` limits that floor to the discount's anchor term.
     ``thresholds`` trains for other belief thresholds than the scenario's (the trainer builds the
-    scenario with them: ``Scenario.with_thresholds``).
+    scenario with them: ``Scenario.with_thresholds``). ``failure_variant`` trains the value for a
+    stricter failure set the scenario's margins name (``GameConfig.failure_variant``).
     """
     if budget not in PRESET_NAMES:
         raise ValueError(f"budget: expected one of {PRESET_NAMES}, got {budget!r}")
@@ -366,6 +372,8 @@ def preset(scenario: str, game: str = "deception", budget: str = "full", *,
         game_cfg = dataclasses.replace(game_cfg, floor_anchor_only=True)
     if thresholds:
         game_cfg = dataclasses.replace(game_cfg, thresholds=tuple(float(t) for t in thresholds))
+    if failure_variant is not None:
+        game_cfg = dataclasses.replace(game_cfg, failure_variant=str(failure_variant))
     cfg = TrainConfig(game=game_cfg, phases=phases, leaderboard=board, num_envs=64,
                       replay_capacity=300_000, seed=seed,
                       sac=SACConfig(gamma=0.99, critic_lr=3e-4, actor_lr=1e-4))

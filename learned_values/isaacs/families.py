@@ -45,7 +45,8 @@ from .networks import GaussianActor, Normalizer, TwinCritic
 
 __all__ = ["FAMILIES", "family_for", "build_networks", "opponent_sample",
            "opponent_deterministic", "ObservedModeAdversary", "learning_dynamics",
-           "mode_layout_of", "EgoOnlyMargins", "ego_only_margins"]
+           "mode_layout_of", "EgoOnlyMargins", "ego_only_margins",
+           "with_failure_variant"]
 
 Family = Literal["flat", "mode"]
 FAMILIES = get_args(Family)
@@ -216,3 +217,17 @@ def ego_only_margins(scenario: Scenario) -> EgoOnlyMargins:
                          f"ego-only one (failure_terms) for the static pretraining phase, got "
                          f"{sorted(names) or 'none'} on {scenario.name!r}")
     return EgoOnlyMargins(margins)
+
+
+def with_failure_variant(scenario: Scenario, name: str) -> Scenario:
+    """``scenario`` with the stricter failure set ``name`` of its margins (``margins.variant``;
+    ``GameConfig.failure_variant``): the game the value is trained on. The scenario's name,
+    dynamics and starts are unchanged, so the checkpoint serves the scenario itself."""
+    from dataclasses import replace
+
+    variant = getattr(scenario.margins, "variant", None)
+    if not callable(variant):
+        raise ValueError(f"failure_variant: expected a scenario whose margins offer variants "
+                         f"(margins.variant), got {name!r} on {scenario.name!r}, which offers "
+                         f"none")
+    return replace(scenario, margins=variant(name))

@@ -31,7 +31,7 @@ from games.scenario import Scenario
 
 from .checkpoint import save_artifact
 from .config import PhaseConfig, TrainConfig, config_from_dict, config_to_dict
-from .families import ego_only_margins, learning_dynamics, opponent_sample
+from .families import ego_only_margins, learning_dynamics, opponent_sample, with_failure_variant
 from .leaderboard import (
     Board,
     opponent_policy,
@@ -78,6 +78,8 @@ class Trainer:
         if cfg.game.thresholds and not np.allclose(own, cfg.game.thresholds, rtol=0, atol=1e-12):
             raise ValueError(f"scenario: expected belief thresholds {cfg.game.thresholds} (the "
                              f"config's; build it with Scenario.with_thresholds), got {own}")
+        if cfg.game.failure_variant is not None:
+            scenario = with_failure_variant(scenario, cfg.game.failure_variant)
         self.scenario, self.cfg = scenario, cfg
         self.extra = dict(extra or {})
         self.out = Path(out_dir)
