@@ -213,6 +213,42 @@ def test_resume_refuses_another_config(full_run, scenario):
         Trainer(scenario, other, out, progress=False, tensorboard=False)
 
 
+def _longer_joint(cfg, steps):
+    return dataclasses.replace(cfg, phases=(*cfg.phases[:-1], dataclasses.replace(
+        cfg.phases[-1], env_steps=steps)))
+
+
+def test_a_finished_run_goes_on_with_a_longer_joint_phase(full_run, scenario, tmp_path):
+    """A config that differs only by a longer last phase continues a finished run: the extra
+    steps are trained in that phase, an "extend" row says so, the ego is selected again and the
+    checkpoint records the new schedule; a shorter last phase or any other change is refused."""
+    import shutil
+
+    out, result = full_run
+    run = tmp_path / "extended"
+    shutil.copytree(out, run)
+    longer = _longer_joint(micro_config(), 576)
+    trainer = Trainer(scenario, longer, run, progress=False, tensorboard=False)
+    assert (trainer.phase, trainer.phase_steps) == (2, 384)
+    again = trainer.run()
+    assert again.env_steps == 192 + 192 + 576 and again.critic_steps > result.critic_steps
+    rows = _rows(run)
+    ends = [i for i, r in enumerate(rows) if r["kind"] == "extend"]
+    assert len(ends) == 1
+    assert (rows[ends[0]]["last_phase_steps_from"], rows[ends[0]]["last_phase_steps_to"]) == (
+        384, 576)
+    after = rows[ends[0] + 1:]
+    assert any(r["kind"] == "round" and r["phase"] == 2 for r in after)
+    assert [r["kind"] for r in rows].count("selection") == 1  # the old one was cut with the log
+    assert after[-1]["kind"] == "selection"
+    art = checkpoint.load_artifact(again.artifact, scenario)
+    assert art.config == longer and art.metadata["steps"]["env_steps"] == again.env_steps
+    for other in (_longer_joint(micro_config(), 288),
+                  dataclasses.replace(longer, seed=1)):
+        with pytest.raises(ValueError, match="same config"):
+            Trainer(scenario, other, out, progress=False, tensorboard=False)
+
+
 def test_resume_accepts_another_thread_count(scenario, tmp_path):
     """The torch thread count is an execution setting: a run resumes under another one."""
     Trainer(scenario, micro_config(), tmp_path, progress=False, tensorboard=False).run(
@@ -278,3 +314,22 @@ def test_flush_probe_reads_the_thread_setting():
             assert float(tiny.mul(1.0)[0]) == 0.0 and flush_denormal_enabled()
     finally:
         torch.set_flush_denormal(False)
+
+
+def test_the_train_command_sets_the_joint_phase_length(tmp_path, capsys):
+    import argparse
+
+    from dgshield.cli import main
+    from dgshield.commands import train as train_cmd
+
+    parser = argparse.ArgumentParser()
+    train_cmd.add_arguments(parser)
+    args = parser.parse_args(["--scenario", "crossing-18d", "--out", str(tmp_path),
+                              "--budget", "smoke", "--joint-steps", "3000"])
+    cfg = train_cmd.configuration(args)
+    assert cfg.phases[-1].kind == "joint" and cfg.phases[-1].env_steps == 3000
+    base = config.preset("crossing-18d", budget="smoke")
+    assert cfg.phases[:-1] == base.phases[:-1]
+    assert main(["train", "--scenario", "crossing-18d", "--out", str(tmp_path / "x"),
+                 "--budget", "smoke", "--joint-steps", "0"]) == 2
+    assert "--joint-steps: expected a positive count" in capsys.readouterr().err

@@ -57,6 +57,10 @@ def add_arguments(parser) -> None:
                              "margins name (intersection-neural: own-lane, the ego's footprint "
                              "east of the centre line); conservative on the scenario's failure, "
                              "recorded in the config (default: the scenario's failure)")
+    parser.add_argument("--joint-steps", type=int, default=None, metavar="N",
+                        help="environment steps of the joint phase (default: the preset's); a "
+                             "finished or stopped run in --out with a shorter joint phase goes on "
+                             "to N (its leaderboard kept, the ego selected again at the end)")
     add_thresholds_argument(parser)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--optimizer", default="fused", choices=("fused", "foreach"),
@@ -91,6 +95,14 @@ def configuration(args):
                  floor_anchor_only=args.floor_anchor_only, selection=args.selection,
                  thresholds=parse_thresholds(getattr(args, "thresholds", None)),
                  failure_variant=getattr(args, "failure_variant", None))
+    steps = getattr(args, "joint_steps", None)
+    if steps is not None:
+        if cfg.phases[-1].kind != "joint" or steps < 1:
+            raise ValueError(f"--joint-steps: expected a positive count for a preset ending in a "
+                             f"joint phase, got {steps} for phases "
+                             f"{[p.kind for p in cfg.phases]}")
+        cfg = dataclasses.replace(cfg, phases=(*cfg.phases[:-1], dataclasses.replace(
+            cfg.phases[-1], env_steps=int(steps))))
     return dataclasses.replace(cfg, torch_threads=args.threads,
                                sac=dataclasses.replace(cfg.sac, optimizer=args.optimizer))
 

@@ -10,6 +10,12 @@ environments run with those margins and the replay is emptied at its end),
 ``pretrain-opponent`` (best response to the frozen ego; its warm-up samples the *opponent's* box),
 ``joint`` (both learn, the ego only every ``ego_round_period`` rounds; data are collected against
 the strongest stored opponent of the leaderboard).
+
+Resuming: a run's directory holds ``resume.pt`` (saved at every leaderboard check and phase end);
+a trainer built on it goes on where it stopped when its config is the saved one, or the saved one
+with only a longer last phase (``dgshield train --joint-steps``): a finished run is then trained
+on in its last phase and selects its ego again at the new end (an ``"extend"`` log row says from
+and to how many steps).
 """
 
 
@@ -120,6 +126,7 @@ class Trainer:
         self._tensorboard = tensorboard
         self._tic = None  # start of the timed segment of this process (None: not running)
         self._resume_log_bytes = None
+        self._extension = None  # (old, new) env steps of a lengthened last phase (_resume)
         self.obs = self.env.obs
         if (self.out / RESUME_FILE).exists():
             self._resume()
@@ -300,9 +307,11 @@ class Trainer:
         # executed, not what it computes: a run may resume with another one.
         saved = config_to_dict(config_from_dict(state["config"]))
         saved["torch_threads"] = self.cfg.torch_threads
-        if saved != config_to_dict(self.cfg):
-            raise ValueError(f"{self.out / RESUME_FILE}: expected a run of the same config, got "
-                             f"a different one (use a new --out directory)")
+        extension = _extension(saved, config_to_dict(self.cfg))
+        if saved != config_to_dict(self.cfg) and extension is None:
+            raise ValueError(f"{self.out / RESUME_FILE}: expected a run of the same config (or "
+                             f"the same with a longer last phase), got a different one (use a new "
+                             f"--out directory)")
         saved_dynamics = state.get("learning_dynamics")  # None: a flat run, or one before it
         if saved_dynamics != self._learning_dynamics():
             raise ValueError(f"{self.out / RESUME_FILE}: expected a run with the learning "
@@ -317,6 +326,13 @@ class Trainer:
         self.board = Board(**state["board"])
         (self.phase, self.phase_steps, self.phase_rounds, self.env_steps,
          self.wall_time_s) = state["counters"]
+        if extension is not None and self.phase == len(self.cfg.phases):
+            # a finished run whose last phase is now longer: back into that phase, its steps
+            # done (the round counter restarts: the next leaderboard check comes a full
+            # check_every_rounds later); the final selection is made again at the new end
+            self.phase, self.phase_steps, self.phase_rounds = (
+                len(self.cfg.phases) - 1, extension[0], 0)
+        self._extension = extension
         self.obs = state["obs"]
         # the log is cut back to this state only when training goes on (run), so that reading a
         # run's state (a snapshot of a run still training) leaves its files alone
@@ -365,6 +381,10 @@ class Trainer:
         rounds_here = 0
         self._truncate_log(self._resume_log_bytes)
         self._resume_log_bytes = None
+        if self._extension is not None:
+            self._log("extend", last_phase_steps_from=self._extension[0],
+                      last_phase_steps_to=self._extension[1])
+            self._extension = None
         flushed = flush_denormal_enabled()
         torch.set_flush_denormal(True)  # see the module docstring ("Subnormal floats")
         self._tic = time.perf_counter()
@@ -445,6 +465,19 @@ class _LoggedProgress(_NoBar):
             self._tenths = self._tenth()
             logger.info("training: %d %% of the schedule (%d/%d environment steps)",
                         100 * min(self.done, self.total) // self.total, self.done, self.total)
+
+
+def _extension(saved: dict, wanted: dict) -> tuple[int, int] | None:
+    """``(saved, wanted)`` env steps of the last phase when ``wanted`` is the saved config with
+    only a longer last phase (a run continued for longer), else None."""
+    a, b = json.loads(json.dumps(saved)), json.loads(json.dumps(wanted))  # lists, not tuples
+    if not a["phases"] or len(a["phases"]) != len(b["phases"]):
+        return None
+    old, new = a["phases"][-1]["env_steps"], b["phases"][-1]["env_steps"]
+    a["phases"][-1]["env_steps"] = b["phases"][-1]["env_steps"] = 0
+    if a != b or not new > old:
+        return None
+    return int(old), int(new)
 
 
 def _progress(total: int, done: int, enabled: bool):
