@@ -499,14 +499,14 @@ def test_registry_loads_a_checkpoint_for_the_scenario_thresholds(tmp_path, monke
 @pytest.mark.parametrize("text, match", [("0.5", "2 values"), ("0.5,x", "numbers"),
                                          ("0.5,1.5", "in \\(0, 1\\)")])
 def test_thresholds_option_refuses_bad_input(text, match):
-    from dgshield.commands.compare import apply_thresholds
+    from dgshield.commands.scenario_options import apply_thresholds
 
     with pytest.raises(ValueError, match=match):
         apply_thresholds(games.scenario("crossing-18d"), text)
 
 
 def test_thresholds_option_builds_the_scenario():
-    from dgshield.commands.compare import apply_thresholds
+    from dgshield.commands.scenario_options import apply_thresholds
 
     base = games.scenario("crossing-18d")
     assert apply_thresholds(base, None) is base

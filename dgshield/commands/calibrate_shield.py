@@ -102,7 +102,8 @@ def add_arguments(parser) -> None:
                         help="initial-state distribution (default: demo on crossing-18d)")
     parser.add_argument("--workers", type=int, default=1,
                         help="processes to split the trials over (default 1; same results)")
-    from .compare import add_backend_arguments, add_thresholds_argument
+    from .compare import add_backend_arguments
+    from .scenario_options import add_thresholds_argument
 
     add_backend_arguments(parser)
     add_thresholds_argument(parser)

@@ -10,7 +10,7 @@ from ..evaluation import compare, format_table
 from ..plots import FIGURE_FORMATS
 from ..registry import describe
 from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
-from .scenario_options import add_predictor_argument, scenario_from_args
+from .scenario_options import add_predictor_argument, add_thresholds_argument, scenario_from_args
 
 NAME = "compare"
 HELP = "compare ego policies against opponents on the same seeded trials"
@@ -123,43 +123,6 @@ def add_shield_override_arguments(parser) -> None:
                              "inferred bound (on: switch the row to the source's robust shield "
                              "for a hold time; off: no violation monitor; default: the "
                              "source's)")
-
-
-def add_thresholds_argument(parser) -> None:
-    """``--thresholds``: build the scenario with other belief thresholds epsilon."""
-    parser.add_argument("--thresholds", default=None, metavar="EPS[,EPS...]",
-                        help="belief thresholds epsilon of the scenario's hypothesis families, "
-                             "in their order (crossing-18d: type,goal), e.g. dgshield "
-                             "calibrate's; values and checkpoints record the thresholds they "
-                             "were made for and refuse a scenario with others (default: the "
-                             "scenario's own)")
-
-
-def parse_thresholds(text: str | None) -> tuple[float, ...]:
-    """``"0.5,0.11"`` -> ``(0.5, 0.11)``; None -> ``()`` (the scenario's own thresholds)."""
-    if text is None:
-        return ()
-    try:
-        values = tuple(float(t) for t in str(text).split(","))
-    except ValueError:
-        raise ValueError(f"--thresholds: expected comma-separated numbers in (0, 1), got "
-                         f"{text!r}") from None
-    if not all(0.0 < v < 1.0 for v in values):
-        raise ValueError(f"--thresholds: expected each in (0, 1), got {text!r}")
-    return values
-
-
-def apply_thresholds(scenario, text: str | None):
-    """``scenario`` with the ``--thresholds`` of ``text`` (unchanged when None)."""
-    thresholds = parse_thresholds(text)
-    if not thresholds:
-        return scenario
-    families = scenario.hypotheses.families
-    if len(thresholds) != len(families):
-        raise ValueError(f"--thresholds: expected {len(families)} values (one per family of "
-                         f"{scenario.name}: {', '.join(f.name for f in families)}), got "
-                         f"{len(thresholds)}")
-    return scenario.with_thresholds(thresholds)
 
 
 def add_backend_arguments(parser) -> None:

@@ -1,8 +1,9 @@
 """The scenario a command runs on, built from its arguments: ``--scenario``, ``--predictor`` (the
 intersection scenarios' learning dynamics: the bundled neural predictor unless another checkpoint
-is named; refused elsewhere) and ``--thresholds``. Shared by ``train``, ``calibrate-shield`` and
-``compare``, so that a checkpoint trained on the predictor scenario runs under every one of them
-(its recorded learning dynamics are checked against the scenario's)."""
+is named; refused elsewhere) and ``--thresholds`` (other belief thresholds epsilon). Shared by
+``train``, ``calibrate-shield``, ``compare``, ``table2`` and ``exploit``, so that a checkpoint
+trained on the predictor scenario runs under every one of them (its recorded learning dynamics
+are checked against the scenario's)."""
 
 from __future__ import annotations
 
@@ -40,8 +41,6 @@ def predictor_path(args) -> Path | None:
 def scenario_from_args(args):
     """``--scenario`` (with the predictor as its updater on the intersection scenarios) with
     ``--thresholds`` when given."""
-    from .compare import apply_thresholds  # compare builds its scenario here
-
     predictor = predictor_path(args)
     if predictor is None:
         scenario = make_scenario(args.scenario)
@@ -50,3 +49,40 @@ def scenario_from_args(args):
 
         scenario = make_scenario(args.scenario, updater=load_updater(predictor))
     return apply_thresholds(scenario, getattr(args, "thresholds", None))
+
+
+def add_thresholds_argument(parser) -> None:
+    """``--thresholds``: build the scenario with other belief thresholds epsilon."""
+    parser.add_argument("--thresholds", default=None, metavar="EPS[,EPS...]",
+                        help="belief thresholds epsilon of the scenario's hypothesis families, "
+                             "in their order (crossing-18d: type,goal), e.g. dgshield "
+                             "calibrate's; values and checkpoints record the thresholds they "
+                             "were made for and refuse a scenario with others (default: the "
+                             "scenario's own)")
+
+
+def parse_thresholds(text: str | None) -> tuple[float, ...]:
+    """``"0.5,0.11"`` -> ``(0.5, 0.11)``; None -> ``()`` (the scenario's own thresholds)."""
+    if text is None:
+        return ()
+    try:
+        values = tuple(float(t) for t in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"--thresholds: expected comma-separated numbers in (0, 1), got "
+                         f"{text!r}") from None
+    if not all(0.0 < v < 1.0 for v in values):
+        raise ValueError(f"--thresholds: expected each in (0, 1), got {text!r}")
+    return values
+
+
+def apply_thresholds(scenario, text: str | None):
+    """``scenario`` with the ``--thresholds`` of ``text`` (unchanged when None)."""
+    thresholds = parse_thresholds(text)
+    if not thresholds:
+        return scenario
+    families = scenario.hypotheses.families
+    if len(thresholds) != len(families):
+        raise ValueError(f"--thresholds: expected {len(families)} values (one per family of "
+                         f"{scenario.name}: {', '.join(f.name for f in families)}), got "
+                         f"{len(thresholds)}")
+    return scenario.with_thresholds(thresholds)

@@ -31,11 +31,10 @@ from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_messa
 from .compare import (
     add_backend_arguments,
     add_shield_override_arguments,
-    add_thresholds_argument,
-    apply_thresholds,
     backend_options,
     shield_overrides,
 )
+from .scenario_options import add_thresholds_argument, apply_thresholds
 
 NAME = "table2"
 HELP = "reproduce the paper's Table 2 on crossing-18d with the bundled learned policies"

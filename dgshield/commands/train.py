@@ -20,8 +20,13 @@ import json
 import shutil
 from pathlib import Path
 
-from .compare import add_thresholds_argument, parse_thresholds
-from .scenario_options import MODE_SCENARIOS, add_predictor_argument, predictor_path
+from .scenario_options import (
+    MODE_SCENARIOS,
+    add_predictor_argument,
+    add_thresholds_argument,
+    parse_thresholds,
+    predictor_path,
+)
 from .scenario_options import scenario_from_args as training_scenario
 
 NAME = "train"
