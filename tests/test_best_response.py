@@ -66,6 +66,24 @@ def test_the_exploit_command_reports_rows_with_the_training_summary(tmp_path):
     assert progress == log and len(progress) == row["exploit"]["rounds"]
 
 
+def test_the_exploit_command_runs_on_the_predictor_scenario(tmp_path):
+    """On intersection-neural the command builds the scenario with the bundled predictor (as
+    train and table3 do) and the adversary observes the mode game's observation, admissible box
+    included; its actions stay in the physical box."""
+    import json
+
+    from dgshield.cli import main
+
+    out = tmp_path / "rows.json"
+    assert main(["exploit", "--scenario", "intersection-neural", "--ego", "lane-keep",
+                 "--steps", "400", "--num-envs", "8", "--trials", "3", "--distribution",
+                 "default", "--out", str(tmp_path / "adv"), "--json", str(out),
+                 "--no-progress"]) == 0
+    (row,) = json.loads(out.read_text())
+    assert row["scenario"] == "intersection-neural" and row["trials"] == 3
+    assert "intersection-neural/predictor" in row["artifacts"]
+
+
 def test_bad_configs_are_refused():
     with pytest.raises(ValueError, match="env_steps"):
         BestResponseConfig(env_steps=0)

@@ -111,6 +111,11 @@ def test_compare_runs_the_learned_names_on_the_predictor_scenario(named_mode_che
     (row,) = json.loads(out.read_text())
     assert (row["ego"], row["opponent"], row["trials"]) == ("deception-game", "belief-adversary", 2)
     assert "intersection-neural/deception" in row["artifacts"]
+    from learned_values.isaacs.checkpoint import content_hash
+    from learned_values.predictor.updater import bundled_path
+
+    assert row["artifacts"]["intersection-neural/predictor"]["sha256"] == content_hash(
+        bundled_path())  # the scenario's own file is in the row too
     from argparse import Namespace
 
     from dgshield.commands.scenario_options import scenario_from_args

@@ -10,7 +10,13 @@ from ..evaluation import compare, format_table
 from ..plots import FIGURE_FORMATS
 from ..registry import describe
 from ..runlog import EvaluationInterrupted, add_log_arguments, interrupted_message, open_log
-from .scenario_options import add_predictor_argument, add_thresholds_argument, scenario_from_args
+from .scenario_options import (
+    add_predictor_argument,
+    add_thresholds_argument,
+    scenario_artifacts,
+    scenario_from_args,
+    with_artifacts,
+)
 
 NAME = "compare"
 HELP = "compare ego policies against opponents on the same seeded trials"
@@ -165,11 +171,13 @@ def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None
                    json_path=None, plot_dir=None, progress=True, workers=1,
                    shield_config=None, shield_overrides=None, log=None, chunk=None,
                    backend="local", ray_address=None, plot_trials=None, plot_format="png",
-                   trajectories_path=None):
+                   trajectories_path=None, artifacts=None):
     """Shared by ``compare`` and ``demo``: run, print the table, write JSON, figures (of the
     trials ``plot_trials`` names, ``dgshield.plots.select_trials``) and the trajectories (to
     ``trajectories_path``, or with figures to ``plot_dir/<scenario>_trajectories.npz``).
-    Interrupted (``EvaluationInterrupted``): prints the partial table and re-raises."""
+    ``artifacts``: files the scenario is built from, added to every row's ``artifacts``
+    (``scenario_options.scenario_artifacts``). Interrupted (``EvaluationInterrupted``): prints
+    the partial table and re-raises."""
     if plot_dir is not None and trajectories_path is None:
         trajectories_path = Path(plot_dir) / f"{scenario.name}_trajectories.npz"
     try:
@@ -184,6 +192,7 @@ def run_comparison(scenario, egos, opponents, *, trials, seed, distribution=None
         print(format_table(exc.rows))
         print(interrupted_message(exc), file=sys.stderr)
         raise
+    rows = with_artifacts(rows, artifacts or {})
     print(format_table(rows))
     if json_path:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
@@ -216,7 +225,7 @@ def run(args) -> int:
                                 log=open_log(args, NAME), chunk=args.chunk,
                                 plot_trials=args.plot_trials, plot_format=args.plot_format,
                                 trajectories_path=args.save_trajectories,
-                                **backend_options(args))
+                                artifacts=scenario_artifacts(args), **backend_options(args))
     if written:
         print(f"figures written to {args.plot}/ ({len(written)} files)")
     return 0

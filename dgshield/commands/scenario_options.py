@@ -38,6 +38,26 @@ def predictor_path(args) -> Path | None:
     return path
 
 
+def scenario_artifacts(args) -> dict:
+    """The files the scenario of ``args`` is built from, as the rows' ``artifacts`` entries:
+    ``{"intersection-neural/predictor": {"path", "sha256"}}`` on the intersection scenarios,
+    ``{}`` elsewhere."""
+    predictor = predictor_path(args)
+    if predictor is None:
+        return {}
+    from learned_values.isaacs.checkpoint import content_hash
+
+    return {"intersection-neural/predictor": {"path": str(predictor),
+                                              "sha256": content_hash(predictor)}}
+
+
+def with_artifacts(rows, files: dict) -> list:
+    """``rows`` (``ComparisonRow``s) with ``files`` added to their ``artifacts``."""
+    from dataclasses import replace
+
+    return [replace(r, artifacts={**r.artifacts, **files}) for r in rows] if files else rows
+
+
 def scenario_from_args(args):
     """``--scenario`` (with the predictor as its updater on the intersection scenarios) with
     ``--thresholds`` when given."""

@@ -33,7 +33,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from ..evaluation import compare
@@ -123,15 +122,10 @@ def format_table3(rows, egos, opponents) -> str:
 
 
 def run(args) -> int:
-    from games import scenario as make_scenario
-    from learned_values.isaacs.checkpoint import content_hash
-    from learned_values.predictor import load_updater
-    from learned_values.predictor.updater import bundled_path
+    from .scenario_options import scenario_artifacts, scenario_from_args, with_artifacts
 
-    predictor = Path(args.predictor) if args.predictor else bundled_path()
-    scenario = make_scenario(args.scenario, updater=load_updater(predictor))
-    files = {"intersection-neural/predictor": {"path": str(predictor),
-                                               "sha256": content_hash(predictor)}}
+    scenario = scenario_from_args(args)  # with the predictor (the bundled one by default)
+    files = scenario_artifacts(args)
     egos = _subset(args.egos, EGOS, "egos", SHIELDED)
     opponents = _subset(args.opponents, OPPONENTS, "opponents")
     missing = unavailable(egos, scenario)
@@ -157,8 +151,9 @@ def run(args) -> int:
         print(format_table3(exc.rows, runnable, opponents))
         print(interrupted_message(exc), file=sys.stderr)
         raise
-    rows = [replace(r, artifacts={**r.artifacts, **files}) for r in rows]
-    print(f"predictor: {predictor} (sha256 {files['intersection-neural/predictor']['sha256']})")
+    rows = with_artifacts(rows, files)
+    used = files["intersection-neural/predictor"]
+    print(f"predictor: {used['path']} (sha256 {used['sha256']})")
     print(format_table3(rows, runnable, opponents))
     if missing or missing_opponents:
         print(f"\nnot run (no trained values): {', '.join([*missing, *missing_opponents])}; "

@@ -114,9 +114,9 @@ def train_best_response(scenario: Scenario, ego, cfg: BestResponseConfig, *,
     torch.manual_seed(int(cfg.seed))
     rng = np.random.default_rng([int(cfg.seed), 23])
     opp = scenario.dynamics.opponent
-    obs_dim = len(scenario.observation_names)
     probe = sample_starts(scenario, ((cfg.distribution, 1.0),), rng, 4096)
     sample = observe(scenario, "deception", probe)
+    obs_dim = sample.shape[1]  # the game's observation (intersection-neural: + admissible box)
     norm = Normalizer(sample.mean(axis=0), np.maximum(sample.std(axis=0), 1e-3))
     ego_box = (scenario.dynamics.ego.control_lower, scenario.dynamics.ego.control_upper)
     box = (opp.control_lower, opp.control_upper)
