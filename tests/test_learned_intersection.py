@@ -156,3 +156,27 @@ def test_calibrate_shield_stores_a_value_monitor_in_the_mode_checkpoint(
     after = load_mode_artifact(copy, neural)
     for key, value in before.critic.state_dict().items():
         assert (after.critic.state_dict()[key] == value).all()
+
+
+def test_the_bundled_value_loads_checked_and_its_shield_acts_in_bounds(neural, monkeypatch):
+    """The bundled intersection-neural checkpoint: metadata checked against the predictor
+    scenario (and refused on the kinematic one), trained for the own-lane failure variant, its
+    calibrated shield stored; the shielded MPC returns finite controls inside the box."""
+    from learned_values.isaacs.checkpoint import load_mode_artifact, read_metadata
+
+    monkeypatch.delenv(policies.CHECKPOINTS_ENV, raising=False)
+    path = policies.bundled_path("intersection-neural", "deception")
+    art = load_mode_artifact(path, neural)
+    assert art.config.game.failure_variant == "own-lane"
+    shield = read_metadata(path)["shield"]
+    assert shield["config"]["monitor"] == "value" and shield["calibration"]["seed"] != 0
+    with pytest.raises(ValueError, match="learning_dynamics"):
+        load_mode_artifact(path, games.scenario("intersection-neural"))
+    ego = registry.make_ego("mpc+deception-game", neural)
+    z = neural.sample_initial(2, range(4))
+    ego.reset(neural, z, np.arange(4), 2)
+    u = ego.act(z, 0)
+    u = np.asarray(getattr(u, "control", u))
+    lo, hi = neural.dynamics.ego.control_lower, neural.dynamics.ego.control_upper
+    assert u.shape == (4, 2) and np.all(np.isfinite(u))
+    assert np.all((u >= lo - 1e-9) & (u <= hi + 1e-9))
