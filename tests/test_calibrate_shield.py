@@ -32,6 +32,9 @@ def test_candidates_cover_both_source_kinds():
     assert {c.monitor for c in learned} == {"rollout"}
     assert {c.adversaries for c in learned} == {"source", "source+bound"}
     assert [c.margin for c in grid] == sorted(c.margin for c in grid)
+    modes = candidates("intersection-neural")
+    assert [c.margin for c in modes] == sorted(c.margin for c in modes)
+    assert {(c.monitor, c.latch, c.min_hold_steps) for c in modes} == {("value", True, 10)}
 
 
 def test_the_evaluation_seed_is_refused(capsys):

@@ -193,6 +193,21 @@ def test_latch_holds_until_release_with_hysteresis_and_reset_clears_it():
     assert shield.filter(z, u).reasons() == ["CERTIFIED"]
 
 
+def test_latch_keeps_the_fallback_for_min_hold_steps_steps_in_all():
+    """min_hold_steps counts the steps on the fallback, the switch included: with 3, a
+    certified nominal right after a switch is held twice, then released; a row that was never
+    switched is not held."""
+    value = LinearQ(c=-1.0)
+    shield = _shield(value, latch=True, min_hold_steps=3)
+    z, u = _states(1), np.zeros((1, 2))
+    reasons = [shield.filter(z, u).reasons()[0]]
+    value.c = 1.0
+    reasons += [shield.filter(z, u).reasons()[0] for _ in range(3)]
+    assert reasons == ["SWITCHED", "LATCHED", "LATCHED", "CERTIFIED"]
+    d = shield.filter(_states(2), np.zeros((2, 2)))  # a new batch size: fresh latches
+    assert d.reasons() == ["CERTIFIED", "CERTIFIED"]
+
+
 def test_unbatched_state_gives_an_unbatched_decision():
     z = _states(1)
     d = _shield(LinearQ(c=1.0)).filter(z[0], np.array([1.0, 0.0]))

@@ -19,7 +19,13 @@ Candidates, least to most conservative in each family (``--candidates`` picks a 
   0.1 or 0.2;
 * the learned mode networks (intersection-neural, its bundled predictor as the learning
   dynamics): the value monitor, switch, margin 0, 0.1, 0.25, 0.5 or 1.0 (the rollout monitor
-  runs the predictor in every imagined step: 83 ms a decision).
+  runs the predictor in every imagined step: 83 ms a decision), the fallback latched for
+  ``HOLD_STEPS`` steps (1 s) once it takes over. Why the latch: on this scenario the shield
+  switches on 45-90 % of the steps, and a switch every other step alternates the MPC's and the
+  fallback's accelerations, which is what the mean squared jerk measures; on seed 1 (50 trials,
+  the bundled value at margin 0.25) a 1 s hold cut the jerk 2.6x against the trained adversary
+  and 3.8x against the drivers with the same failures and completions (docs/intersection.md,
+  part 9).
 
 ``--write`` stores the chosen configuration and the whole calibration record (command, seed,
 trials, rule, every candidate's rates and intervals, library version and commit) in the value
@@ -54,7 +60,8 @@ Candidates, least to most conservative in each family (--candidates picks a subs
 - exact grid sources (crossing-5d, Table 1 starts): the value monitor, switch, margin 0, 0.05,
   0.1 or 0.2;
 - the learned mode networks (intersection-neural): the value monitor, switch, margin 0, 0.1,
-  0.25, 0.5 or 1.0.
+  0.25, 0.5 or 1.0, the fallback latched for 1 s once it takes over (less chattering between
+  the nominal and the fallback).
 
 --write stores the chosen configuration and the whole calibration record (command, seed,
 trials, rule, every candidate's rates and intervals, library version and commit) with the value
@@ -62,6 +69,7 @@ source (in its checkpoint's metadata, or in the grid sources' calibration file);
 that names the source then uses it."""
 
 EVALUATION_SEEDS = (0,)  # the seed of table1, table2, shield-table and the README's rows
+HOLD_STEPS = 10  # intersection-neural: steps (1 s) the fallback is kept once it takes over
 
 
 def candidates(scenario_name: str) -> list:
@@ -71,7 +79,8 @@ def candidates(scenario_name: str) -> list:
         return [ShieldConfig(mode="switch", monitor="value", margin=m)
                 for m in (0.0, 0.05, 0.1, 0.2)]
     if scenario_name.startswith("intersection-neural"):
-        return [ShieldConfig(mode="switch", monitor="value", margin=m)
+        return [ShieldConfig(mode="switch", monitor="value", margin=m, latch=True,
+                             min_hold_steps=HOLD_STEPS)
                 for m in (0.0, 0.1, 0.25, 0.5, 1.0)]
     return [ShieldConfig(mode="switch", monitor="rollout", horizon=20, terminal_margin=t,
                          adversaries=a)
