@@ -262,12 +262,12 @@ class Shield:
 
     def _compiled_program(self):
         """The compiled batch-1 program (``shield.fast``) when this configuration has a kernel:
-        value monitor, no latch, switch or closed-form blend (m <= 2), and one trained game as
-        value function and fallback that describes its networks (``network_description()``,
+        value monitor, switch or closed-form blend (m <= 2), and one trained game as value
+        function and fallback that describes its networks (``network_description()``,
         ``shield.protocols.NetworkGame``); else None. ``shield.fast`` (numba) is imported here, only
-        for such a value function."""
+        for such a value function. A latch runs around the kernel (``_latch_single``)."""
         cfg, vf = self.config, self.value_function
-        if not (cfg.monitor == "value" and not cfg.latch and vf is not None
+        if not (cfg.monitor == "value" and vf is not None
                 and vf is self.fallback and hasattr(vf, "network_description")):
             return None
         if cfg.mode == "blend" and not (cfg.qp_backend == "closed-form" and self._m <= 2):
@@ -344,7 +344,8 @@ class Shield:
 
     def filter_single(self, physical, belief, nominal_control):
         """Fast path for one state (the 100 Hz loop): same decision as ``filter`` for the value
-        monitor in switch mode without latching; other configurations use ``filter``.
+        monitor in switch mode (latched or not; and the compiled blend); other configurations use
+        ``filter``.
 
         Returns ``(control (m,), reason: Reason, nominal_value: float)``. Value functions may
         provide ``q_value_single(physical, belief, u) -> float`` and fallbacks
@@ -354,7 +355,7 @@ class Shield:
         cfg = self.config
         if self._program is not None:
             return self._compiled_single(physical, belief, nominal_control)
-        if cfg.monitor != "value" or cfg.mode != "switch" or cfg.latch:
+        if cfg.monitor != "value" or cfg.mode != "switch":
             d = self.filter(JointState(np.asarray(physical, float), np.asarray(belief, float)),
                             nominal_control)
             return d.control, Reason(int(d.reason)), float(d.nominal_value)
@@ -364,6 +365,15 @@ class Shield:
         if x.shape != (self._n,) or b.shape != (self._nb,) or u.shape != (self._m,):
             raise ValueError(f"expected physical ({self._n},), belief ({self._nb},), control "
                              f"({self._m},), got {x.shape}, {b.shape}, {u.shape}")
+        decision = self._switch_single(x, b, u)
+        if cfg.latch:
+            decision = self._latch_single(decision, lambda q: self._single_fallback(
+                x, b, Reason.LATCHED, q))
+        return decision
+
+    def _switch_single(self, x, b, u):
+        """The value monitor's switch decision for one checked-shape state (filter_single)."""
+        cfg = self.config
         marginals = b[:self._num_marginals]
         sums = np.add.reduceat(marginals, self._family_bounds[:-1])
         if not (np.isfinite(x).all() and np.isfinite(b).all() and marginals.min() >= -BELIEF_TOL
@@ -397,7 +407,32 @@ class Shield:
             code, q = self._fast.blend_single(self._program, x, b, u, self._margin,
                                          self.config.blend_offset, self._family_bounds,
                                          self._box, out)
-        return out, _REASONS[code], q
+        if not self.config.latch:
+            return out, _REASONS[code], q
+
+        def fallback(value):  # the kernel's switch with nothing certified: Q, then the fallback
+            held = np.empty(shape_u)
+            why = self._fast.switch_single(self._program, x, b, u, math.inf,
+                                           self._family_bounds, self._box, held)
+            reason = Reason.LATCHED if _REASONS[why[0]] == Reason.SWITCHED else _REASONS[why[0]]
+            return held, reason, value
+
+        return self._latch_single((out, _REASONS[code], q), fallback)
+
+    def _latch_single(self, decision, fallback):
+        """The latch of ``_apply_latch`` on one state: a certified ``decision`` ``(u, reason,
+        Q)`` of an engaged row that may not be released yet becomes ``fallback(Q)`` (``LATCHED``,
+        or ``FALLBACK_ERROR`` with the default control), computed only then."""
+        cfg = self.config
+        u, reason, q = decision
+        engaged, held = self._latch_arrays(1)
+        if engaged[0] and reason == Reason.CERTIFIED and not (
+                held[0] >= cfg.min_hold_steps and q >= cfg.margin + cfg.release_hysteresis):
+            u, reason, q = fallback(q)
+        intervened = reason != Reason.CERTIFIED
+        held[0] = (held[0] + 1 if engaged[0] else 1) if intervened else 0
+        engaged[0] = intervened
+        return u, reason, q
 
     def _q_single(self, x, b, u):
         vf = self.value_function

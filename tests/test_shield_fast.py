@@ -150,11 +150,42 @@ def test_compiled_path_is_used_only_where_it_applies():
     sc = game.scenario
     assert Shield(sc, fallback=game, value_function=game).compiled
     assert Shield(sc, fallback=game, value_function=game, mode="blend").compiled
-    assert not Shield(sc, fallback=game, value_function=game, latch=True).compiled
+    assert Shield(sc, fallback=game, value_function=game, latch=True).compiled
     assert not Shield(sc, fallback=game, value_function=game, mode="blend",
                       qp_backend="osqp-persistent").compiled
     assert not Shield(sc, fallback=game, value_function=game, monitor="rollout",
                       adversary=game).compiled
+
+
+class _Batched:
+    """The game's batched methods only (no network description): the numpy single path."""
+
+    def __init__(self, game):
+        self.q_value, self.control = game.q_value, game.control
+
+
+@pytest.mark.parametrize("compiled_path", [True, False])
+def test_a_latched_single_state_sequence_equals_the_batched_latch(game, compiled_path):
+    """One state after another, as a 100 Hz loop calls it: filter_single with a latch (compiled,
+    or the numpy single path) gives the reasons and controls of the batched general path (a
+    batch of one) with the same latch, including LATCHED steps and releases."""
+    z, u = _states(game, n=80, seed=11)
+    margin = float(np.median(game.q_value(z, u)))  # about half the steps certified
+    source = game if compiled_path else _Batched(game)
+    options = dict(value_function=source, margin=margin, latch=True, min_hold_steps=3,
+                   release_hysteresis=0.05)
+    single = Shield(game.scenario, fallback=source, **options)
+    batched = Shield(game.scenario, fallback=source, **options)
+    assert single.compiled == compiled_path
+    seen = set()
+    for k in range(len(u)):
+        x, b = z.physical[k], z.belief[k]
+        c, why, _ = single.filter_single(x, b, u[k])
+        ref = batched.filter(JointState(x[None], b[None]), u[k][None])
+        assert why == Reason(int(ref.reason[0]))
+        np.testing.assert_allclose(c, ref.control[0], atol=1e-4)
+        seen.add(why)
+    assert {Reason.CERTIFIED, Reason.SWITCHED, Reason.LATCHED} <= seen
 
 
 @settings(max_examples=300, deadline=None)
