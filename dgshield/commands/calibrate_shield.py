@@ -274,4 +274,5 @@ def _describe(cfg) -> str:
     if cfg.monitor == "rollout":
         return (f"[rollout {cfg.horizon}, {cfg.adversaries}, terminal {cfg.terminal_margin}, "
                 f"{cfg.mode}]")
-    return f"[value, margin {cfg.margin}, {cfg.mode}]"
+    latch = f", latched {cfg.min_hold_steps} steps" if cfg.latch else ""
+    return f"[value, margin {cfg.margin}, {cfg.mode}{latch}]"
