@@ -170,6 +170,8 @@ def test_the_bundled_value_loads_checked_and_its_shield_acts_in_bounds(neural, m
     assert art.config.game.failure_variant == "own-lane"
     shield = read_metadata(path)["shield"]
     assert shield["config"]["monitor"] == "value" and shield["calibration"]["seed"] != 0
+    assert shield["config"]["latch"] and shield["config"]["min_hold_steps"] == 10
+    assert all(c["config"]["latch"] for c in shield["calibration"]["candidates"])
     with pytest.raises(ValueError, match="learning_dynamics"):
         load_mode_artifact(path, games.scenario("intersection-neural"))
     ego = registry.make_ego("mpc+deception-game", neural)
