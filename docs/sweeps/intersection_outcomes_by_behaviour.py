@@ -1,0 +1,50 @@
+"""intersection-neural: the outcomes of egos against the data generator's drivers, by the drivers'
+behaviour (straight, left, right, yield, stop), i.e. which drivers the time-outs come from.
+
+    python docs/sweeps/intersection_outcomes_by_behaviour.py [--egos mpc+deception-game,...]
+        [--trials 200] [--seed 1]
+
+The learned names read the bundled intersection value, or ``DGSHIELD_CHECKPOINTS``. Seed 1 by
+default (the calibration seed, not table3's 0). Prints per ego and behaviour the number of trials,
+failures, completions, time-outs and the mean completion time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+
+import numpy as np
+
+import games
+from dgshield import registry
+from games.simulate import simulate
+from learned_values.predictor import load_updater
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--egos", default="mpc+deception-game,deception-game")
+    parser.add_argument("--trials", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+    scenario = games.scenario("intersection-neural", updater=load_updater())
+    for name in args.egos.split(","):
+        opponent = registry.make_opponent("generator-drivers", scenario)
+        result = simulate(scenario, registry.make_ego(name, scenario), opponent,
+                          seed=args.seed, trials=range(args.trials))
+        labels = np.asarray(opponent.drivers.labels)
+        print(f"{name} vs generator-drivers, {args.trials} trials of seed {args.seed}")
+        print(f"  {'behaviour':<10} {'trials':>6} {'failed':>6} {'done':>6} {'timeout':>7} "
+              f"{'time (s)':>8}")
+        rows = collections.Counter(labels.tolist())
+        for behaviour in sorted(rows):
+            m = labels == behaviour
+            done = result.completed[m]
+            time = np.nanmean(result.completion_time_s[m]) if done.any() else float("nan")
+            print(f"  {behaviour:<10} {m.sum():>6} {result.failed[m].sum():>6} "
+                  f"{done.sum():>6} {result.timed_out[m].sum():>7} {time:>8.2f}")
+
+
+if __name__ == "__main__":
+    main()
