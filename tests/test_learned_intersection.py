@@ -182,3 +182,27 @@ def test_the_bundled_value_loads_checked_and_its_shield_acts_in_bounds(neural, m
     lo, hi = neural.dynamics.ego.control_lower, neural.dynamics.ego.control_upper
     assert u.shape == (4, 2) and np.all(np.isfinite(u))
     assert np.all((u >= lo - 1e-9) & (u <= hi + 1e-9))
+
+
+def test_the_bundled_value_blends_in_bounds_and_certifies_what_it_blends(neural, monkeypatch):
+    """The blend mode on the mode networks: every control finite and in the box, the reasons
+    those of a blend, and a BLENDED control certified by the source's own Q."""
+    from shield.reasons import Reason
+
+    monkeypatch.delenv(policies.CHECKPOINTS_ENV, raising=False)
+    guard = registry.make_shield("deception-game", neural,
+                                 shield_overrides={"mode": "blend", "latch": False})
+    z = neural.sample_initial(4, range(24))
+    ego = neural.dynamics.ego
+    rng = np.random.default_rng(0)
+    nominal = rng.uniform(ego.control_lower, ego.control_upper, (24, ego.control_dim))
+    d = guard.filter(z, nominal)
+    assert d.control.shape == (24, 2) and np.all(np.isfinite(d.control))
+    assert np.all((d.control >= ego.control_lower - 1e-9) & (d.control <= ego.control_upper + 1e-9))
+    allowed = {"CERTIFIED", "BLENDED", "BLEND_INFEASIBLE", "BLEND_RECHECK_FAILED", "SWITCHED"}
+    assert set(d.reasons()) <= allowed
+    assert any(r.startswith("BLEND") for r in d.reasons())  # the blend path ran
+    blended = d.reason == int(Reason.BLENDED)
+    if blended.any():
+        q = guard.value_function.q_value(z[blended], d.control[blended])
+        assert np.all(q >= guard.config.margin - 1e-6)
