@@ -410,12 +410,11 @@ class Shield:
         if not self.config.latch:
             return out, _REASONS[code], q
 
-        def fallback(value):  # the kernel's switch with nothing certified: Q, then the fallback
+        def fallback(value):  # the kernel's fallback alone (Q is known)
             held = np.empty(shape_u)
-            why = self._fast.switch_single(self._program, x, b, u, math.inf,
-                                           self._family_bounds, self._box, held)
-            reason = Reason.LATCHED if _REASONS[why[0]] == Reason.SWITCHED else _REASONS[why[0]]
-            return held, reason, value
+            code = self._fast.fallback_single(self._program, x, b, self._box, held,
+                                              int(Reason.LATCHED))
+            return held, _REASONS[code], value
 
         return self._latch_single((out, _REASONS[code], q), fallback)
 

@@ -41,9 +41,9 @@ from . import fast_networks as _nets
 from .reasons import Reason
 from .tolerances import BELIEF_SUM_TOL, BELIEF_TOL, BOX_TOL, GEOMETRY_TOL
 
-__all__ = ["switch_single", "blend_single", "closed_form_single", "rollout_single", "state_ok",
-           "AVAILABLE", "program_of", "ADVERSARY_NETWORK", "ADVERSARY_CONSTANT",
-           "ADVERSARY_INTERCEPT"]
+__all__ = ["switch_single", "fallback_single", "blend_single", "closed_form_single",
+           "rollout_single", "state_ok", "AVAILABLE", "program_of", "ADVERSARY_NETWORK",
+           "ADVERSARY_CONSTANT", "ADVERSARY_INTERCEPT"]
 
 AVAILABLE = _nets.AVAILABLE
 program_of = _nets.program_of
@@ -102,6 +102,14 @@ def _fallback(P, x, b, lo, hi, default, out, reason):
     for k in range(out.shape[0]):
         out[k] = min(max(out[k], lo[k]), hi[k])
     return reason
+
+
+@njit(cache=True, nogil=True)
+def fallback_single(P, x, b, box, out, reason):
+    """The fallback control for one checked state into ``out`` (clipped to the box, or the
+    default control if it is not inside it); returns ``reason``, or the fallback-error code then.
+    The latch's held steps (``Shield._latch_single``) call it: their Q is already known."""
+    return _fallback(P, x, b, box[0], box[1], box[2], out, reason)
 
 
 @njit(cache=True, nogil=True)
