@@ -21,7 +21,7 @@ Candidates, least to most conservative in each family (``--candidates`` picks a 
   dynamics): the value monitor, switch, margin 0, 0.1, 0.25, 0.5 or 1.0 (the rollout monitor
   runs the predictor in every imagined step: 83 ms a decision), the fallback latched for
   ``HOLD_STEPS`` steps (1 s) once it takes over. Why the latch: on this scenario the shield
-  switches on 45-90 % of the steps, and a switch every other step alternates the MPC's and the
+  switches on 45-93 % of the steps, and a switch every other step alternates the MPC's and the
   fallback's accelerations, which is what the mean squared jerk measures; on seed 1 (50 trials,
   the bundled value at margin 0.25) a 1 s hold cut the jerk 2.6x against the trained adversary
   and 3.8x against the drivers with the same failures and completions (docs/intersection.md,
