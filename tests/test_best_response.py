@@ -66,6 +66,31 @@ def test_the_exploit_command_reports_rows_with_the_training_summary(tmp_path):
     assert progress == log and len(progress) == row["exploit"]["rounds"]
 
 
+def test_only_unprojected_trains_the_unmodelled_adversary_alone(tmp_path):
+    """--only-unprojected: one row, the unprojected adversary's (its label and config say so),
+    and no projected adversary is trained or kept."""
+    import json
+
+    from dgshield.cli import main
+
+    out = tmp_path / "rows.json"
+    assert main(["exploit", "--ego", "lane-keep", "--steps", "600", "--num-envs", "8",
+                 "--trials", "5", "--only-unprojected", "--out", str(tmp_path / "adv"),
+                 "--json", str(out), "--no-progress"]) == 0
+    (row,) = json.loads(out.read_text())
+    assert row["opponent"] == "best-response-unmodeled"
+    assert row["exploit"]["config"]["projected"] is False
+    kept = sorted(p.name for p in (tmp_path / "adv").glob("*.safetensors"))
+    assert kept == ["best-response-unmodeled.safetensors"]
+
+def test_unprojected_and_only_unprojected_are_refused_together(capsys):
+    from dgshield.cli import main
+
+    assert main(["exploit", "--ego", "lane-keep", "--steps", "600", "--unprojected",
+                 "--only-unprojected", "--no-progress"]) == 2
+    assert "exclude each other" in capsys.readouterr().err
+
+
 def test_the_exploit_command_runs_on_the_predictor_scenario(tmp_path):
     """On intersection-neural the command builds the scenario with the bundled predictor (as
     train and table3 do) and the adversary observes the mode game's observation, admissible box
