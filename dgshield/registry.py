@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from games.scenario import Scenario
 from games.simulate import EgoPolicy, Opponent
@@ -279,6 +280,14 @@ def artifacts(kind: str, name: str, scenario: Scenario) -> dict:
     if kind == "ego" and "+" in name:
         nominal, value = _split_shielded(name)
         return {**artifacts("ego", nominal, scenario), **artifacts("value source", value, scenario)}
+    if kind == "opponent" and name.startswith(BEST_RESPONSE_PREFIX):
+        from learned_values.isaacs.checkpoint import content_hash
+
+        path = _best_response_path(name)
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"opponent {name!r}: expected a best-response file at "
+                                    f"{path}, got no such file")
+        return {name: {"path": path, "sha256": content_hash(path)}}
     _ensure_plugins()
     table = {"ego": _EGOS, "opponent": _OPPONENTS, "value source": _VALUES}[kind]
     entry = table.get(name)
@@ -366,8 +375,29 @@ def recovering_ego_factory(primary: str, robust: str):
     return factory
 
 
+BEST_RESPONSE_PREFIX = "best-response:"  # + the path of a `dgshield exploit --out` adversary
+
+
 def make_opponent(name: str, scenario: Scenario, **options) -> Opponent:
+    """An opponent by registered name, or ``best-response:PATH``: a best response kept by
+    ``dgshield exploit --out`` (``learned_values.isaacs.best_response.load_best_response``,
+    which checks the file's scenario and observation layout), projected as it was trained."""
+    if name.startswith(BEST_RESPONSE_PREFIX):
+        if options:
+            raise ValueError(f"opponent {name!r}: a best response takes no options, got "
+                             f"{sorted(options)}")
+        from learned_values.isaacs.best_response import load_best_response
+
+        return load_best_response(_best_response_path(name), scenario)
     return _make(_OPPONENTS, "opponent", name, scenario, options)
+
+
+def _best_response_path(name: str) -> str:
+    path = name[len(BEST_RESPONSE_PREFIX):]
+    if not path:
+        raise ValueError(f"opponent {name!r}: expected best-response:PATH with the path of a "
+                         f"`dgshield exploit --out` adversary (.safetensors), got no path")
+    return path
 
 
 def ego_names() -> tuple[str, ...]:

@@ -142,3 +142,99 @@ def test_training_feeds_the_egos_violation_monitor_the_applied_actions():
         # a projected opponent: what was applied lies inside the inferred bound of z's belief
         # (the raw warm-up actions are uniform over the whole box, so mostly outside it)
         assert not bound_violation(sc.game.space, x, b, u)[active].any()
+
+
+def _saved(trained, tmp_path, projected=True):
+    import dataclasses
+
+    from learned_values.isaacs.best_response import save_best_response
+
+    sc, cfg, actor, summary = trained
+    summary = dict(summary, config=dataclasses.asdict(dataclasses.replace(cfg,
+                                                                          projected=projected)))
+    return save_best_response(tmp_path / "adv.safetensors", sc, actor, summary)
+
+
+@pytest.mark.parametrize("projected", [True, False])
+def test_a_saved_best_response_replays_the_same_actions(trained, tmp_path, projected):
+    """best-response:PATH is the trained actor: the same controls at 60 starts (exactly) and the
+    projection flag it was saved with."""
+    from dgshield.registry import make_opponent
+
+    sc, _, actor, _ = trained
+    path = _saved(trained, tmp_path, projected)
+    loaded = make_opponent(f"best-response:{path}", sc)
+    z = sc.sample_initial(5, np.arange(60), "demo")
+    u_e = FullSpeedAhead().act(z, 0)
+    assert loaded.projected is projected
+    np.testing.assert_array_equal(loaded.act(z, u_e, 0),
+                                  ActorOpponent(actor, sc, projected).act(z, u_e, 0))
+
+
+def test_compare_replays_the_exploit_commands_adversary_to_the_same_row(tmp_path):
+    """The row of `dgshield exploit` (its own evaluation of the fresh adversary) and the row of
+    `dgshield compare --opponent best-response:PATH` on the same trials agree outcome for
+    outcome, and the compare row records the file's hash."""
+    import json
+
+    from dgshield.cli import main
+    from learned_values.isaacs.checkpoint import content_hash
+
+    adv = tmp_path / "adv"
+    assert main(["exploit", "--ego", "lane-keep", "--steps", "600", "--num-envs", "8",
+                 "--trials", "12", "--out", str(adv), "--json", str(tmp_path / "e.json"),
+                 "--no-progress"]) == 0
+    path = adv / "best-response.safetensors"
+    assert main(["compare", "--scenario", "crossing-18d", "--ego", "lane-keep", "--opponent",
+                 f"best-response:{path}",
+                 "--trials", "12", "--seed", "0", "--distribution", "demo", "--json",
+                 str(tmp_path / "c.json"), "--no-progress"]) == 0
+    (exploit_row,) = json.loads((tmp_path / "e.json").read_text())
+    (compare_row,) = json.loads((tmp_path / "c.json").read_text())
+    for key in ("failure_rate", "completion_rate", "timeout_rate", "completion_time_mean"):
+        assert compare_row[key] == exploit_row[key], key
+    assert compare_row["artifacts"][f"best-response:{path}"]["sha256"] == content_hash(path)
+
+
+def test_a_file_written_before_the_header_format_still_loads(trained, tmp_path):
+    """dgshield exploit wrote the format inside the metadata only until 2026-12-24 (the kept
+    adversaries under docs/results); those files load and act as a fresh save does."""
+    import json
+
+    from safetensors.torch import load_file, save_file
+
+    from learned_values.isaacs.best_response import load_best_response, read_best_response_metadata
+
+    sc = trained[0]
+    path = _saved(trained, tmp_path)
+    legacy = tmp_path / "legacy.safetensors"
+    save_file(load_file(str(path)), str(legacy),
+              metadata={"metadata": json.dumps(read_best_response_metadata(path))})
+    z = sc.sample_initial(6, np.arange(20), "demo")
+    u_e = FullSpeedAhead().act(z, 0)
+    np.testing.assert_array_equal(load_best_response(legacy, sc).act(z, u_e, 0),
+                                  load_best_response(path, sc).act(z, u_e, 0))
+
+
+def test_a_wrong_or_damaged_best_response_file_is_refused_clearly(trained, tmp_path):
+    from dgshield.registry import artifacts, make_opponent
+    from learned_values.isaacs.best_response import load_best_response
+
+    path = _saved(trained, tmp_path)
+    with pytest.raises(ValueError, match="'scenario' does not match"):
+        load_best_response(path, games.scenario("crossing-5d"))
+    truncated = tmp_path / "cut.safetensors"
+    truncated.write_bytes(path.read_bytes()[:300])
+    with pytest.raises(ValueError, match="truncated or corrupt"):
+        load_best_response(truncated, trained[0])
+    foreign = "learned_values/data/isaacs/crossing-18d-deception.safetensors"
+    with pytest.raises(ValueError, match="expected format 'deception-shield/best-response-v1'"):
+        load_best_response(foreign, trained[0])
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        make_opponent(f"best-response:{tmp_path / 'none.safetensors'}", trained[0])
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        artifacts("opponent", f"best-response:{tmp_path / 'none.safetensors'}", trained[0])
+    with pytest.raises(ValueError, match="got no path"):
+        make_opponent("best-response:", trained[0])
+    with pytest.raises(ValueError, match="takes no options"):
+        make_opponent(f"best-response:{path}", trained[0], temperature=1.0)

@@ -39,7 +39,8 @@ def add_arguments(parser) -> None:
                         + ", ".join(kinds["value"]) + ") with the source's calibrated "
                         "shield, e.g. mpc+deception-game")
     parser.add_argument("--opponent", default="noisily-rational",
-                        help="comma-separated opponents: " + ", ".join(kinds["opponent"]))
+                        help="comma-separated opponents: " + ", ".join(kinds["opponent"])
+                        + ", or best-response:PATH (an adversary kept by dgshield exploit --out)")
     parser.add_argument("--trials", type=int, default=1000, help="number of trials (default 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
     parser.add_argument("--distribution", default=None,

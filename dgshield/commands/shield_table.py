@@ -82,8 +82,9 @@ def add_arguments(parser) -> None:
                         help="crossing-5d or crossing-18d (default crossing-5d)")
     parser.add_argument("--nominal", default="mpc", help="the nominal ego (default mpc)")
     parser.add_argument("--opponent", default="belief-adversary,noisily-rational",
-                        help="comma-separated opponents (default belief-adversary,"
-                             "noisily-rational)")
+                        help="comma-separated opponents, registered names or "
+                             "best-response:PATH (an adversary kept by dgshield exploit --out) "
+                             "(default belief-adversary,noisily-rational)")
     parser.add_argument("--shields", default="deception-game,map,contingency,robust",
                         help="comma-separated value sources (default deception-game,map,"
                              "contingency,robust)")

@@ -21,14 +21,24 @@ inference hypothesis holds) and used as it is otherwise (unmodelled).
 
 Episodes run in lock-step batches of ``num_envs`` trials from the scenario's starts (the ego is
 reset once per batch, as ``games.simulate`` does), each for at most ``episode_steps`` steps.
+
+``save_best_response`` writes a trained adversary as safetensors with its metadata (format
+``deception-shield/best-response-v1``, scenario, observation names, the training summary and
+config, ``projected`` among them); ``load_best_response`` reads it back as an ``ActorOpponent``
+for the same scenario and refuses another scenario or observation layout. The registry's
+opponent name ``best-response:PATH`` is that loader, so a best response kept by ``dgshield
+exploit --out`` replays against any ego in ``compare``, ``table2``, ``shield-table`` and the
+sweeps.
 """
 
 from __future__ import annotations
 
 import copy
+import json
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -41,7 +51,11 @@ from games.termination import step_outcome
 from .networks import GaussianActor, Normalizer, TwinCritic, numpy_actor
 from .vec_env import observe, sample_starts
 
-__all__ = ["BestResponseConfig", "train_best_response", "ActorOpponent"]
+__all__ = ["BestResponseConfig", "train_best_response", "ActorOpponent", "save_best_response",
+           "read_best_response_metadata", "load_best_response", "FORMAT"]
+
+FORMAT = "deception-shield/best-response-v1"
+_REGENERATE = "with the dgshield exploit command recorded in its summary"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -230,3 +244,89 @@ class ActorOpponent:
 
     def act(self, z: JointState, ego_control: np.ndarray, step: int) -> np.ndarray:
         return self._actor(observe(self.scenario, "deception", z))
+
+
+def save_best_response(path, scenario: Scenario, actor: GaussianActor, summary: dict) -> Path:
+    """Write ``actor`` (trained for ``scenario``) with its metadata to ``path``; ``summary`` is
+    ``train_best_response``'s, with the config (``projected`` and ``hidden`` are needed to load
+    it back)."""
+    from safetensors.torch import save_file
+
+    config = summary.get("config", {})
+    if not isinstance(config.get("projected"), bool) or "hidden" not in config:
+        raise ValueError(f"summary: expected a config with 'projected' (bool) and 'hidden', got "
+                         f"{config!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"format": FORMAT, "scenario": scenario.name,
+            "observation_names": list(scenario.observation_names), "summary": summary}
+    tensors = {k: v.detach().contiguous().clone() for k, v in actor.state_dict().items()}
+    save_file(tensors, str(path), metadata={"format": FORMAT, "metadata": json.dumps(meta)})
+    return path
+
+
+def read_best_response_metadata(path) -> dict:
+    """The metadata of a best-response file, with the library's clear errors for a missing,
+    truncated, corrupt or foreign file. (Files written before 2026-12-24 carry the format inside
+    the metadata only; they are read too.)"""
+    from safetensors import safe_open
+
+    from ..safetensors_header import read_json_metadata, unreadable
+
+    path = Path(path)
+    try:
+        return read_json_metadata(path, FORMAT, _REGENERATE)
+    except ValueError as err:
+        if "expected format" not in str(err):
+            raise
+    with safe_open(str(path), framework="pt") as fh:  # readable: only the header key differed
+        header = fh.metadata() or {}
+    try:
+        meta = json.loads(header["metadata"])
+    except (KeyError, json.JSONDecodeError) as err:
+        raise unreadable(path, FORMAT, _REGENERATE, err) from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else None
+        raise ValueError(f"{path}: expected format {FORMAT!r}, got "
+                         f"{header.get('format') or got!r}")
+    return meta
+
+
+def load_best_response(path, scenario: Scenario) -> ActorOpponent:
+    """The adversary of a ``save_best_response`` file as an ``ActorOpponent`` on ``scenario``,
+    projected as it was trained; a file for another scenario or observation layout, or whose
+    tensors do not fit its recorded network, is refused with the field that differs."""
+    from safetensors.torch import load_file
+
+    from ..safetensors_header import unreadable
+
+    meta = read_best_response_metadata(path)
+    for key, want in (("scenario", scenario.name),
+                      ("observation_names", list(scenario.observation_names))):
+        if meta.get(key) != want:
+            raise ValueError(f"{path}: best-response field {key!r} does not match: expected "
+                             f"{want!r}, got {meta.get(key)!r}")
+    config = meta.get("summary", {}).get("config", {})
+    projected, hidden = config.get("projected"), config.get("hidden")
+    if not isinstance(projected, bool) or not isinstance(hidden, list):
+        raise ValueError(f"{path}: expected the summary's config to record 'projected' (bool) "
+                         f"and 'hidden' (list), got {config!r}")
+    try:
+        tensors = load_file(str(path))
+    except Exception as err:  # noqa: BLE001 - safetensors raises its own error types
+        raise unreadable(path, FORMAT, _REGENERATE, err) from None
+    if "norm.centre" not in tensors or "norm.scale" not in tensors:
+        raise ValueError(f"{path}: expected the adversary's normaliser tensors norm.centre and "
+                         f"norm.scale, got {sorted(tensors)}")
+    # the game's observation (intersection-neural: the admissible box too), as in training
+    obs_dim = int(tensors["norm.centre"].numel())
+    norm = Normalizer(tensors["norm.centre"].numpy(), tensors["norm.scale"].numpy())
+    opp = scenario.dynamics.opponent
+    actor = GaussianActor(obs_dim, opp.control_lower, opp.control_upper, tuple(hidden), norm)
+    try:
+        actor.load_state_dict(tensors)
+    except RuntimeError as err:
+        raise ValueError(f"{path}: the adversary's tensors do not fit the network of its config "
+                         f"(hidden {hidden}, {obs_dim} observations): {err}") from None
+    actor.eval()
+    return ActorOpponent(actor, scenario, projected)
