@@ -27,8 +27,8 @@ reset once per batch, as ``games.simulate`` does), each for at most ``episode_st
 config, ``projected`` among them); ``load_best_response`` reads it back as an ``ActorOpponent``
 for the same scenario and refuses another scenario or observation layout. The registry's
 opponent name ``best-response:PATH`` is that loader, so a best response kept by ``dgshield
-exploit --out`` replays against any ego in ``compare``, ``table2``, ``shield-table`` and the
-sweeps.
+exploit --out`` replays against any ego in ``compare``, ``shield-table``, ``calibrate-shield``
+and the sweeps.
 """
 
 from __future__ import annotations
