@@ -3,6 +3,7 @@ the learning dynamics built on it (learned_values.predictor)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -103,6 +104,65 @@ def test_each_behaviour_does_what_its_label_says(behaviour):
     assert terms["collision"].min() > 0 and terms["road"].min() > 0
     opp_road = ix.road_distance(ix._discs(ep.states[..., 4:8])).min(-1) - ix.DISC_RADIUS
     assert opp_road.min() > 0
+
+
+def test_waiting_egos_stand_their_drawn_time_and_change_no_other_episode():
+    """ego_wait: the drawn fraction of egos stop before the conflict zone, stand for at least
+    their drawn time (plus the steps of decelerating below 0.3 m/s) and then drive through;
+    every other episode, and the whole data with ego_wait = 0 (the bundled predictor's), is
+    exactly what it was."""
+    from learned_values.predictor.generator import (
+        EGO_WAIT_LINE,
+        EGO_WAIT_TIME,
+        _ego_waits,
+    )
+
+    cfg = GeneratorConfig(episodes={"train": 10, "validation": 10, "test": 200}, ego_wait=0.3)
+    base = generate_episodes(dataclasses.replace(cfg, ego_wait=0.0), "test")
+    ep = generate_episodes(cfg, "test")
+    line, steps = _ego_waits(split_seed(cfg.seed, "test"), np.arange(200), cfg.ego_wait)
+    waits = steps > 0
+    assert 40 <= waits.sum() <= 80  # 30 % of 200
+    np.testing.assert_array_equal(ep.states[~waits], base.states[~waits])
+    np.testing.assert_array_equal(generate_episodes(SMALL, "test").states,
+                                  generate_episodes(dataclasses.replace(SMALL, ego_wait=0.0),
+                                                    "test").states)
+    v, front = ep.states[waits, :, 2], ep.states[waits, :, 1] + drivers.EGO_FRONT
+    stood = (v < 0.3).sum(axis=1)
+    # (longer only where the ego stops again after its wait, for a car turning across its lane)
+    assert np.all(stood >= steps[waits]) and np.mean(stood <= steps[waits] + 12) >= 0.9
+    at_rest = np.argmax(v < 0.3, axis=1)  # where it first stands
+    stop_front = front[np.arange(waits.sum()), at_rest]
+    assert np.all(stop_front <= line[waits] + 0.1) and np.all(stop_front > line[waits] - 4.0)
+    assert np.all(line >= EGO_WAIT_LINE[0]) and np.all(line <= EGO_WAIT_LINE[1])
+    assert np.all(steps[waits] * 0.1 >= EGO_WAIT_TIME[0] - 1e-9)
+    assert np.all(ep.states[waits, -1, 1] > 6.0)  # then it drives through the intersection
+    terms = ix.IntersectionMargins().failure_terms(ep.states)
+    assert terms["collision"].min() > 0 and terms["road"].min() > 0
+    with pytest.raises(ValueError, match="ego_wait: expected a fraction"):
+        GeneratorConfig(ego_wait=1.5)
+
+
+def test_with_waiting_egos_only_a_stop_driver_keeps_standing_beside_a_standing_ego():
+    """What the waiting egos are for: the generator's yield and left drivers go once the ego is
+    clear, and a standing ego is, so none of them stands together with a standing ego for a
+    whole 1.1 s history, while most stop drivers do. (This is the property a predictor needs
+    to tell a stop driver from a yielding one.)"""
+    cfg = GeneratorConfig(episodes={"train": 10, "validation": 10, "test": 400}, ego_wait=1.0)
+
+    def longest_joint_stand(behaviour):
+        ep = generate_episodes(cfg, "test", behaviour=behaviour, episodes=np.arange(60))
+        both = (ep.states[:, :, 2] < 0.3) & (ep.states[:, :, 6] < 0.3)
+        run = np.zeros(both.shape[0], int)
+        best = np.zeros(both.shape[0], int)
+        for t in range(both.shape[1]):
+            run = np.where(both[:, t], run + 1, 0)
+            best = np.maximum(best, run)
+        return best
+
+    assert longest_joint_stand("yield").max() < ix.HISTORY_STEPS
+    assert longest_joint_stand("left").max() < ix.HISTORY_STEPS
+    assert np.mean(longest_joint_stand("stop") >= ix.HISTORY_STEPS) > 0.5
 
 
 def test_windows_cut_history_and_future():

@@ -65,7 +65,8 @@ from games.scenarios.intersection import (
 
 __all__ = ["BEHAVIOURS", "BEHAVIOUR_PROBABILITIES", "PARAMETER_RANGES", "Drivers",
            "draw_drivers", "opponent_nominal", "ego_nominal", "filtered_noise", "DriverOpponent",
-           "DriverEgo", "STREAM_DRIVER", "STREAM_NOISE", "NUM_UNIFORMS"]
+           "DriverEgo", "STREAM_DRIVER", "STREAM_NOISE", "NUM_UNIFORMS", "ego_hold",
+           "EGO_FRONT"]
 
 BEHAVIOURS = ("straight", "left", "right", "yield", "stop")
 BEHAVIOUR_PROBABILITIES = (0.25, 0.25, 0.15, 0.20, 0.15)
@@ -80,6 +81,7 @@ NUM_UNIFORMS = 1 + len(PARAMETER_RANGES)
 STREAM_DRIVER = 40  # per-driver draws (behaviour and parameters)
 STREAM_NOISE = 41  # per-step action noise
 _CAR = vehicle()
+EGO_FRONT = 3.6  # the front bumper ahead of the rear axle (4.5 m long, 0.9 m rear overhang)
 _ZONE = (-6.0, 6.0)  # the ego's y-range of the conflict with a left turner
 _NOISE_KEEP = 0.5
 MIN_LOOKAHEAD = 3.0
@@ -139,7 +141,7 @@ def _pursuit(route, s, car: np.ndarray, drv: Drivers) -> np.ndarray:
 
 
 def _ego_clear(ego: np.ndarray, gap_time: np.ndarray) -> np.ndarray:
-    front = ego[:, 1] + 3.6
+    front = ego[:, 1] + EGO_FRONT
     far = (_ZONE[0] - front) / np.maximum(ego[:, 2], 0.1) > gap_time
     return (ego[:, 1] > _ZONE[1]) | far
 
@@ -190,7 +192,7 @@ def ego_nominal(drv: Drivers, ego: np.ndarray, opp: np.ndarray) -> np.ndarray:
     off = DISC_OFFSETS[1]
     cx = opp[:, 0] + off * np.cos(opp[:, 3])
     cy = opp[:, 1] + off * np.sin(opp[:, 3])
-    front = ego[:, 1] + 3.6
+    front = ego[:, 1] + EGO_FRONT
     ahead = (np.abs(cx - CENTRE) < 3.0) & (cy > ego[:, 1] + off) & (cy < ego[:, 1] + 40.0)
     gap = (cy - 2.5) - front
     dv = ego[:, 2] - opp[:, 2] * np.sin(opp[:, 3])
@@ -206,6 +208,23 @@ def ego_nominal(drv: Drivers, ego: np.ndarray, opp: np.ndarray) -> np.ndarray:
     steer = _pursuit(EGO_ROUTE, EGO_ROUTE.project(ego[:, 0:2]), ego, drv)
     out = np.stack([accel, steer], axis=-1)
     return np.clip(out, _CAR.control_lower, _CAR.control_upper)
+
+
+def ego_hold(drv: Drivers, ego: np.ndarray, nominal: np.ndarray, line_y: np.ndarray,
+             steps_left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A *waiting* ego (the data generator's ``ego_wait``): while ``steps_left > 0`` the ego
+    stops before a standing obstacle with its front at ``line_y`` (IDM, as the opponent's stop
+    line) and counts the 0.1 s steps it stands (v < 0.3 m/s); at 0 it drives on by its nominal
+    law. Returns the actions (the nominal's acceleration capped by the stop, ``(N, 2)``) and the
+    updated ``steps_left``. Rows with ``steps_left == 0`` are the nominal unchanged."""
+    gap = line_y - (ego[:, 1] + EGO_FRONT)
+    holding = (steps_left > 0) & (gap > -1.0)
+    a_hold = _idm(ego[:, 2], drv["v0"], drv, gap, ego[:, 2])
+    out = np.array(nominal, dtype=float, copy=True)
+    out[:, 0] = np.where(holding, np.minimum(out[:, 0], a_hold), out[:, 0])
+    standing = holding & (ego[:, 2] < 0.3)
+    left = np.where(holding, steps_left - standing, 0)
+    return np.clip(out, _CAR.control_lower, _CAR.control_upper), left
 
 
 def filtered_noise(noise: np.ndarray, drv: Drivers, u01: np.ndarray) -> np.ndarray:

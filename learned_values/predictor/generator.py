@@ -8,6 +8,17 @@ for the ego, ``DriverOpponent``'s for the opponent, noise on). Samples (*windows
 steps ``t0 = window_starts[j] + (episode mod stagger)``: 11 frames of history (both cars, t0-10
 .. t0) and the opponent's 80 future rear-axle positions (t0+1 .. t0+80).
 
+Waiting egos (``ego_wait``, default 0: none): in that fraction of the episodes the ego stops
+with its front at y ~ U[-14, -7] m (1-8 m before the conflict zone) and stands for U[0.5, 8]
+s before it drives on (``drivers.ego_hold``); the draws come from their own stream, so the
+other episodes, and every episode with ``ego_wait = 0``, are exactly as without it. Why: the
+shielded ego waits at its line for an opponent standing at its stop line, and in the ego-driver
+data of ``ego_wait = 0`` an ego slows or stands there almost never. The generator's ``yield``
+and ``left`` drivers go once the ego is *clear*, which a standing ego is, while a ``stop``
+driver stays; without such episodes the predictor cannot learn that an opponent that keeps
+standing while the ego waits is a ``stop`` driver, and it predicts a launch from every standing
+car (docs/intersection.md part 9, "Where the drivers' time-outs come from").
+
 Which steps the windows must cover: the generator's step 10 is about the scenario's step 0 (the
 starts above are 5-10 m, about 1 s, behind the scenario's), and a scenario trial runs up to 150
 steps (its 15 s time limit), so a prediction is asked for with its last history frame at
@@ -39,6 +50,7 @@ from .drivers import (
     STREAM_DRIVER,
     STREAM_NOISE,
     draw_drivers,
+    ego_hold,
     ego_nominal,
     filtered_noise,
     opponent_nominal,
@@ -49,6 +61,9 @@ __all__ = ["GeneratorConfig", "Episodes", "Windows", "SPLITS", "split_seed", "ge
 
 SPLITS = ("train", "validation", "test")
 STREAM_START = 50
+STREAM_EGO_WAIT = 51
+EGO_WAIT_LINE = (-14.0, -7.0)  # y of the waiting ego's front (the conflict zone starts at -6)
+EGO_WAIT_TIME = (0.5, 8.0)  # s it stands
 _EGO_OFFSET = 100
 
 
@@ -63,8 +78,11 @@ class GeneratorConfig:
     window_starts: tuple[int, ...] = tuple(range(10, 146, 15))
     stagger: int = 15
     horizon: int = 80
+    ego_wait: float = 0.0
 
     def __post_init__(self):
+        if not 0.0 <= float(self.ego_wait) <= 1.0:
+            raise ValueError(f"ego_wait: expected a fraction in [0, 1], got {self.ego_wait}")
         if set(self.episodes) != set(SPLITS) or any(int(n) < 1 for n in self.episodes.values()):
             raise ValueError(f"episodes: expected a positive count for each of {SPLITS}, got "
                              f"{self.episodes}")
@@ -129,6 +147,16 @@ def _starts(seed: int, episodes: np.ndarray) -> np.ndarray:
         -np.pi / 2 + span(7, -0.05, 0.05)], axis=-1)
 
 
+def _ego_waits(seed: int, episodes: np.ndarray, fraction: float):
+    """Per episode the waiting ego's line ``(N,)`` and its standing steps ``(N,)`` (0: it does
+    not wait)."""
+    u = counter_uniform(seed, episodes, 0, STREAM_EGO_WAIT, 3)
+    line = EGO_WAIT_LINE[0] + (EGO_WAIT_LINE[1] - EGO_WAIT_LINE[0]) * u[:, 1]
+    steps = np.rint((EGO_WAIT_TIME[0] + (EGO_WAIT_TIME[1] - EGO_WAIT_TIME[0]) * u[:, 2])
+                    / vehicle().dt)
+    return line, np.where(u[:, 0] < fraction, steps, 0).astype(np.int64)
+
+
 def generate_episodes(config: GeneratorConfig, split: str, *, behaviour: str | None = None,
                       episodes=None) -> Episodes:
     """The split's episodes (all, or the given episode indices); ``behaviour`` forces one."""
@@ -145,12 +173,15 @@ def generate_episodes(config: GeneratorConfig, split: str, *, behaviour: str | N
     states[:, 0] = x
     nominal, applied, ego_applied = (np.empty((n, t_max, 2)) for _ in range(3))
     released = np.zeros(n, dtype=bool)
+    wait_line, wait_left = _ego_waits(seed, idx, float(config.ego_wait))
     noise_o, noise_e = np.zeros((n, 2)), np.zeros((n, 2))
     lo, hi = car.control_lower, car.control_upper
     for t in range(t_max):
         ego, opp = x[:, 0:4], x[:, 4:8]
         u_o, released = opponent_nominal(opp_drv, released, ego, opp)
         u_e = ego_nominal(ego_drv, ego, opp)
+        if np.any(wait_left > 0):
+            u_e, wait_left = ego_hold(ego_drv, ego, u_e, wait_line, wait_left)
         noise_o = filtered_noise(noise_o, opp_drv, counter_uniform(seed, idx, t, STREAM_NOISE, 2))
         noise_e = filtered_noise(noise_e, ego_drv, counter_uniform(
             seed, idx, t, STREAM_NOISE + _EGO_OFFSET, 2))
