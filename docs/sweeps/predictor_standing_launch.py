@@ -36,7 +36,8 @@ PLAUSIBLE = 0.05
 
 def _windows(ep, rows_t):
     rows, t0 = rows_t
-    frames = np.stack([ep.states[r, t - HISTORY_STEPS + 1:t + 1] for r, t in zip(rows, t0, strict=True)])
+    frames = np.stack([ep.states[r, t - HISTORY_STEPS + 1:t + 1]
+                       for r, t in zip(rows, t0, strict=True)])
     action = ep.opponent_actions[rows, t0]  # applied at the last frame
     return frames, action
 
