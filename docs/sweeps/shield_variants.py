@@ -8,7 +8,8 @@ jerk; this is how the 1 s latch of docs/intersection.md part 9 was chosen (seed 
         --trials 100 --opponents belief-adversary '{}' '{"latch": true, "min_hold_steps": 10}'
 
 Seed 1 by default (the calibration seed, not the tables' 0). The learned names read the bundled
-values, or ``DGSHIELD_CHECKPOINTS``; intersection-neural runs with its bundled predictor.
+values, or ``DGSHIELD_CHECKPOINTS``; intersection-neural runs with its bundled predictor or
+``--predictor PATH``. Opponents: registry names, or ``best-response:PATH``.
 """
 
 from __future__ import annotations
@@ -33,9 +34,12 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--opponents", default="generator-drivers")
+    parser.add_argument("--predictor", default=None,
+                        help="intersection-neural: the predictor checkpoint (default bundled)")
     parser.add_argument("variants", nargs="+", help="JSON dicts of ShieldConfig overrides")
     args = parser.parse_args()
-    scenario = scenario_from_args(argparse.Namespace(scenario=args.scenario, predictor=None))
+    scenario = scenario_from_args(argparse.Namespace(scenario=args.scenario,
+                                                     predictor=args.predictor))
     for opponent in args.opponents.split(","):
         for variant in args.variants:
             start = time.time()
