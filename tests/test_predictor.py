@@ -108,7 +108,8 @@ def test_each_behaviour_does_what_its_label_says(behaviour):
 
 def test_waiting_egos_stand_their_drawn_time_and_change_no_other_episode():
     """ego_wait: the drawn fraction of egos stop before the conflict zone, stand for at least
-    their drawn time (plus the steps of decelerating below 0.3 m/s) and then drive through;
+    their drawn time (most of them no longer than the steps of decelerating below 0.3 m/s; the
+    others until the opponent has passed) and then drive through, and nobody collides;
     every other episode, and the whole data with ego_wait = 0 (the bundled predictor's), is
     exactly what it was."""
     from learned_values.predictor.generator import (
@@ -121,16 +122,19 @@ def test_waiting_egos_stand_their_drawn_time_and_change_no_other_episode():
     base = generate_episodes(dataclasses.replace(cfg, ego_wait=0.0), "test")
     ep = generate_episodes(cfg, "test")
     line, steps = _ego_waits(split_seed(cfg.seed, "test"), np.arange(200), cfg.ego_wait)
-    waits = steps > 0
-    assert 40 <= waits.sum() <= 80  # 30 % of 200
-    np.testing.assert_array_equal(ep.states[~waits], base.states[~waits])
+    drawn = steps > 0
+    assert 40 <= drawn.sum() <= 80  # 30 % of 200
+    np.testing.assert_array_equal(ep.states[~drawn], base.states[~drawn])
+    # an ego that starts within its braking distance of the line (or past it) does not wait
+    waits = drawn & (ep.states[:, 0, 1] + drivers.EGO_FRONT < line - 12.0)
+    assert waits.sum() >= 0.5 * drawn.sum()
     np.testing.assert_array_equal(generate_episodes(SMALL, "test").states,
                                   generate_episodes(dataclasses.replace(SMALL, ego_wait=0.0),
                                                     "test").states)
     v, front = ep.states[waits, :, 2], ep.states[waits, :, 1] + drivers.EGO_FRONT
     stood = (v < 0.3).sum(axis=1)
-    # (longer only where the ego stops again after its wait, for a car turning across its lane)
-    assert np.all(stood >= steps[waits]) and np.mean(stood <= steps[waits] + 12) >= 0.9
+    # longer where the opponent is on its way through the intersection when the wait ends
+    assert np.all(stood >= steps[waits]) and np.median(stood - steps[waits]) <= 3
     at_rest = np.argmax(v < 0.3, axis=1)  # where it first stands
     stop_front = front[np.arange(waits.sum()), at_rest]
     assert np.all(stop_front <= line[waits] + 0.1) and np.all(stop_front > line[waits] - 4.0)

@@ -58,6 +58,8 @@ from games.scenarios.intersection import (
     CENTRE,
     DISC_OFFSETS,
     EGO_ROUTE,
+    HALF_WIDTH,
+    KERB_RADIUS,
     ROUTES,
     STOP_LINE_S,
     vehicle,
@@ -210,20 +212,31 @@ def ego_nominal(drv: Drivers, ego: np.ndarray, opp: np.ndarray) -> np.ndarray:
     return np.clip(out, _CAR.control_lower, _CAR.control_upper)
 
 
-def ego_hold(drv: Drivers, ego: np.ndarray, nominal: np.ndarray, line_y: np.ndarray,
-             steps_left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A *waiting* ego (the data generator's ``ego_wait``): while ``steps_left > 0`` the ego
-    stops before a standing obstacle with its front at ``line_y`` (IDM, as the opponent's stop
-    line) and counts the 0.1 s steps it stands (v < 0.3 m/s); at 0 it drives on by its nominal
-    law. Returns the actions (the nominal's acceleration capped by the stop, ``(N, 2)``) and the
-    updated ``steps_left``. Rows with ``steps_left == 0`` are the nominal unchanged."""
+def _opponent_pending(opp: np.ndarray) -> np.ndarray:
+    """An opponent on its way through the intersection: moving, within 30 m north of the centre
+    and not yet out of the crossing box (the kerb corners, |x|, |y| <= W + R)."""
+    edge = HALF_WIDTH + KERB_RADIUS
+    exited = (opp[:, 1] < -edge) | (np.abs(opp[:, 0]) > edge)
+    return (opp[:, 2] > 0.3) & (opp[:, 1] < 30.0) & ~exited
+
+
+def ego_hold(drv: Drivers, ego: np.ndarray, opp: np.ndarray, nominal: np.ndarray,
+             line_y: np.ndarray, steps_left: np.ndarray, waiter: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """A *waiting* ego (the data generator's ``ego_wait``; ``waiter`` marks its rows): while
+    ``steps_left > 0`` the ego stops before a standing obstacle with its front at ``line_y``
+    (IDM, as the opponent's stop line) and counts the 0.1 s steps it stands (v < 0.3 m/s); once
+    they are done it still holds while the opponent is on its way through the intersection
+    (a driver that went because the ego was standing, e.g. a yielding one), then drives on by
+    its nominal law. Returns the actions (the nominal's acceleration capped by the stop, ``(N,
+    2)``) and the updated ``steps_left``; rows not held are the nominal unchanged."""
     gap = line_y - (ego[:, 1] + EGO_FRONT)
-    holding = (steps_left > 0) & (gap > -1.0)
+    holding = waiter & ((steps_left > 0) | _opponent_pending(opp)) & (gap > -1.0)
     a_hold = _idm(ego[:, 2], drv["v0"], drv, gap, ego[:, 2])
     out = np.array(nominal, dtype=float, copy=True)
     out[:, 0] = np.where(holding, np.minimum(out[:, 0], a_hold), out[:, 0])
     standing = holding & (ego[:, 2] < 0.3)
-    left = np.where(holding, steps_left - standing, 0)
+    left = np.where(holding, np.maximum(steps_left - standing, 0), 0)
     return np.clip(out, _CAR.control_lower, _CAR.control_upper), left
 
 

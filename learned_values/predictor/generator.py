@@ -9,8 +9,9 @@ steps ``t0 = window_starts[j] + (episode mod stagger)``: 11 frames of history (b
 .. t0) and the opponent's 80 future rear-axle positions (t0+1 .. t0+80).
 
 Waiting egos (``ego_wait``, default 0: none): in that fraction of the episodes the ego stops
-with its front at y ~ U[-14, -7] m (1-8 m before the conflict zone) and stands for U[0.5, 8]
-s before it drives on (``drivers.ego_hold``); the draws come from their own stream, so the
+with its front at y ~ U[-25, -7] m (1-19 m before the conflict zone; an ego that starts past its
+line does not wait) and stands for U[0.5, 8] s, then goes once the opponent is not on its way
+through the intersection (``drivers.ego_hold``); the draws come from their own stream, so the
 other episodes, and every episode with ``ego_wait = 0``, are exactly as without it. Why: the
 shielded ego waits at its line for an opponent standing at its stop line, and in the ego-driver
 data of ``ego_wait = 0`` an ego slows or stands there almost never. The generator's ``yield``
@@ -62,7 +63,9 @@ __all__ = ["GeneratorConfig", "Episodes", "Windows", "SPLITS", "split_seed", "ge
 SPLITS = ("train", "validation", "test")
 STREAM_START = 50
 STREAM_EGO_WAIT = 51
-EGO_WAIT_LINE = (-14.0, -7.0)  # y of the waiting ego's front (the conflict zone starts at -6)
+# y of the waiting ego's front (the conflict zone starts at -6): from just before the zone back to
+# where the shielded MPC stands behind a stop driver (front at -23 to -17 m, part 9's traces)
+EGO_WAIT_LINE = (-25.0, -7.0)
 EGO_WAIT_TIME = (0.5, 8.0)  # s it stands
 _EGO_OFFSET = 100
 
@@ -174,14 +177,15 @@ def generate_episodes(config: GeneratorConfig, split: str, *, behaviour: str | N
     nominal, applied, ego_applied = (np.empty((n, t_max, 2)) for _ in range(3))
     released = np.zeros(n, dtype=bool)
     wait_line, wait_left = _ego_waits(seed, idx, float(config.ego_wait))
+    waiter = wait_left > 0
     noise_o, noise_e = np.zeros((n, 2)), np.zeros((n, 2))
     lo, hi = car.control_lower, car.control_upper
     for t in range(t_max):
         ego, opp = x[:, 0:4], x[:, 4:8]
         u_o, released = opponent_nominal(opp_drv, released, ego, opp)
         u_e = ego_nominal(ego_drv, ego, opp)
-        if np.any(wait_left > 0):
-            u_e, wait_left = ego_hold(ego_drv, ego, u_e, wait_line, wait_left)
+        if np.any(waiter):
+            u_e, wait_left = ego_hold(ego_drv, ego, opp, u_e, wait_line, wait_left, waiter)
         noise_o = filtered_noise(noise_o, opp_drv, counter_uniform(seed, idx, t, STREAM_NOISE, 2))
         noise_e = filtered_noise(noise_e, ego_drv, counter_uniform(
             seed, idx, t, STREAM_NOISE + _EGO_OFFSET, 2))
