@@ -109,3 +109,24 @@ def test_an_interrupted_calibration_resumes_to_the_record_of_an_uninterrupted_on
     assert main([*run, "--json", str(out), "--resume"]) == 0
     assert ran == [6]  # one cell run again: the second candidate's
     assert json.loads(out.read_text()) == json.loads(whole.read_text())
+
+
+def test_calibrate_shield_runs_on_the_named_predictor_and_refuses_a_value_of_another(tmp_path,
+                                                                                    capsys):
+    """--predictor builds intersection-neural on that predictor (as train, table3 and exploit
+    do); the bundled value, trained on the bundled predictor's learning dynamics, refuses it with
+    the field that differs instead of calibrating a shield for dynamics it never saw."""
+    torch = pytest.importorskip("torch")
+    from dgshield.cli import main
+    from learned_values.predictor import checkpoint as ckpt
+    from learned_values.predictor.generator import GeneratorConfig
+    from learned_values.predictor.model import ModelConfig, PredictorNet
+
+    cfg = ModelConfig(hidden=(16, 16), raw_modes=8, num_modes=6)
+    torch.manual_seed(0)
+    path = ckpt.save_checkpoint(tmp_path / "other.safetensors", PredictorNet(cfg).eval(),
+                                {"model": cfg.to_dict(), "generator": GeneratorConfig().to_dict(),
+                                 "seed": 0, "metrics": {}})
+    assert main(["calibrate-shield", "--scenario", "intersection-neural", "--predictor",
+                 str(path), "--trials", "2", "--candidates", "0", "--no-progress"]) == 2
+    assert "learning_dynamics" in capsys.readouterr().err

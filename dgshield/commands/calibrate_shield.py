@@ -112,9 +112,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--workers", type=int, default=1,
                         help="processes to split the trials over (default 1; same results)")
     from .compare import add_backend_arguments
-    from .scenario_options import add_thresholds_argument
+    from .scenario_options import add_predictor_argument, add_thresholds_argument
 
     add_backend_arguments(parser)
+    add_predictor_argument(parser)
     add_thresholds_argument(parser)
     parser.add_argument("--write", action="store_true",
                         help="store the chosen configuration with the value source")
@@ -232,6 +233,7 @@ def _evaluate(scenario, args, indices, pool, opponents, ids, initial, dist, log)
 
 def _decide(args, scenario, pool, indices, opponents, ids, dist, results) -> int:
     from ..evaluation import library_info
+    from .scenario_options import scenario_artifacts
 
     best, met = choose(results, args.alpha)
     chosen = pool[best]
@@ -243,6 +245,7 @@ def _decide(args, scenario, pool, indices, opponents, ids, dist, results) -> int
         "evaluation_seeds_excluded": list(EVALUATION_SEEDS),
         "command": "dgshield " + " ".join(sys.argv[1:]) if sys.argv else "",
         "candidates": results, "chosen": indices[best], "library": library_info(),
+        "scenario_artifacts": scenario_artifacts(args),
     }
     print(f"\nchosen: candidate {indices[best]} {_describe(chosen)}"
           + ("" if met else f" (no candidate met the bound {args.alpha}: the safest one)"))
