@@ -10,8 +10,8 @@ opponent's behaviour forced:
   m/s): the situation behind the shielded MPC's time-outs. Reported: the largest nominal
   acceleration among the plausible modes (weight >= 0.05; the inferred bound's upper end is
   that + 2 m/s^2) and the weight of the modes whose 8 s end point is more than 3 m away.
-* ``yield`` drivers, the windows whose next nominal action is a launch (>= 0.5 m/s^2) from a
-  standing start: whether the inferred bound contains that nominal action (it must, or the
+* ``yield`` drivers, the windows whose next nominal action is a launch (>= 0.5 m/s^2) from
+  below 0.5 m/s (the driver's own "stopped"): whether the inferred bound contains that nominal action (it must, or the
   shield's game does not model the driver).
 
     python docs/sweeps/predictor_standing_launch.py [--predictor PATH ...] [--episodes N]
@@ -31,6 +31,7 @@ from learned_values.predictor import load_updater
 from learned_values.predictor.generator import GeneratorConfig, generate_episodes
 
 STANDING = 0.3
+STOPPED = 0.5  # the generator's yielding driver decides once slower than this at its line
 PLAUSIBLE = 0.05
 
 
@@ -67,8 +68,8 @@ def main() -> None:
     stop_idx = (rows, cols + h - 1)
     # yield drivers: standing at the last frame, the nominal action of the next step a launch
     t_range = np.arange(h - 1, yld.states.shape[1] - 2)
-    launch = (yld.states[:, t_range, 6] < STANDING) & (yld.opponent_nominal[:, t_range + 1, 0]
-                                                       >= 0.5)
+    launch = (yld.states[:, t_range, 6] < STOPPED) & (yld.opponent_nominal[:, t_range + 1, 0]
+                                                      >= 0.5)
     rows_y, cols_y = np.nonzero(launch)
     yield_idx = (rows_y, t_range[cols_y])
     print(f"data: generator seed {args.seed}, test split, {args.episodes} episodes per behaviour, "
