@@ -11,8 +11,8 @@ opponent's behaviour forced:
   acceleration among the plausible modes (weight >= 0.05; the inferred bound's upper end is
   that + 2 m/s^2) and the weight of the modes whose 8 s end point is more than 3 m away.
 * ``yield`` drivers, the windows whose next nominal action is a launch (>= 0.5 m/s^2) from
-  below 0.5 m/s (the driver's own "stopped"): whether the inferred bound contains that nominal action (it must, or the
-  shield's game does not model the driver).
+  below 0.5 m/s (the driver's own "stopped"): whether the inferred bound contains that nominal
+  action (it must, or the shield's game does not model the driver).
 
     python docs/sweeps/predictor_standing_launch.py [--predictor PATH ...] [--episodes N]
 
