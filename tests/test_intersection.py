@@ -9,6 +9,7 @@ test_dynamics), below 1e-6 m for the turns here; the tests allow 1e-5.
 from __future__ import annotations
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -183,6 +184,18 @@ def test_starts_are_safe_seeded_and_carry_a_straight_history(scenario):
     np.testing.assert_allclose(past[:, -1, 0], ego[:, 0] - 0.1 * ego[:, 2] * np.cos(ego[:, 3]))
     # a straight, constant-speed history: the kinematic predictor's nominal action is ~zero
     np.testing.assert_allclose(nominal[:, 0], 0.0, atol=1e-6)
+
+
+def test_the_scenario_pickles_for_process_workers_and_draws_the_same_starts(scenario):
+    # compare / calibrate-shield / table3 --workers N send the scenario to other processes; the
+    # initial distribution was a closure once, and every multi-worker run on this scenario raised
+    from learned_values.predictor import load_updater
+
+    for sc in (scenario, games.scenario("intersection-neural", updater=load_updater())):
+        again = pickle.loads(pickle.dumps(sc))
+        z, z2 = sc.sample_initial(4, range(3)), again.sample_initial(4, range(3))
+        np.testing.assert_array_equal(z2.physical, z.physical)
+        np.testing.assert_array_equal(z2.belief, z.belief)
 
 
 def test_the_updater_slot_takes_a_users_updater_and_refuses_a_wrong_space():

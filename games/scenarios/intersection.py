@@ -82,6 +82,7 @@ actions and abandons the paper's boxes. The paper's bounds and mode boxes are un
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -310,23 +311,27 @@ def _kinematic_updater(num_modes: int) -> TrajectoryModeUpdater:
 
 
 def _draw_default(updater: BeliefUpdater, layout: ModeLayout, car: Bicycle4D):
-    def draw(rng: np.random.Generator, k: int):
-        def noise(width):
-            return rng.uniform(-width, width, k)
+    # a partial of a module-level function, not a closure: the scenario must pickle for
+    # process workers (compare / calibrate-shield / table3 --workers N)
+    return functools.partial(_draw_default_states, updater, layout, car)
 
-        x0 = np.stack([
-            CENTRE + noise(0.3), rng.uniform(-40.0, -20.0, k), rng.uniform(5.0, 10.0, k),
-            np.pi / 2 + noise(0.05),
-            -CENTRE + noise(0.3), rng.uniform(20.0, 40.0, k), rng.uniform(5.0, 10.0, k),
-            -np.pi / 2 + noise(0.05)], axis=-1)
-        back = np.arange(layout.history, 0, -1) * car.dt  # x_{-11} .. x_{-1}: 1.1 .. 0.1 s ago
-        frames = np.repeat(x0[:, None, :], layout.history, axis=1)
-        for i in (0, 4):
-            frames[..., i] -= back * x0[:, None, i + 2] * np.cos(x0[:, None, i + 3])
-            frames[..., i + 1] -= back * x0[:, None, i + 2] * np.sin(x0[:, None, i + 3])
-        return x0, initial_belief(updater, layout, frames, np.zeros((k, 2)))
 
-    return draw
+def _draw_default_states(updater: BeliefUpdater, layout: ModeLayout, car: Bicycle4D,
+                         rng: np.random.Generator, k: int):
+    def noise(width):
+        return rng.uniform(-width, width, k)
+
+    x0 = np.stack([
+        CENTRE + noise(0.3), rng.uniform(-40.0, -20.0, k), rng.uniform(5.0, 10.0, k),
+        np.pi / 2 + noise(0.05),
+        -CENTRE + noise(0.3), rng.uniform(20.0, 40.0, k), rng.uniform(5.0, 10.0, k),
+        -np.pi / 2 + noise(0.05)], axis=-1)
+    back = np.arange(layout.history, 0, -1) * car.dt  # x_{-11} .. x_{-1}: 1.1 .. 0.1 s ago
+    frames = np.repeat(x0[:, None, :], layout.history, axis=1)
+    for i in (0, 4):
+        frames[..., i] -= back * x0[:, None, i + 2] * np.cos(x0[:, None, i + 3])
+        frames[..., i + 1] -= back * x0[:, None, i + 2] * np.sin(x0[:, None, i + 3])
+    return x0, initial_belief(updater, layout, frames, np.zeros((k, 2)))
 
 
 def free(**options) -> Scenario:
