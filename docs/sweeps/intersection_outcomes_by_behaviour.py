@@ -2,7 +2,7 @@
 behaviour (straight, left, right, yield, stop), i.e. which drivers the time-outs come from.
 
     python docs/sweeps/intersection_outcomes_by_behaviour.py [--egos mpc+deception-game,...]
-        [--trials 200] [--seed 1] [--trace N]
+        [--trials 200] [--seed 1] [--trace N] [--predictor PATH]
 
 The learned names read the bundled intersection value, or ``DGSHIELD_CHECKPOINTS``. Seed 1 by
 default (the calibration seed, not table3's 0). Prints per ego and behaviour the number of trials,
@@ -43,8 +43,12 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=200)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--trace", type=int, default=0)
+    parser.add_argument("--predictor", default=None,
+                        help="predictor checkpoint of the learning dynamics (default: the bundled "
+                             "one); the learned egos need a value trained on it "
+                             "(DGSHIELD_CHECKPOINTS=intersection-neural/deception=PATH)")
     args = parser.parse_args()
-    scenario = games.scenario("intersection-neural", updater=load_updater())
+    scenario = games.scenario("intersection-neural", updater=load_updater(args.predictor))
     for name in args.egos.split(","):
         opponent = registry.make_opponent("generator-drivers", scenario)
         result = simulate(scenario, registry.make_ego(name, scenario), opponent,
